@@ -70,14 +70,22 @@ def test_slip_slows_and_drift_pushes_outward() -> None:
     assert tw[2] > 0 and tw[1] < 0
 
 
-def test_turning_load_grows_with_tightness() -> None:
-    robot = SkidSteerRobot(RobotParams(), IdealTerrain())
+def test_turning_load_loads_the_outer_side_and_back_drives_the_inner() -> None:
+    p = RobotParams()
+    robot = SkidSteerRobot(p, IdealTerrain())
     straight = robot.turning_load(np.array([0.6, 0.6]))
-    gentle = robot.turning_load(np.array([0.65, 0.55]))
+    gentle = robot.turning_load(np.array([0.65, 0.55]))  # right faster: a left turn
     tight = robot.turning_load(np.array([0.8, 0.2]))
-    assert straight.shape == (2,)
-    assert straight[0] < gentle[0] < tight[0] <= 1.0
-    np.testing.assert_allclose(straight, RobotParams().rolling_load)
+    np.testing.assert_allclose(straight, p.rolling_load)
+    # outer (right) side loaded more the tighter the turn, inner side relieved by as much
+    assert straight[0] < gentle[0] < tight[0] <= p.max_load
+    assert tight[1] < gentle[1] < straight[1]
+    np.testing.assert_allclose(tight.sum(), 2 * p.rolling_load)  # a pure yaw moment
+    # signed tightness (0.8 - 0.2) / (1.0 + eps) scaled by the gain, analytically
+    m = p.turn_load_gain * 0.6 / (1.0 + p.speed_eps)
+    np.testing.assert_allclose(tight, [p.rolling_load + m, p.rolling_load - m])
+    # mirror turn swaps the sides
+    np.testing.assert_allclose(robot.turning_load(np.array([0.2, 0.8])), tight[::-1])
 
 
 def test_robot_is_a_plant_and_rejects_bad_input() -> None:

@@ -117,8 +117,9 @@ def test_sdnn_errors_peak_at_the_tight_turn() -> None:
 
 @pytest.mark.slow
 @pytest.mark.xfail(
-    reason="low level (rsdnn/sdnn): a steady 0.01-0.04 rad/s wheel-speed error integrates to "
-    "E > O without NMPC, and the barrier gain then drives the wheel loop into a limit cycle",
+    reason="without pose feedback the lap needs < 1 % dead-reckoning error; the paper's P-type "
+    "law (gain limit ~1000 rpm per rad/s from the drive's 3 Hz hydraulic mode) leaves 5-10 % "
+    "wheel-speed errors under skid-steer turning loads, and asphalt slip alone gives E 0.48 m",
     strict=False,
 )
 def test_no_nmpc_finishes_on_asphalt_short_path() -> None:
