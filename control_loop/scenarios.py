@@ -37,12 +37,13 @@ __all__ = [
 ConfigName = Literal["no-nmpc", "sdnn", "full"]
 CONFIGS: tuple[str, ...] = ("no-nmpc", "sdnn", "full")
 TERRAINS: tuple[str, ...] = ("asphalt", "soft-soil")
-#: RSDNN gains for the closed loop: ε = 400 (κ = 200) instead of ``RsdnnGains``' 1500, the
-#: rest as there. Why (measured, soft soil, "full"): with ε = 1500 the wheel loop rings against
-#: the drive's lightly damped ~2.9 Hz hydraulic mode in the tight turns — wheel RMSE 0.19 rad/s
-#: (quarter lap) / 0.24 rad/s (full lap), V̄̇ ≤ −μV̄ + ℓ violated on 18 % / 29 % of samples;
-#: with ε = 400: 0.024 / 0.070 rad/s and 0 % / 2.7 %, with the same pose errors.
-CLOSED_LOOP_GAINS = RsdnnGains(epsilon=(400.0, 400.0), kappa=(200.0, 200.0))
+#: RSDNN gains for the closed loop: the same as the actuation comparison's (``RsdnnGains()``,
+#: ε = 1500). Measured, full lap, "full", truth poses (`/tmp/exp8.py`-style run_scenario
+#: calls): soft soil max E 0.079 m, wheel RMSE 0.027 rad/s, V̄̇ ≤ −μV̄ + ℓ violated on 0 % of
+#: samples; with ε = 400: 0.078 m, 0.036 rad/s, 0 %. (An earlier turning-load model that
+#: loaded both drives alike made ε = 1500 ring in the tight turns; that was the model's
+#: positive feedback, not the law.)
+CLOSED_LOOP_GAINS = RsdnnGains()
 JSON_KEYS: tuple[str, ...] = (
     "terrain",
     "config",
