@@ -11,15 +11,16 @@ from __future__ import annotations
 import math
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
 import numpy as np
 
 from control_loop.plant import FloatArray
 from vslam.errors import ControlError
+from vslam.io.synthetic.ins import InsNoise
 
 __all__ = [
+    "INS_TAU_S",
     "CallbackPoseSource",
     "InsNoise",
     "PoseSource",
@@ -40,27 +41,15 @@ class PoseSource(Protocol):
         ...
 
 
-@dataclass(frozen=True)
-class InsNoise:
-    """INS-RTK error model: per-axis position σ such that the horizontal RMS is
-    ``sigma_horizontal_m`` (0.05 m → 0.035 m per axis) and heading σ ``sigma_heading_deg``
-    (0.09°), both first-order Gauss–Markov with correlation time ``correlation_s`` (RTK
-    errors wander slowly; 0 gives white noise)."""
-
-    sigma_horizontal_m: float = 0.05
-    sigma_heading_deg: float = 0.09
-    correlation_s: float = 2.0
-
-    def __post_init__(self) -> None:
-        for name in ("sigma_horizontal_m", "sigma_heading_deg", "correlation_s"):
-            val = float(getattr(self, name))
-            if not (math.isfinite(val) and val >= 0.0):
-                raise ControlError(f"InsNoise.{name}: expected a finite value >= 0, got {val}")
+#: RTK errors wander slowly: the closed loop's INS errors are Gauss–Markov with τ = 2 s.
+INS_TAU_S = 2.0
 
 
 class SampledPoseSource:
-    """Captures the true pose on a ``rate_hz`` grid, adds (optional) INS noise, and delivers
-    each capture ``delay_s`` later. ``dropout_after_s`` stops deliveries (sensor loss)."""
+    """Captures the true pose on a ``rate_hz`` grid, adds (optional) INS noise (the synthetic
+    world's :class:`~vslam.io.synthetic.ins.InsNoise`, x/y/heading channels, stepped online),
+    and delivers each capture ``delay_s`` later. ``dropout_after_s`` stops deliveries (sensor
+    loss)."""
 
     def __init__(
         self,
@@ -86,10 +75,8 @@ class SampledPoseSource:
         self._rng = np.random.default_rng(seed)
         self._err = np.zeros(3)
         if noise is not None:
-            s_xy = noise.sigma_horizontal_m / math.sqrt(2.0)
-            s_a = math.radians(noise.sigma_heading_deg)
-            self._sig = np.array([s_xy, s_xy, s_a])
-            tau = noise.correlation_s
+            self._sig = noise.sigmas()[[0, 1, 5]]  # x, y, heading
+            tau = noise.tau
             self._phi = math.exp(-self._period / tau) if tau > 0.0 else 0.0
             self._err = self._rng.normal(0.0, 1.0, 3) * self._sig
 
@@ -161,6 +148,6 @@ def make_pose_source(name: str, seed: int = 0) -> SampledPoseSource:
         return SampledPoseSource(rate_hz=20.0, delay_s=0.0, name="truth")
     if name == "ins":
         return SampledPoseSource(
-            rate_hz=20.0, delay_s=0.02, noise=InsNoise(), seed=seed, name="ins"
+            rate_hz=20.0, delay_s=0.02, noise=InsNoise(tau=INS_TAU_S), seed=seed, name="ins"
         )
     raise ControlError(f"pose source: expected 'truth' or 'ins', got {name!r}")

@@ -15,7 +15,7 @@ from control_loop.pose_source import (
     SampledPoseSource,
     make_pose_source,
 )
-from vslam.errors import ControlError
+from vslam.errors import ControlError, VslamError
 
 DT = 1e-3
 
@@ -52,7 +52,7 @@ def test_delay_is_applied_and_pose_is_the_capture() -> None:
 
 
 def test_ins_noise_has_the_specified_spread() -> None:
-    noise = InsNoise(correlation_s=0.0)  # white, so the sample std converges fast
+    noise = InsNoise(tau=0.0)  # white, so the sample std converges fast
     src = SampledPoseSource(rate_hz=20.0, noise=noise, seed=3)
     got = drive(src, 400.0)
     err = np.array([pose - [s, 2 * s, 0.1 * s] for _, pose, s in got])
@@ -60,7 +60,7 @@ def test_ins_noise_has_the_specified_spread() -> None:
     assert horiz == pytest.approx(0.05, rel=0.05)  # BD992 INS-RTK: 0.05 m horizontal
     assert np.std(err[:, 2]) == pytest.approx(math.radians(0.09), rel=0.05)
     # Gauss–Markov (default 2 s): same stationary spread, strongly correlated samples.
-    gm = SampledPoseSource(rate_hz=20.0, noise=InsNoise(), seed=4)
+    gm = SampledPoseSource(rate_hz=20.0, noise=InsNoise(tau=2.0), seed=4)
     e = np.array([p[0] - s for _, p, s in drive(gm, 400.0)])
     assert np.corrcoef(e[:-1], e[1:])[0, 1] > 0.9
     assert np.std(e) == pytest.approx(0.05 / math.sqrt(2), rel=0.25)
@@ -99,5 +99,5 @@ def test_bad_settings_raise() -> None:
         SampledPoseSource(rate_hz=0.0)
     with pytest.raises(ControlError, match="pose source"):
         make_pose_source("gps")
-    with pytest.raises(ControlError, match="sigma"):
-        InsNoise(sigma_horizontal_m=-1.0)
+    with pytest.raises(VslamError, match="INS noise"):
+        InsNoise(sigma_horizontal=-1.0)

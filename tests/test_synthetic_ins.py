@@ -12,7 +12,8 @@ from vslam.io.synthetic.ins import InsNoise, ins_base_errors, ins_camera_traject
 from vslam.io.synthetic.paths import lemniscate
 from vslam.io.synthetic.rig import CameraMount
 
-SIGMAS = [0.05, 0.05, 0.03, math.radians(0.10), math.radians(0.10), math.radians(0.09)]
+H = 0.05 / math.sqrt(2)  # 0.05 m horizontal RMS -> per axis
+SIGMAS = [H, H, 0.03, math.radians(0.10), math.radians(0.10), math.radians(0.09)]
 
 
 def _recover(noise: InsNoise, seed: int = 4) -> np.ndarray:

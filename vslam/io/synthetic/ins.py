@@ -3,7 +3,9 @@
 Errors are applied to the robot base pose (the INS frame) and carried to the left camera
 through the rigid mount, so the camera's INS trajectory is what the tuner scores against.
 Each error channel is a stationary first-order Gauss–Markov process (``tau`` = 0: white) with
-the quoted 1σ: 0.05 m per horizontal axis, 0.03 m vertical, 0.10° roll and pitch, 0.09° heading.
+the quoted accuracy: 0.05 m horizontal (RMS of the 2-D error, as GNSS datasheets quote it, so
+0.035 m per axis), 0.03 m vertical, 0.10° roll and pitch, 0.09° heading (1σ). This one model
+serves both the synthetic sequences and the closed loop's INS pose source.
 """
 
 from __future__ import annotations
@@ -25,7 +27,8 @@ F64 = NDArray[np.float64]
 
 @dataclass(frozen=True)
 class InsNoise:
-    """1σ accuracy of the emulated INS and the correlation time of its errors (s)."""
+    """Accuracy of the emulated INS and the correlation time ``tau`` of its errors (s):
+    ``sigma_horizontal`` is the horizontal RMS (2-D), the others are 1σ per axis."""
 
     sigma_horizontal: float = 0.05
     sigma_vertical: float = 0.03
@@ -42,8 +45,8 @@ class InsNoise:
     def sigmas(self) -> F64:
         """(6,) 1σ of (x, y, z [m], roll, pitch, heading [rad])."""
         rp = math.radians(self.sigma_roll_pitch_deg)
-        return np.array([self.sigma_horizontal, self.sigma_horizontal, self.sigma_vertical, rp,
-                         rp, math.radians(self.sigma_heading_deg)])
+        h = self.sigma_horizontal / math.sqrt(2.0)
+        return np.array([h, h, self.sigma_vertical, rp, rp, math.radians(self.sigma_heading_deg)])
 
 
 def gauss_markov(rng: np.random.Generator, n: int, dims: int, dt: float, tau: float) -> F64:
