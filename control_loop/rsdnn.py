@@ -55,7 +55,10 @@ class RsdnnGains:
     ``e_clip`` (m) how far below O the barrier's E is clipped; ``u_max`` rpm output limit
     (the drive's rated rpm). ``A`` (rpm per rad/s², the unknown drive 'gain' of Eq. (35),
     ≈ τ_eff/K with K ≈ 6.7e-4 rad/s per rpm and τ_eff ≈ 0.1 s) and ``kappa`` (< ε) are used
-    only for the Lyapunov constants μ and ℓ, never by the law.
+    only for the Lyapunov constants μ and ℓ, never by the law. ``ki`` (rpm per rad; default
+    0 = the paper's law) adds an integral term −k_I∫e dt with conditional-integration
+    anti-windup: not in the paper, an opt-in (see :class:`RSDNN` for why); the Lyapunov
+    constants do not account for it.
 
     Defaults: the best of a grid (ε ∈ {500, 1000, 1500}, γ ∈ {100, 200, 400, 800},
     δ ∈ {0.1, 0.5, 2}) on the nominal 0.3 m/s step held for 40 s (long enough to expose the
@@ -73,6 +76,7 @@ class RsdnnGains:
     u_max: float = 3000.0
     A: tuple[float, float] = (150.0, 150.0)
     kappa: tuple[float, float] = (750.0, 750.0)
+    ki: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("epsilon", "gamma", "delta", "chi0", "A", "kappa"):
@@ -91,6 +95,8 @@ class RsdnnGains:
             raise ControlError("RsdnnGains.barrier_O/e_clip: expected O > 0 and 0 < e_clip < O")
         if not self.u_max > 0:
             raise ControlError(f"RsdnnGains.u_max: expected > 0, got {self.u_max}")
+        if not (math.isfinite(self.ki) and self.ki >= 0):
+            raise ControlError(f"RsdnnGains.ki: expected a finite value >= 0, got {self.ki}")
 
 
 @dataclass(frozen=True)
@@ -121,7 +127,13 @@ class RSDNN(LowLevelController):
     adaptive law": the pure SDNN feedforward u = u_SDNN(θ̇). Why pure: the paper introduces
     the ε and χ̂ terms together as the augmentation of the trained policy (Eq. (39)) and
     calls the ablation "the trained SDNN control policy"; ``robust_only=True`` with
-    ``adaptive=False`` keeps the ε term for those who want that ablation instead."""
+    ``adaptive=False`` keeps the ε term for those who want that ablation instead.
+
+    Why ``gains.ki`` exists (measured, asphalt, config "no-nmpc", one lap, truth poses): the
+    proportional law leaves 5–10 % wheel-speed error under the skid-steer turning load
+    (its gain is capped near 1,000 rpm per rad/s by the drive's 3 Hz hydraulic mode), and
+    without pose feedback that integrates to E ≥ O after 60 s; with k_I = 1,000 the lap
+    completes (max E 0.20 m, wheel RMSE 0.004 rad/s)."""
 
     def __init__(
         self,
@@ -143,10 +155,12 @@ class RSDNN(LowLevelController):
         self._dt_cached = -1.0
         self._decay = np.ones(2)
         self._gain = np.zeros(2)
+        self.integral: FloatArray = np.zeros(2)
 
     def reset(self) -> None:
-        """χ̂ back to χ̂₀."""
+        """χ̂ back to χ̂₀ (and the optional integral to 0)."""
         self.chi_hat = np.asarray(self.gains.chi0, dtype=np.float64).copy()
+        self.integral = np.zeros(2)
 
     def command(
         self, theta_dot_ref: ArrayLike, theta_dot_meas: ArrayLike, E: float, dt: float
@@ -171,6 +185,13 @@ class RSDNN(LowLevelController):
                 self._gain = (1.0 - self._decay) / self._del
                 self._dt_cached = dt
             self.chi_hat = self.chi_hat * self._decay + (self._gam * L2) * (e * e) * self._gain
+        ki = self.gains.ki
+        if ki > 0.0:
+            u = u - ki * self.integral
+            # conditional integration: hold the integral while the output is saturated
+            # in the direction the error would push it further
+            sat = ((u >= u_max) & (e < 0.0)) | ((u <= -u_max) & (e > 0.0))
+            self.integral = np.where(sat, self.integral, self.integral + e * dt)
         return np.minimum(np.maximum(u, -u_max), u_max)
 
     def lyapunov_value(self, e: ArrayLike, chi_hat: ArrayLike | None = None) -> float:

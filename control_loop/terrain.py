@@ -127,18 +127,21 @@ class _FieldTerrain:
 
 
 class Asphalt(_FieldTerrain):
-    """Asphalt: minimal, nearly uniform slip. Default base slip 0.3–0.8 % (±10 % between
-    sides) and drift gain 0.002–0.005 s. Why below the often-quoted 1–3 %: at the steady low
-    speeds of the lemniscate a 6 t machine needs ~1–2 % of its weight as traction, which on
-    asphalt (slip stiffness ~10–20) is well under 1 % slip; 1–3 % on a ~50 m lap would build
-    0.5–1.5 m of along-track lag, contradicting the paper's asphalt run without NMPC."""
+    """Asphalt: minimal, nearly uniform slip. Default base slip 0.1–0.3 % (±10 % between
+    sides) and drift gain 0.0005–0.002 s. Why below the often-quoted 1–3 %: the lemniscate's
+    low steady speeds need traction of about the rolling resistance (~1.5 % of the weight on
+    asphalt), and large pneumatic tyres' slip stiffness (~10–15 per unit slip) makes that
+    ~0.1–0.15 % slip, more in turns. Measured (wheels exactly at the path's inverse
+    kinematics, no feedback, one lap): 0.3–0.8 % slip already gives max E 0.48 m > O, 0.1–0.3 %
+    gives 0.17 m, and 1–3 % would give well over 1 m, contradicting the paper's asphalt run
+    without NMPC."""
 
     def __init__(
         self,
         seed: int = 0,
-        slip_range: tuple[float, float] = (0.003, 0.008),
+        slip_range: tuple[float, float] = (0.001, 0.003),
         differential: float = 0.1,
-        drift_range: tuple[float, float] = (0.002, 0.005),
+        drift_range: tuple[float, float] = (0.0005, 0.002),
     ) -> None:
         super().__init__(seed, slip_range, differential, drift_range, (8.0, 30.0))
 

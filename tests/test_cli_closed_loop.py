@@ -61,6 +61,7 @@ def test_closed_loop_writes_json_and_series(
         (["--horizon-s", "4.1"], "--horizon-s"),
         (["--nmpc-period-ms", "0.5"], "--nmpc-period-ms"),
         (["--dt-ocp", "-1"], "--dt-ocp"),
+        (["--rsdnn-ki", "-5"], "--rsdnn-ki"),
     ],
 )
 def test_bad_values_exit_2_with_one_line(

@@ -106,3 +106,35 @@ def test_pure_sdnn_ablation_and_lyapunov(sdnn) -> None:  # type: ignore[no-untyp
     assert RsdnnGains(epsilon=1200.0, kappa=600.0).epsilon == (1200.0, 1200.0)
     with pytest.raises(ControlError, match="kappa"):
         RsdnnGains(epsilon=(100.0, 100.0), kappa=(200.0, 50.0))
+
+
+def test_optional_integral_removes_the_steady_error_the_paper_law_leaves(sdnn) -> None:  # type: ignore[no-untyped-def]
+    # out of distribution (hot oil, heavy load): the proportional law keeps a steady error;
+    # the opt-in integral term drives the true wheel speed to the reference
+    s = ActuationSettings(duration=10.0)
+    drive = DrivePair().with_conditions(viscosity_factor=0.5)
+    _, ref, w_p = simulate_step(RSDNN(sdnn), drive, s, 0.7)
+    _, _, w_i = simulate_step(RSDNN(sdnn, RsdnnGains(ki=1000.0)), drive, s, 0.7)
+    last = slice(-2000, None)  # final 2 s
+    err_p = np.abs(w_p[last] - ref[last, None]).mean()
+    err_i = np.abs(w_i[last] - ref[last, None]).mean()
+    assert err_p > 0.01  # rad/s: what Table III's RSDNN row shows in this condition
+    assert err_i < 0.2 * err_p
+    # ki = 0 is exactly the paper's law
+    a, b = RSDNN(sdnn), RSDNN(sdnn, RsdnnGains(ki=0.0))
+    args = (np.array([0.6, 0.4]), np.array([0.5, 0.45]), 0.2, 1e-3)
+    np.testing.assert_array_equal(a.command(*args), b.command(*args))
+
+
+def test_integral_holds_while_the_output_saturates(sdnn) -> None:  # type: ignore[no-untyped-def]
+    c = RSDNN(sdnn, RsdnnGains(ki=1000.0))
+    for _ in range(100):  # the wheel cannot follow: large error, output pinned at u_max
+        u = c.command(np.array([2.5, 2.5]), np.array([0.0, 0.0]), 0.1, 1e-3)
+    assert np.all(u == c.gains.u_max)
+    assert np.all(c.integral == 0.0)  # conditional integration: no wind-up
+    c.command(np.array([0.5, 0.5]), np.array([0.52, 0.52]), 0.1, 1e-3)  # unsaturated
+    np.testing.assert_allclose(c.integral, 0.02 * 1e-3)
+    c.reset()
+    assert np.all(c.integral == 0.0)
+    with pytest.raises(ControlError, match="ki"):
+        RsdnnGains(ki=-1.0)

@@ -3,6 +3,7 @@ paper's outcomes on a shortened lemniscate (a quarter lap, through the first tig
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 
@@ -11,7 +12,7 @@ import pytest
 
 from control_loop.pose_source import SampledPoseSource
 from control_loop.reference import LemniscateParams
-from control_loop.scenarios import JSON_KEYS, ScenarioResult, run_scenario
+from control_loop.scenarios import CLOSED_LOOP_GAINS, JSON_KEYS, ScenarioResult, run_scenario
 from control_loop.scheduler import SchedulerParams
 from control_loop.terrain import IdealTerrain
 from vslam.errors import ControlError
@@ -126,3 +127,14 @@ def test_no_nmpc_finishes_on_asphalt_short_path() -> None:
     res = run_scenario("asphalt", "no-nmpc", laps=SHORT)
     assert res.completed, res.stopped_by
     assert res.max_E < 0.4
+
+
+@pytest.mark.slow
+def test_no_nmpc_finishes_on_asphalt_with_the_optional_integral_term() -> None:
+    # the diagnosis of the xfail above: give the low level integral action (not in the
+    # paper) and the open-loop run stays within the barrier
+    gains = dataclasses.replace(CLOSED_LOOP_GAINS, ki=1000.0)
+    res = run_scenario("asphalt", "no-nmpc", laps=SHORT, gains=gains)
+    assert res.completed, res.stopped_by
+    assert res.max_E < 0.25
+    assert res.wheel_rmse < 0.01

@@ -16,8 +16,8 @@ def _grid() -> np.ndarray:
 
 def test_asphalt_slip_is_minimal() -> None:
     s = Asphalt(seed=1).slip_field(_grid())
-    assert s[:, :2].min() >= 0.002 and s[:, :2].max() <= 0.01
-    assert np.isclose(s[:, :2].mean(), 0.0055, atol=0.0015)
+    assert s[:, :2].min() >= 0.0009 and s[:, :2].max() <= 0.0033  # 0.1-0.3 % +-10 %
+    assert np.isclose(s[:, :2].mean(), 0.002, atol=0.0006)
 
 
 def test_soft_soil_varies_in_range_with_differential() -> None:

@@ -54,6 +54,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
         action="store_true",
         help="perfect instantaneous sensor and unquantised rpm commands (idealised loop)",
     )
+    p.add_argument(
+        "--rsdnn-ki",
+        type=float,
+        default=0.0,
+        help="RSDNN integral gain in rpm per rad (default 0 = the paper's law; not in the "
+        "paper, see control_loop.rsdnn)",
+    )
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=_run)
 
@@ -68,6 +75,7 @@ def _run(args: argparse.Namespace) -> int:
         report_to_json,
         run_actuation,
     )
+    from control_loop.rsdnn import RsdnnGains
     from control_loop.sensors import CommandModel, SensorModel
     from vslam.cli.common import emit_json
     from vslam.errors import ControlError
@@ -84,6 +92,8 @@ def _run(args: argparse.Namespace) -> int:
                 f"{', '.join(by_name)} or 'all'"
             )
         conds = tuple(by_name[n] for n in names)
+    if not math.isfinite(args.rsdnn_ki) or args.rsdnn_ki < 0:
+        raise ControlError(f"--rsdnn-ki: expected a finite value >= 0, got {args.rsdnn_ki}")
     for flag, val in (("--duration", args.duration), ("--step", args.step), ("--E", args.E)):
         if not math.isfinite(val) or val <= 0:
             raise ControlError(f"{flag}: expected a finite value > 0, got {val}")
@@ -112,7 +122,11 @@ def _run(args: argparse.Namespace) -> int:
     )
     console = Console(stderr=args.json == "-")
     with console.status("simulating") as status:
-        report = run_actuation(settings, progress=lambda msg: status.update(msg))
+        report = run_actuation(
+            settings,
+            progress=lambda msg: status.update(msg),
+            rsdnn_gains=RsdnnGains(ki=args.rsdnn_ki),
+        )
     console.print(
         render_table(report.controllers, f"Table III (mean over {len(conds)} conditions)")
     )

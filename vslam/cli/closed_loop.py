@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import math
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -67,7 +68,7 @@ def run_closed_loop_cli(args: argparse.Namespace) -> int:
     """Run the selected scenarios, print the table, write JSON / time series."""
     from control_loop.nmpc import NmpcParams
     from control_loop.safety import SafetyParams
-    from control_loop.scenarios import ScenarioResult, run_scenario
+    from control_loop.scenarios import CLOSED_LOOP_GAINS, ScenarioResult, run_scenario
     from control_loop.scheduler import SchedulerParams
 
     laps = _positive("laps", float(args.laps))
@@ -88,6 +89,10 @@ def run_closed_loop_cli(args: argparse.Namespace) -> int:
     nmpc_params = NmpcParams(horizon_s=horizon, dt_ocp=dt_ocp, period_s=period_s)
     slam_settings = _slam_settings(args) if args.pose_source == "slam" else None
     pose_timeout = _positive("pose-timeout-s", float(args.pose_timeout_s))
+    ki = float(args.rsdnn_ki)
+    if not (math.isfinite(ki) and ki >= 0.0):
+        raise SettingsError(f"--rsdnn-ki: expected a finite value >= 0, got {args.rsdnn_ki}")
+    gains = replace(CLOSED_LOOP_GAINS, ki=ki)
     sched = SchedulerParams(nmpc_period_s=period_s, predict_pose=args.predict_pose, seed=args.seed)
     console = Console(stderr=True)
     results: list[ScenarioResult] = []
@@ -127,6 +132,7 @@ def run_closed_loop_cli(args: argparse.Namespace) -> int:
                         solver=args.solver,
                         scheduler_params=sched,
                         safety_params=SafetyParams(pose_timeout_s=pose_timeout),
+                        gains=gains,
                         progress=tick,
                     )
                     if recording is not None:
@@ -283,6 +289,13 @@ def register(subparsers: Any) -> None:
         "--predict-pose",
         action="store_true",
         help="propagate the 20 Hz pose with wheel odometry instead of holding it",
+    )
+    p.add_argument(
+        "--rsdnn-ki",
+        type=float,
+        default=0.0,
+        help="RSDNN integral gain in rpm per rad (default 0 = the paper's law; not in the "
+        "paper: lets 'no-nmpc' finish on asphalt, see control_loop.rsdnn)",
     )
     p.add_argument("--seed", type=int, default=0, help="terrain / noise seed (default 0)")
     p.add_argument(
