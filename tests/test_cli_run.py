@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
 
 from vslam.cli.main import main
-from vslam.slam.run import run_slam
+from vslam.slam.run import ResourceMonitor, run_slam
 from vslam.slam.settings import Settings
 
 RUN_KEYS = (
@@ -89,3 +91,18 @@ def test_rerun_recording_is_written(tmp_path: Path) -> None:
     rrd = tmp_path / "run.rrd"
     run_slam(seq, Settings(), tmp_path / "r", rerun_path=rrd, progress=False, local_ba=False)
     assert rrd.stat().st_size > 10_000
+
+
+def test_resource_monitor_counts_child_processes() -> None:
+    # local mapping's BA runs in a worker process: the run's CPU and memory must include it
+    burn = "import time\nt = time.process_time()\nwhile time.process_time() - t < 0.5: pass"
+    hold = (
+        "import time\nb = bytearray(200 * 2**20)\n"
+        "b[::4096] = b'x' * len(b[::4096])\ntime.sleep(0.6)"
+    )
+    with ResourceMonitor(interval=0.02) as mon:
+        own = mon.rss_now
+        subprocess.run([sys.executable, "-c", burn], check=True)  # reaped child: CPU only
+        subprocess.run([sys.executable, "-c", hold], check=True)  # live child: RSS sampled
+    assert mon.cpu >= 0.45
+    assert mon.peak_rss >= own + 150 * 2**20

@@ -45,7 +45,9 @@ class RunResult:
 
 
 class ResourceMonitor:
-    """Samples this process's RSS in a background thread; CPU from process times at the end."""
+    """Samples the RSS of this process and its children (local mapping's bundle-adjustment
+    worker) in a background thread; CPU from process times, children included, at the end:
+    the sweep's CPU % and Mem % are the whole run's."""
 
     def __init__(self, interval: float = 0.05) -> None:
         import psutil
@@ -60,13 +62,43 @@ class ResourceMonitor:
         self.wall = 0.0
         self.cpu = 0.0
 
+    def _children(self) -> list[Any]:
+        import psutil
+
+        try:
+            return list(self._proc.children(recursive=True))
+        except psutil.Error:
+            return []
+
     def _cpu_time(self) -> float:
+        """User + system seconds of this process, its reaped children and its live ones."""
+        import psutil
+
         t = self._proc.cpu_times()
-        return float(t.user + t.system)
+        total = t.user + t.system + t.children_user + t.children_system
+        for child in self._children():
+            try:
+                ct = child.cpu_times()
+            except psutil.Error:
+                continue
+            total += ct.user + ct.system
+        return float(total)
+
+    def _rss(self) -> int:
+        """RSS of this process plus its live children (bytes)."""
+        import psutil
+
+        rss = int(self._proc.memory_info().rss)
+        for child in self._children():
+            try:
+                rss += int(child.memory_info().rss)
+            except psutil.Error:
+                continue
+        return rss
 
     def _run(self) -> None:
         while not self._stop.wait(self._interval):
-            self.peak_rss = max(self.peak_rss, self._proc.memory_info().rss)
+            self.peak_rss = max(self.peak_rss, self._rss())
 
     def __enter__(self) -> ResourceMonitor:
         self._t0 = time.perf_counter()
@@ -77,14 +109,14 @@ class ResourceMonitor:
     def __exit__(self, *exc: object) -> None:
         self._stop.set()
         self._thread.join(timeout=1.0)
-        self.peak_rss = max(self.peak_rss, self._proc.memory_info().rss)
+        self.peak_rss = max(self.peak_rss, self._rss())
         self.wall = time.perf_counter() - self._t0
         self.cpu = self._cpu_time() - self._cpu0
 
     @property
     def rss_now(self) -> int:
-        """Current RSS (bytes)."""
-        return int(self._proc.memory_info().rss)
+        """Current RSS of this process and its children (bytes)."""
+        return self._rss()
 
     def figures(self) -> dict[str, float]:
         """cpu_percent (of all logical cores), mem_percent (peak RSS of total RAM), MiB."""
