@@ -1,5 +1,6 @@
 """Back-end timings: local BA per keyframe, BoW transform and place-index query, pose graph,
-loop verification. Prints figures; nothing is asserted.
+loop verification, global BA (inline and in its background worker process). Prints figures;
+nothing is asserted.
 
     .venv/bin/python benchmarks/bench_backend.py [--quick]
 
@@ -201,6 +202,68 @@ def bench_loop_verify(quick: bool) -> None:
     )
 
 
+def bench_global_ba(quick: bool) -> None:
+    print("## global BA (gtsam LM over every keyframe and point; background = worker process)")
+    from vslam.slam.global_ba import GlobalBAParams, GlobalBAProblem, solve_global_ba
+
+    for n_kf, n_pts in [(30, 3000)] if quick else [(30, 3000), (100, 10000)]:
+        p = ba_problem(n_kf, n_pts)
+        prob = GlobalBAProblem(
+            loop_kf=n_kf - 1,
+            kf_ids=np.arange(n_kf),
+            kf_poses_cw=p["kf_poses_cw"],
+            kf_fixed=np.arange(n_kf) == 0,
+            point_ids=np.arange(n_pts),
+            points_w=p["points_w"],
+            obs_kf=p["obs_kf"],
+            obs_pt=p["obs_pt"],
+            obs_uvr=p["obs_uvr"],
+            obs_octave=p["obs_octave"],
+            obs_row=np.arange(len(p["obs_kf"])),
+            inv_level_sigma2=p["inv_level_sigma2"],
+        )
+        med, _mn, cpu = timeit(lambda pr=prob: solve_global_ba(CAM, pr), 1 if quick else 2)
+        print(
+            f"  {n_kf} KF x {n_pts} pts ({len(prob.obs_kf)} obs): inline wall {med:.0f} ms, "
+            f"CPU {cpu:.0f} ms"
+        )
+    # Background: what the calling (tracking/mapping) thread pays is the process start and the
+    # polls; the problem is sent from a helper thread, the worker's imports and solve run
+    # beside it. (GlobalBundleAdjuster.start does the same after snapshot_map; no Map here.)
+    import multiprocessing as mp_
+    import threading
+
+    from vslam.slam import global_ba as gmod
+
+    t0 = time.perf_counter()
+    ctx = mp_.get_context("spawn")
+    parent, child = ctx.Pipe(duplex=True)
+    proc = ctx.Process(target=gmod._worker, args=(child,), daemon=True)
+    proc.start()
+    child.close()
+    payload = (CAM, prob, GlobalBAParams())
+    threading.Thread(target=gmod._send, args=(parent, payload), daemon=True).start()
+    t_start = (time.perf_counter() - t0) * 1e3
+    n_polls, worst = 0, 0.0
+    while True:
+        t1 = time.perf_counter()
+        ready = parent.poll(0.0)
+        worst = max(worst, (time.perf_counter() - t1) * 1e3)
+        n_polls += 1
+        if ready:
+            break
+        time.sleep(0.05)
+    t2 = time.perf_counter()
+    status, _res = parent.recv()
+    recv_ms = (time.perf_counter() - t2) * 1e3
+    proc.join()
+    print(
+        f"  background ({len(prob.kf_ids)} KF): start {t_start:.0f} ms in the caller, result "
+        f"after {time.perf_counter() - t0:.1f} s ({status}), worst poll {worst:.2f} ms, "
+        f"receive {recv_ms:.1f} ms"
+    )
+
+
 def main() -> None:
     """Run every section."""
     ap = argparse.ArgumentParser(description=__doc__)
@@ -210,6 +273,7 @@ def main() -> None:
     bench_place_index(args.quick)
     bench_pose_graph(args.quick)
     bench_loop_verify(args.quick)
+    bench_global_ba(args.quick)
 
 
 if __name__ == "__main__":

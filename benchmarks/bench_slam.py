@@ -1,12 +1,16 @@
-"""Tracking throughput and per-stage timing of the stereo SLAM (prints figures, asserts nothing).
+"""Tracking throughput, per-stage timing and local-mapping figures of the stereo SLAM.
 
     .venv/bin/python benchmarks/bench_slam.py                       # 752×480 planar corridor
     .venv/bin/python benchmarks/bench_slam.py --source kitti:../shared/data/kitti_clip#90
+    .venv/bin/python benchmarks/bench_slam.py --source 'synthetic:lemniscate?laps=0.3' --frames 0
+    .venv/bin/python benchmarks/bench_slam.py --sync        # local mapping inline, not threaded
     .venv/bin/python benchmarks/bench_slam.py --set ORBextractor.nFeatures=1000 --no-local-ba
 
-Frames are decoded/rendered before timing, so only ``Slam.track`` is measured. Issue 4's
-target is ≥ 15 frames/s median at 752×480 with nFeatures 2000. Also prints peak RSS and RSS
-growth over the run (memory must follow the map, not the number of frames).
+Frames are streamed; only ``Slam.track`` is timed (decoding/rendering is not). Issue 4's
+target is ≥ 15 frames/s median at 752×480 with nFeatures 2000; issue 5's that local mapping
+never blocks tracking for longer than one frame period. Prints per-frame tracking time
+p50/p95/max, the time tracking waited for the map lock, local BA and whole local-mapping time
+per keyframe, the longest map-lock hold of the mapper, and RSS. Asserts nothing.
 """
 
 from __future__ import annotations
@@ -14,70 +18,123 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _frames(source: str, n: int) -> tuple[list, object, object]:
+def _stream(source: str, n: int) -> tuple[Iterator[Any], Any, Any, Any]:
+    """(frames, camera, ground truth, closer) of a source; ``n`` = 0 means all frames."""
     if source == "planar":
         sys.path.insert(0, str(ROOT / "tests"))
         from slam_planar_world import PlanarCorridor
 
+        n = n or 150
         seq = PlanarCorridor(n=n, step=0.15, seed=0, length=max(40.0, 0.15 * n + 30))
-        return seq.frames(), seq.camera, seq.ground_truth
+        return iter(seq.frames()), seq.camera, seq.ground_truth, None
     from vslam.io import open_sequence
 
-    with open_sequence(source) as seq:
-        frames = []
-        for f in seq:
-            frames.append(f)
-            if len(frames) >= n:
+    cm = open_sequence(source)
+    seq = cm.__enter__()
+
+    def frames() -> Iterator[Any]:
+        for i, f in enumerate(seq):
+            if n and i >= n:
                 break
-        return frames, seq.camera, seq.ground_truth
+            yield f
+
+    return frames(), seq.camera, seq.ground_truth, cm
+
+
+def _pct(v: list[float], q: float) -> float:
+    return float(np.percentile(v, q)) if v else float("nan")
 
 
 def main() -> None:
     """Parse options, run, print the figures."""
     import psutil
 
+    from vslam.slam.local_mapping import LocalMappingOptions
     from vslam.slam.settings import Settings, apply_overrides
     from vslam.slam.system import Slam
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--source", default="planar")
-    ap.add_argument("--frames", type=int, default=150)
+    ap.add_argument("--frames", type=int, default=150, help="0 = the whole sequence")
     ap.add_argument("--set", dest="overrides", action="append",
                     default=["ORBextractor.nFeatures=2000"])
     ap.add_argument("--no-local-ba", action="store_true")
+    ap.add_argument("--no-loop-closure", action="store_true")
+    ap.add_argument("--sync", action="store_true", help="local mapping inline (not threaded)")
+    ap.add_argument("--ba-in-thread", action="store_true",
+                    help="threaded mapping with the BA in the mapper thread, not a worker process")
     args = ap.parse_args()
-    frames, camera, gt = _frames(args.source, args.frames)
+    frames, camera, gt, closer = _stream(args.source, args.frames)
     settings = apply_overrides(Settings(), args.overrides)
-    slam = Slam(settings, camera, local_ba=not args.no_local_ba)
+    if args.no_loop_closure:
+        settings = apply_overrides(settings, ["System.LoopClosing=0"])
+    slam = Slam(settings, camera, local_ba=not args.no_local_ba,
+                mapping_options=LocalMappingOptions(threaded=not args.sync,
+                                                    ba_process=not args.ba_in_thread))
     proc = psutil.Process()
     rss = []
-    t0 = time.perf_counter()
+    wall = 0.0
+    n = 0
     for f in frames:
+        t0 = time.perf_counter()
         slam.track(f)
+        wall += time.perf_counter() - t0
+        n += 1
         rss.append(proc.memory_info().rss / 2**20)
-    wall = time.perf_counter() - t0
+    t0 = time.perf_counter()
     slam.close()
+    drain = time.perf_counter() - t0
+    if closer is not None:
+        closer.__exit__(None, None, None)
     tm = slam.timings
-    med = float(np.median(tm["total"]))
-    print(f"source={args.source} frames={len(frames)} size={camera.width}x{camera.height} "
-          f"{' '.join(args.overrides)} local_ba={not args.no_local_ba}")
-    print(f"throughput: {len(frames) / wall:.1f} frames/s overall, "
-          f"{1000.0 / med:.1f} frames/s at the median frame time ({med:.1f} ms)")
-    print(f"per frame p50/p95 ms: total {med:.1f}/{np.percentile(tm['total'], 95):.1f}")
+    tot = tm["total"]
+    med = float(np.median(tot))
+    period = 1000.0 / settings.fps if settings.fps > 0 else None
+    print(f"source={args.source} frames={n} size={camera.width}x{camera.height} "
+          f"{' '.join(args.overrides)} local_ba={not args.no_local_ba} "
+          f"mapping={'inline' if args.sync else 'thread'} "
+          f"ba={'inline' if args.sync else 'thread' if args.ba_in_thread else 'process'} "
+          f"loop_closing={slam.loop_closer is not None}")
+    print(f"throughput: {n / wall:.1f} frames/s overall, "
+          f"{1000.0 / med:.1f} frames/s at the median frame time ({med:.1f} ms); "
+          f"mapper drained in {drain:.2f} s after the last frame")
+    print(f"per frame ms p50/p95/max: total {med:.1f}/{_pct(tot, 95):.1f}/{max(tot):.1f}")
     for k in ("extract", "stereo", "track"):
         v = tm[k]
-        print(f"  {k:8s} p50 {np.median(v):6.1f} ms  p95 {np.percentile(v, 95):6.1f} ms")
+        print(f"  {k:8s} p50 {np.median(v):6.1f}  p95 {_pct(v, 95):6.1f}  max {max(v):6.1f}")
+    lw = tm["lock_wait"]
+    print(f"  waited for the map lock: p50 {_pct(lw, 50):.2f}  p95 {_pct(lw, 95):.2f}  "
+          f"max {max(lw) if lw else float('nan'):.1f} ms"
+          + (f" (frame period {period:.0f} ms)" if period else ""))
     if tm["map"]:
-        print(f"  map      p50 {np.median(tm['map']):6.1f} ms per keyframe "
-              f"({len(tm['map'])} keyframes)")
-    print(f"keyframes={slam.n_keyframes} map_points={slam.n_map_points} lost={slam.lost_frames}")
+        v = tm["map"]
+        print(f"  keyframe insertion in tracking: p50 {np.median(v):.1f}  p95 {_pct(v, 95):.1f}  "
+              f"max {max(v):.1f} ms ({len(v)} keyframes)")
+    for k, label in (("local_ba", "local BA per keyframe"),
+                     ("local_mapping", "local mapping per keyframe"),
+                     ("mapping_lock", "longest map-lock hold per keyframe")):
+        v = tm[k]
+        if v:
+            print(f"  {label}: p50 {np.median(v):.1f}  p95 {_pct(v, 95):.1f}  "
+                  f"max {max(v):.1f} ms ({len(v)})")
+    m = slam.mapper
+    for stage, v in m.lock_ms_by_stage.items():
+        print(f"    lock hold in {stage:14s}: p50 {np.median(v):6.1f}  p95 {_pct(v, 95):6.1f}  "
+              f"max {max(v):6.1f} ms")
+    print(f"keyframes live={slam.n_keyframes} created={slam.n_keyframes_created} "
+          f"culled={m.culled_keyframes} map_points={slam.n_map_points} "
+          f"(triangulated {m.created_points}, culled {m.culled_points}, fused {m.fused_points}) "
+          f"lost={slam.lost_frames} relocalisations={slam.relocalizations} "
+          f"loops={slam.loops_closed}")
     half = len(rss) // 2
     print(f"RSS: peak {max(rss):.0f} MiB, first half {np.mean(rss[:half]):.0f} MiB, "
           f"second half {np.mean(rss[half:]):.0f} MiB")
@@ -85,7 +142,9 @@ def main() -> None:
         from vslam.metrics import ape
 
         r = ape(gt, slam.online_trajectory(), align="se3")
-        print(f"APE odometry rmse {r.stats.rmse:.4f} m over {gt.path_length():.1f} m")
+        k = ape(gt, slam.keyframe_trajectory(), align="se3")
+        print(f"APE rmse odometry {r.stats.rmse:.4f} m, keyframes {k.stats.rmse:.4f} m "
+              f"over {gt.path_length():.1f} m (exact ground truth)")
     print(f"(machine: {psutil.cpu_count()} logical cores, load {psutil.getloadavg()[0]:.1f}; "
           "figures are pessimistic when other jobs share the cores)")
 

@@ -13,6 +13,7 @@ from scipy.spatial.transform import Rotation
 from vslam.camera import StereoCamera
 from vslam.slam.local_ba import (
     BundleAdjustmentError,
+    LocalBAParams,
     LocalBAResult,
     _keys,
     invert_poses,
@@ -156,6 +157,26 @@ def test_outliers_are_flagged() -> None:
     assert (~res.inlier_mask[~bad]).mean() < 0.10
     T_wc = invert_poses(res.kf_poses_cw)
     assert np.linalg.norm(T_wc[3, :3, 3] - scene.T_wc[3, :3, 3]) < 0.01
+
+
+def test_should_stop_skips_the_second_pass() -> None:
+    """ORB-SLAM's abort flag: polled after the first pass; True skips the optimise-again."""
+    scene = make_scene(seed=2)
+    rng = np.random.default_rng(3)
+    uvr = scene.uvr.copy()
+    bad = rng.random(len(scene.kf)) < 0.05
+    uvr[bad, :2] += 30.0  # outliers, so the second pass has something to do
+    fixed = np.array([True, False, False, False, False, False])
+    T0 = perturb(scene.T_wc, 3, dt=0.03, deg=0.5)
+    args = (CAM, invert_poses(T0), fixed, scene.points, scene.kf, scene.pt, uvr, scene.octave,
+            1.0 / SIGMA2)
+    calls: list[int] = []
+    full = local_bundle_adjust(*args, should_stop=lambda: calls.append(1) is not None)
+    stopped = local_bundle_adjust(*args, should_stop=lambda: True)
+    first_only = local_bundle_adjust(*args, params=LocalBAParams(second_pass_iterations=0))
+    assert calls == [1]  # polled once, between the passes
+    assert stopped.iterations == first_only.iterations < full.iterations
+    np.testing.assert_allclose(stopped.kf_poses_cw, first_only.kf_poses_cw, atol=1e-12)
 
 
 def test_point_behind_camera_is_flagged() -> None:

@@ -212,6 +212,7 @@ def test_bad_keyframe_shapes_raise() -> None:
         )
 
 
+@pytest.mark.slow
 def test_synthetic_repetitive_world_revisits_accepted_lookalikes_rejected() -> None:
     """Rendered images of the synthetic world's ``repetitive`` preset (objects share textures,
     periodic paving). Keyframes every 2.4 m along a lap; a revisit 0.4 m aside and 5 deg turned

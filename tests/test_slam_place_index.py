@@ -132,6 +132,34 @@ def test_place_index_scores_equal_pairwise_scores(vocab: Vocabulary) -> None:
     assert all(s >= 0.2 for _, s in index.query(q, min_score=0.2))
 
 
+def test_scores_are_the_same_across_merges_of_the_inverted_file() -> None:
+    """Enough keyframes that pending entries are merged several times (>= 20,000 entries):
+    every row's score and shared-word count equal the pairwise definitions, whether the row is
+    merged or pending, and removed keyframes vanish at the merge."""
+    vocab = Vocabulary.default()
+    rng = np.random.default_rng(11)
+    leaf = vocab.node_desc[vocab.node_word >= 0]
+    bows = []
+    for _ in range(120):
+        d = leaf[rng.integers(0, len(leaf), 400)]
+        bows.append(vocab.transform(d)[0])
+    index = PlaceIndex(vocab.n_words)
+    for i, b in enumerate(bows):
+        index.add(i, b)
+        if i == 30:
+            index.remove(3)
+    assert len(index._row) > 20_000 and index._p_nnz > 0  # both parts in use
+    q = vocab.transform(leaf[rng.integers(0, len(leaf), 400)])[0]
+    score, common = index.scores(q)
+    ids, alive = index.row_keyframes()
+    for r, k in enumerate(ids.tolist()):
+        if not alive[r]:
+            continue
+        assert score[r] == pytest.approx(bow_score(q, bows[k]), abs=1e-12)
+        assert common[r] == len(np.intersect1d(q.words, bows[k].words))
+    assert 3 not in dict(index.query(q))
+
+
 def test_vocabulary_save_load_roundtrip(vocab: Vocabulary, tmp_path: Path) -> None:
     path = tmp_path / "v.npz"
     vocab.save(path)

@@ -11,15 +11,19 @@ from slam_planar_world import PlanarCorridor
 
 from vslam.errors import SettingsError
 from vslam.metrics import ape
+from vslam.slam.local_mapping import LocalMappingOptions
 from vslam.slam.map import COVIS_MIN_SHARED
 from vslam.slam.settings import Settings
 from vslam.slam.system import Slam
+
+#: Local mapping inline at each keyframe: deterministic runs.
+INLINE = LocalMappingOptions(threaded=False)
 
 
 @pytest.fixture(scope="module")
 def tracked() -> tuple[PlanarCorridor, Slam]:
     seq = PlanarCorridor(n=24, step=0.25, seed=2)
-    slam = Slam(Settings(), seq.camera, local_ba=True)
+    slam = Slam(Settings(), seq.camera, mapping_options=INLINE)
     for f in seq:
         slam.track(f)
     slam.close()

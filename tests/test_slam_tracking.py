@@ -11,12 +11,16 @@ from slam_planar_world import PlanarCorridor
 from vslam.camera import StereoCamera, StereoFrame
 from vslam.metrics import ape
 from vslam.slam.geometry import invert, orthonormalize, se3_exp, se3_log, so3_exp
+from vslam.slam.local_mapping import LocalMappingOptions
 from vslam.slam.matching import hamming, orientation_consistent
 from vslam.slam.pose_opt import optimize_pose
 from vslam.slam.settings import Settings
 from vslam.slam.system import Slam
 
 CAM = StereoCamera(450.0, 450.0, 376.0, 240.0, 0.3, 752, 480)
+
+#: Local mapping inline at each keyframe: deterministic runs.
+INLINE = LocalMappingOptions(threaded=False)
 
 
 @pytest.fixture(scope="module")
@@ -80,7 +84,7 @@ def test_motion_only_ba_recovers_pose_and_flags_outliers() -> None:
 
 def test_tracking_error_stays_bounded(corridor: tuple[PlanarCorridor, list[StereoFrame]]) -> None:
     seq, frames = corridor
-    slam = Slam(Settings(), seq.camera, local_ba=False)
+    slam = Slam(Settings(), seq.camera, local_ba=False, mapping_options=INLINE)
     for f in frames:
         slam.track(f)
     online = slam.online_trajectory()
@@ -95,7 +99,7 @@ def test_tracking_error_stays_bounded(corridor: tuple[PlanarCorridor, list[Stere
 def test_relocalises_after_blank_frames(corridor: tuple[PlanarCorridor, list[StereoFrame]]) -> None:
     seq, frames = corridor
     black = np.zeros_like(frames[0].left)
-    slam = Slam(Settings(), seq.camera, local_ba=False)
+    slam = Slam(Settings(), seq.camera, local_ba=False, mapping_options=INLINE)
     published = {}
     for f in frames:
         if 20 <= f.index < 25:
@@ -115,7 +119,7 @@ def test_degenerate_frames_do_not_crash_or_corrupt(
     corridor: tuple[PlanarCorridor, list[StereoFrame]],
 ) -> None:
     seq, frames = corridor
-    slam = Slam(Settings(), seq.camera, local_ba=False)
+    slam = Slam(Settings(), seq.camera, local_ba=False, mapping_options=INLINE)
     black = np.zeros_like(frames[0].left)
     white = np.full_like(frames[0].left, 255)
     stream = []
@@ -148,7 +152,7 @@ def test_new_map_when_relocalisation_keeps_failing(
     seq, frames = corridor
     black = np.zeros_like(frames[0].left)
     settings = apply_overrides(Settings(), ["Tracking.maxLostFrames=3"])
-    slam = Slam(settings, seq.camera, local_ba=False)
+    slam = Slam(settings, seq.camera, local_ba=False, mapping_options=INLINE)
     published = {}
     for f in frames[:34]:
         if 20 <= f.index < 25:

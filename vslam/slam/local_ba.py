@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import gtsam
@@ -309,13 +310,16 @@ def local_bundle_adjust(
     inv_level_sigma2: NDArray[np.float64],
     iterations: int = 10,
     params: LocalBAParams | None = None,
+    should_stop: Callable[[], bool] | None = None,
 ) -> LocalBAResult:
     """Jointly refine keyframe poses ``T_cw`` and points from stereo/mono observations.
 
     ``obs_uvr[m] = (u_left, v, u_right)`` of observation m of point ``obs_pt[m]`` in keyframe
     ``obs_kf[m]``; ``u_right < 0`` marks a mono observation. Keyframes with ``kf_fixed`` are held
     (returned unchanged); when none is fixed the first is, to fix the gauge. Points without
-    any observation are returned unchanged.
+    any observation are returned unchanged. ``should_stop`` (ORB-SLAM's abort flag) is
+    polled between the two passes: when it returns True the second pass is skipped (gtsam's
+    optimiser cannot be stopped mid-pass without holding the GIL per iteration).
     """
     params = params or LocalBAParams()
     kf_poses_cw = np.asarray(kf_poses_cw, dtype=np.float64)
@@ -413,7 +417,8 @@ def local_bundle_adjust(
     active2 = determined(active1 & ~_outliers(chi2_1, depth_1, stereo, params))
     cw2, pts2 = cw1, pts1
     dropped = active1 & ~active2
-    if params.second_pass_iterations > 0 and active2.any() and dropped.any():
+    stop = should_stop is not None and should_stop()
+    if params.second_pass_iterations > 0 and active2.any() and dropped.any() and not stop:
         for f in factor_of[dropped].tolist():
             graph.remove(f)
         kf_used2, pt_used2 = used(active2)

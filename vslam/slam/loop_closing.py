@@ -8,7 +8,15 @@ consecutive keyframes, verifies the candidate geometrically (:func:`verify_loop`
 plausibility bound on the implied drift, then corrects: the current covisible group is moved by
 the loop transform, the essential graph (spanning tree, covisibility >= 100, loop edges) is
 optimised in gtsam, map points follow their reference keyframe and the loop's matched points are
-fused. Stereo gives metric scale, so poses are SE(3) (ORB-SLAM's Sim(3) with s = 1).
+fused; then a global bundle adjustment runs in a background process (:mod:`global_ba`) and is
+merged into the map at a later keyframe, keeping what was tracked meanwhile. Stereo gives
+metric scale, so poses are SE(3) (ORB-SLAM's Sim(3) with s = 1).
+
+When tracking itself re-observes old map points (a slow revisit with little drift: the local
+map reaches the old keyframes before any place candidate would), the old keyframes become
+covisible with the current one and are excluded from detection, in ORB-SLAM3 too; the loop is
+then closed in the map but its interior keeps the drift. The closer recognises such a return
+(points re-observed after a long gap in their observations) and starts the same global BA.
 """
 
 from __future__ import annotations
@@ -23,6 +31,7 @@ from numpy.typing import NDArray
 
 from vslam.camera import StereoCamera
 from vslam.slam.geometry import invert, orthonormalize, so3_log, transform
+from vslam.slam.global_ba import GlobalBAMerge, GlobalBAParams, GlobalBundleAdjuster
 from vslam.slam.loop_verify import (
     LoopConsistency,
     LoopKeyframe,
@@ -54,11 +63,20 @@ class LoopClosingParams:
 
     ``min_keyframes``: no detection before the map has this many keyframes (issue 5: 12).
     ``keyframes_after_loop``: no detection this many keyframes after a loop (ORB-SLAM: 10).
-    ``min_common_ratio``/``group_score_ratio``: DBoW2's 0.8 and 0.75 candidate filters.
+    ``min_common_ratio``/``group_score_ratio``: DBoW2's 0.8 and 0.75 candidate filters;
+    candidates whose covisible group touches the current keyframe's connected ones are skipped
+    and at most ``max_candidates`` consistent ones are verified (ORB-SLAM3: 3).
     ``strong_covis``: covisibility weight of essential-graph edges (ORB-SLAM: 100).
     ``max_drift_fraction``/``drift_allowance_m``/``max_drift_rot_deg``: the loop's implied
     correction must be below ``allowance + fraction x distance travelled`` since the
     candidate (and the rotation below the bound): a guard against false loops (not ORB-SLAM).
+    ``reassociation_*``: when tracking itself re-observes old map points (>= ``min_weight``
+    points of the current keyframe were last seen >= ``min_path_m`` of travel back, from a
+    keyframe closer than ``max_chord`` x that path, on ``consecutive`` keyframes in a row),
+    the loop is closed in the map already and no place
+    candidate survives the covisibility exclusion (ORB-SLAM3 behaves the same); the drift
+    inside the loop is then spread by a global BA, as after a loop closure (not ORB-SLAM).
+    Once per return: re-armed after ``consecutive`` keyframes without re-observation.
     """
 
     min_keyframes: int = 12
@@ -67,12 +85,19 @@ class LoopClosingParams:
     min_common_ratio: float = 0.8
     group_score_ratio: float = 0.75
     group_neighbours: int = 10
+    max_candidates: int = 3
     strong_covis: int = 100
     max_drift_fraction: float = 0.1
     drift_allowance_m: float = 0.5
     max_drift_rot_deg: float = 10.0
     node_level: int = 2
     verify: LoopVerifyParams = field(default_factory=LoopVerifyParams)
+    global_ba: GlobalBAParams = field(default_factory=GlobalBAParams)
+    reassociation_ba: bool = True
+    reassociation_min_path_m: float = 8.0
+    reassociation_min_weight: int = 20
+    reassociation_consecutive: int = 3
+    reassociation_max_chord: float = 0.5
 
 
 @dataclass(frozen=True, slots=True)
@@ -111,6 +136,29 @@ class LoopCloser:
         self.place_query_ms: list[float] = []
         self.loop_ms: list[float] = []
         self._last_loop_kf = -(10**9)
+        self._reassoc_streak = 0
+        self._reassoc_armed = True
+        self._reassoc_quiet = 0
+        #: (keyframe id, oldest re-observed keyframe id) of each re-association global BA.
+        self.reassociations: list[tuple[int, int]] = []
+        self.gba = GlobalBundleAdjuster(camera, self.params.global_ba)
+        self._gba_map: Map | None = None
+
+    @property
+    def global_ba_merges(self) -> list[GlobalBAMerge]:
+        """Global bundle adjustments merged into the map so far."""
+        return self.gba.merges
+
+    def close(self, mp: Map | None = None, wait: float = 0.0) -> GlobalBAMerge | None:
+        """End of run: merge a global BA still running into ``mp`` (waiting up to ``wait`` s
+        for it), then release its worker. The merge, if any, is returned."""
+        merged = None
+        if mp is not None and mp is self._gba_map and self.gba.running:
+            merged = self.gba.poll(mp, wait)
+            if merged is not None and self.on_correction is not None:
+                self.on_correction()
+        self.gba.close()
+        return merged
 
     @property
     def loops_closed(self) -> int:
@@ -121,14 +169,101 @@ class LoopCloser:
     def __call__(self, mp: Map, kf: KeyFrame) -> None:
         """Process a new keyframe of ``mp``: index it, maybe detect, verify and close a loop."""
         t0 = time.perf_counter()
+        self._merge_global_ba(mp)
         bow, _ = self.vocab.transform(kf.descriptors, self.params.node_level)
         try:
             cands = self._detect(mp, kf, bow)
             self.place_query_ms.append((time.perf_counter() - t0) * 1e3)
+            n_loops = len(self.events)
             if cands:
                 self._verify_and_close(mp, kf, cands, t0)
+            if len(self.events) == n_loops:
+                self._check_reassociation(mp, kf)
         finally:
             self.index.add(kf.id, bow)
+
+    # ----------------------------------------------------------------- re-association
+    def _check_reassociation(self, mp: Map, kf: KeyFrame) -> None:
+        """Start a global BA when tracking has re-observed old map points for a few keyframes
+        in a row (a loop closed by tracking, which leaves the drift inside the loop)."""
+        p = self.params
+        if not p.reassociation_ba or p.global_ba.mode == "off":
+            return
+        old = self._far_neighbours(mp, kf)
+        if not old:  # a return episode (or a loop's) ends after a quiet stretch of keyframes
+            self._reassoc_streak = 0
+            self._reassoc_quiet += 1
+            if self._reassoc_quiet >= p.reassociation_consecutive:
+                self._reassoc_armed = True
+            return
+        self._reassoc_quiet = 0
+        self._reassoc_streak += 1
+        if not self._reassoc_armed or self._reassoc_streak < p.reassociation_consecutive:
+            return
+        if self.gba.running:
+            return
+        if kf.id < self._last_loop_kf + p.keyframes_after_loop:
+            return
+        if self.gba.start(mp, kf.id):
+            self._gba_map = mp
+            self._last_loop_kf = kf.id
+            self._reassoc_armed = False  # once per return: lap 2 re-observes lap 1 throughout
+            self.reassociations.append((kf.id, min(old)))
+            log.info(
+                "keyframe %d re-observes keyframes %s (>= %.0f m of travel back): global BA",
+                kf.id, sorted(old)[:5], p.reassociation_min_path_m,
+            )
+            if p.global_ba.mode == "inline":
+                self._merge_global_ba(mp)
+
+    def _far_neighbours(self, mp: Map, kf: KeyFrame) -> list[int]:
+        """Old keyframes whose points ``kf`` re-observes after a gap: points of ``kf`` whose
+        observers, ordered along the keyframe trajectory, skip at least the minimum path length
+        (seen, then not seen for that long, then seen again). [] unless >= the weight bar.
+
+        A point seen continuously (a far facade passing by a side-looking camera) has no gap,
+        so long-lived covisibility alone does not count; nor does a point lost and re-found
+        further along a drive (the current keyframe must be back near the earlier observer:
+        straight distance <= ``reassociation_max_chord`` x the path between). Only a return.
+        """
+        p = self.params
+        pts = kf.point_ids[kf.point_ids >= 0]
+        pts = pts[mp.alive[pts]]
+        if pts.size < p.reassociation_min_weight:
+            return []
+        ids = np.array(sorted(k for k in mp.keyframes if k <= kf.id), dtype=np.int64)
+        c = np.stack([mp.keyframes[int(k)].center for k in ids])
+        cum = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(c, axis=0), axis=1))])
+        n = mp._obs_n
+        mask = np.zeros(len(mp.alive), dtype=bool)
+        mask[pts] = True
+        rows = np.flatnonzero(mp.obs_alive[:n] & mask[mp.obs_pt[:n]])
+        okf, opt = mp.obs_kf[rows], mp.obs_pt[rows]
+        pos = np.searchsorted(ids, okf)
+        live = (pos < len(ids)) & (ids[np.minimum(pos, len(ids) - 1)] == okf)
+        okf, opt, dist = okf[live], opt[live], cum[pos[live]]
+        order = np.lexsort((dist, opt))
+        okf, opt, dist, opos = okf[order], opt[order], dist[order], pos[live][order]
+        gap = np.diff(dist)
+        jump = (opt[1:] == opt[:-1]) & (gap >= p.reassociation_min_path_m)
+        # A return, not a point merely lost and re-found further on: the current keyframe is
+        # back near the earlier observer (straight distance well below the path between).
+        here = c[-1] if ids[-1] == kf.id else kf.center
+        near = np.linalg.norm(c[opos[:-1]] - here, axis=1) <= p.reassociation_max_chord * gap
+        jump &= near
+        if np.unique(opt[1:][jump]).size < p.reassociation_min_weight:
+            return []
+        return np.unique(okf[:-1][jump]).tolist()
+
+    def _merge_global_ba(self, mp: Map) -> None:
+        """Write a finished background global BA into the map it was started on."""
+        if not self.gba.running:
+            return
+        if mp is not self._gba_map:  # a new map was started: the result is for the old one
+            self.gba.abort()
+            return
+        if self.gba.poll(mp) is not None and self.on_correction is not None:
+            self.on_correction()
 
     # ----------------------------------------------------------------- detection
     def _detect(self, mp: Map, kf: KeyFrame, bow: BowVector) -> list[int]:
@@ -166,16 +301,26 @@ class LoopCloser:
         groups: list[tuple[float, int, list[int]]] = []
         for c in cand_score:
             nbs = mp.covisible(c, p.group_neighbours)
+            if connected.intersection(nbs):
+                continue  # ORB-SLAM3: the candidate's group touches the current one's
             members = [c, *[n for n in nbs if n in cand_score]]
             acc = float(sum(cand_score[m] for m in members))
             best = max(members, key=cand_score.__getitem__)
             groups.append((acc, best, [c, *nbs]))
+        if not groups:
+            self.consistency.reset()
+            return []
         best_acc = max(g[0] for g in groups)
         chosen: dict[int, list[int]] = {}
-        for acc, best, members in groups:
+        acc_of: dict[int, float] = {}
+        for acc, best, members in sorted(groups, key=lambda g: -g[0]):
             if acc >= p.group_score_ratio * best_acc and best not in chosen:
                 chosen[best] = members
-        return self.consistency.update(list(chosen.items()))
+                acc_of[best] = acc
+        ready = self.consistency.update(list(chosen.items()))
+        # verify the best few (ORB-SLAM3 takes 3): each verification costs a full match
+        ready.sort(key=lambda k: -acc_of.get(k, 0.0))
+        return ready[: p.max_candidates]
 
     # ----------------------------------------------------------------- verification
     def _loop_keyframe(self, mp: Map, kf: KeyFrame) -> LoopKeyframe:
@@ -224,6 +369,7 @@ class LoopCloser:
                 self.rejected.append((kf.id, c, reason))
                 log.info("loop %d-%d rejected: %s", kf.id, c, reason)
                 continue
+            self.gba.abort()  # ORB-SLAM: a new loop stops the running global BA
             n_fused = self._correct(mp, kf, ck, T_wc_new, res)
             ms = (time.perf_counter() - t0) * 1e3
             self.loop_ms.append(ms)
@@ -234,9 +380,14 @@ class LoopCloser:
                 kf.id, c, res.n_guided_inliers, d_t, d_r,
             )
             self._last_loop_kf = kf.id
+            self._reassoc_armed = False  # the loop's fusion re-observes the loop keyframe
             self.consistency.reset()
             if self.on_correction is not None:
                 self.on_correction()
+            if self.gba.start(mp, kf.id):
+                self._gba_map = mp
+                if self.params.global_ba.mode == "inline":
+                    self._merge_global_ba(mp)
             return
 
     # ----------------------------------------------------------------- correction

@@ -266,6 +266,8 @@ def match_descriptors(
     """
     if len(desc_a) == 0 or len(desc_b) == 0:
         return np.zeros((0, 2), dtype=np.int64)
+    if nodes_a is None or nodes_b is None:
+        return _match_bf(desc_a, desc_b, max_distance, ratio)
     d = hamming_matrix(desc_a, desc_b).astype(np.float64)
     if nodes_a is not None and nodes_b is not None:
         d[np.asarray(nodes_a)[:, None] != np.asarray(nodes_b)[None, :]] = np.inf
@@ -276,6 +278,31 @@ def match_descriptors(
     best_a = np.argmin(d, axis=0)
     ok = (d1 <= max_distance) & (d1 < ratio * d2) & (best_a[best_b] == rows)
     return np.column_stack([rows[ok], best_b[ok]]).astype(np.int64)
+
+
+def _match_bf(
+    desc_a: NDArray[np.uint8], desc_b: NDArray[np.uint8], max_distance: int, ratio: float
+) -> NDArray[np.int64]:
+    """:func:`match_descriptors` without node restriction on OpenCV's brute-force Hamming
+    matcher (best two a->b, best b->a): the same rule, ~10x faster than the dense matrix."""
+    import cv2
+
+    bf = cv2.BFMatcher(cv2.NORM_HAMMING)
+    a = np.ascontiguousarray(desc_a, dtype=np.uint8)
+    b = np.ascontiguousarray(desc_b, dtype=np.uint8)
+    fwd = bf.knnMatch(a, b, k=2)
+    bwd = bf.match(b, a)
+    best_a = np.full(len(b), -1, dtype=np.int64)
+    for m in bwd:
+        best_a[m.queryIdx] = m.trainIdx
+    rows = np.array(
+        [(m[0].queryIdx, m[0].trainIdx, m[0].distance, m[1].distance if len(m) > 1 else np.inf)
+         for m in fwd if len(m)],
+        dtype=np.float64,
+    ).reshape(-1, 4)
+    ia, ib = rows[:, 0].astype(np.int64), rows[:, 1].astype(np.int64)
+    ok = (rows[:, 2] <= max_distance) & (rows[:, 2] < ratio * rows[:, 3]) & (best_a[ib] == ia)
+    return np.column_stack([ia[ok], ib[ok]]).astype(np.int64)
 
 
 @dataclass(frozen=True, slots=True)

@@ -11,6 +11,7 @@ neighbour at insertion, as in ORB-SLAM.
 from __future__ import annotations
 
 import logging
+import threading
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -25,6 +26,9 @@ log = logging.getLogger(__name__)
 
 #: Keyframes sharing at least this many map points are connected in the covisibility graph.
 COVIS_MIN_SHARED = 15
+
+#: Columns of the observation table (one row per keyframe-point observation).
+_OBS_COLUMNS = ("obs_kf", "obs_pt", "obs_feat", "obs_alive", "obs_w", "obs_oct")
 
 F64 = NDArray[np.float64]
 I64 = NDArray[np.int64]
@@ -46,6 +50,11 @@ class KeyFrame:
     depth: F64 = field(repr=False)
     point_ids: I64 = field(repr=False)
     map_id: int = 0
+    #: Culled (ORB-SLAM's bad flag): no longer in the map; its pose follows ``parent_kf``.
+    bad: bool = False
+    #: At culling: the spanning-tree parent and ``T_cp`` = this pose relative to it.
+    parent_kf: KeyFrame | None = field(default=None, repr=False)
+    T_cp: F64 | None = field(default=None, repr=False)
 
     @classmethod
     def from_frame(cls, kf_id: int, frame: Frame, map_id: int) -> KeyFrame:
@@ -71,6 +80,21 @@ class KeyFrame:
     def T_wc(self) -> F64:  # noqa: N802 - ORB-SLAM's name for it
         """Camera pose in the world."""
         return invert(self.T_cw)
+
+    def resolve(self) -> tuple[KeyFrame, F64]:
+        """(first live keyframe up the parent chain, ``T_c_live``): ORB-SLAM's way of writing
+        frames whose reference keyframe was culled (``T_cw = T_c_live · T_live_w``)."""
+        kf: KeyFrame = self
+        T = np.eye(4)
+        while kf.bad and kf.parent_kf is not None and kf.T_cp is not None:
+            T = T @ kf.T_cp
+            kf = kf.parent_kf
+        return kf, T
+
+    def final_T_cw(self) -> F64:  # noqa: N802 - ORB-SLAM's name for it
+        """This keyframe's pose now: its own, or through its parent chain when culled."""
+        live, T = self.resolve()
+        return T @ live.T_cw if live is not self else self.T_cw
 
     @property
     def center(self) -> F64:
@@ -102,9 +126,19 @@ class LocalWindow:
 class Map:
     """Keyframes, map points and their observations for one map (one origin)."""
 
-    def __init__(self, pyramid: Pyramid, map_id: int = 0, capacity: int = 4096) -> None:
+    def __init__(
+        self,
+        pyramid: Pyramid,
+        map_id: int = 0,
+        capacity: int = 4096,
+        lock: threading.RLock | None = None,
+    ) -> None:
         self.pyramid = pyramid
         self.map_id = map_id
+        #: Held by tracking for a frame and by local mapping for each structural update.
+        self.lock = lock if lock is not None else threading.RLock()
+        #: Keyframes culled from this map.
+        self.n_culled_keyframes = 0
         self.keyframes: dict[int, KeyFrame] = {}
         self.covis: dict[int, dict[int, int]] = {}
         self.parent: dict[int, int] = {}
@@ -127,6 +161,7 @@ class Map:
         self.obs_feat = np.zeros(capacity * 4, np.int64)
         self.obs_alive = np.zeros(capacity * 4, bool)
         self.obs_w = np.zeros(capacity * 4, np.int64)
+        self.obs_oct = np.zeros(capacity * 4, np.int64)
 
     # ----------------------------------------------------------------- sizes
     @property
@@ -142,6 +177,17 @@ class Map:
     def point_ids(self) -> I64:
         """Ids of all live points."""
         return np.flatnonzero(self.alive[: self._n])
+
+    def point_mask(self, pts: I64) -> NDArray[np.bool_]:
+        """Boolean (n_allocated,) mask of point ids: an O(n) stand-in for ``np.isin``."""
+        m = np.zeros(self._n, bool)
+        m[np.asarray(pts, np.int64)] = True
+        return m
+
+    def _rows_with_points(self, pts: I64) -> I64:
+        """Live observation rows of any of ``pts``."""
+        n = self._obs_n
+        return np.flatnonzero(self.obs_alive[:n] & self.point_mask(pts)[self.obs_pt[:n]])
 
     # ----------------------------------------------------------------- storage
     def _grow_points(self, need: int) -> None:
@@ -172,7 +218,7 @@ class Map:
         if need <= cap:
             return
         new = max(need, 2 * cap)
-        for name in ("obs_kf", "obs_pt", "obs_feat", "obs_alive", "obs_w"):
+        for name in _OBS_COLUMNS:
             old = getattr(self, name)
             arr = np.zeros(new, old.dtype)
             arr[:cap] = old
@@ -188,6 +234,7 @@ class Map:
         self.obs_alive[sl] = True
         # ORB-SLAM counts a stereo observation twice
         self.obs_w[sl] = np.where(kf.u_right[feat] >= 0, 2, 1)
+        self.obs_oct[sl] = kf.octave[feat]
         np.add.at(self.n_obs, pts, self.obs_w[sl])
         self._obs_n += k
         kf.point_ids[feat] = pts
@@ -245,8 +292,7 @@ class Map:
         if pts.size == 0:
             return
         self.alive[pts] = False
-        n = self._obs_n
-        rows = np.flatnonzero(self.obs_alive[:n] & np.isin(self.obs_pt[:n], pts))
+        rows = self._rows_with_points(pts)
         for kid in np.unique(self.obs_kf[rows]):
             kf = self.keyframes.get(int(kid))
             if kf is not None:
@@ -298,6 +344,137 @@ class Map:
         self.obs_alive[drop_rows] = False
         self.alive[old] = False
 
+    def replace_points(self, old: I64, new: I64) -> int:
+        """Vectorised :meth:`replace_point` for many pairs (duplicate fusion): each ``old[i]``
+        dies and its observations move to ``new[i]`` except where a keyframe already observes
+        ``new[i]``. Pairs with a dead or repeated point are skipped; returns #fused."""
+        old = np.asarray(old, np.int64)
+        new = np.asarray(new, np.int64)
+        ok = (old != new) & self.alive[old] & self.alive[new]
+        old, new = old[ok], new[ok]
+        # one target per old point, and no point both fused away and fused into
+        _, first = np.unique(old, return_index=True)
+        old, new = old[first], new[first]
+        keep = ~np.isin(new, old)
+        old, new = old[keep], new[keep]
+        if old.size == 0:
+            return 0
+        n = self._obs_n
+        target = np.full(self._n, -1, np.int64)
+        target[old] = new
+        live = np.flatnonzero(self.obs_alive[:n])
+        rows = live[target[self.obs_pt[live]] >= 0]
+        dest = target[self.obs_pt[rows]]
+        big = np.int64(self._n + 1)
+        have = live[self.point_mask(new)[self.obs_pt[live]]]
+        have_key = self.obs_kf[have] * big + self.obs_pt[have]
+        key = self.obs_kf[rows] * big + dest
+        move = ~np.isin(key, have_key)
+        # two old points of one keyframe fused into the same point: the first keeps it
+        _, uniq = np.unique(key, return_index=True)
+        first_of_key = np.zeros(rows.size, bool)
+        first_of_key[uniq] = True
+        move &= first_of_key
+        mv, drop = rows[move], rows[~move]
+        self.obs_pt[mv] = dest[move]
+        np.add.at(self.n_obs, dest[move], self.obs_w[mv])
+        for r_set, pid in ((mv, dest[move]), (drop, np.full(drop.size, -1, np.int64))):
+            kfs = self.obs_kf[r_set]
+            for kid in np.unique(kfs).tolist():
+                kf = self.keyframes.get(int(kid))
+                if kf is not None:
+                    sel = kfs == kid
+                    kf.point_ids[self.obs_feat[r_set[sel]]] = pid[sel]
+        self.obs_alive[drop] = False
+        np.add.at(self.normal_sum, new, self.normal_sum[old])
+        np.add.at(self.visible, new, self.visible[old])
+        np.add.at(self.found, new, self.found[old])
+        self.alive[old] = False
+        self.n_obs[old] = 0
+        return int(old.size)
+
+    def erase_keyframe(self, kf_id: int) -> bool:
+        """Cull a keyframe (ORB-SLAM's SetBadFlag): drop its observations, re-parent its
+        spanning-tree children and remember its pose relative to its parent. Never the root."""
+        kf = self.keyframes.get(kf_id)
+        if kf is None or kf_id == self.root:
+            return False
+        par_id = self.parent.get(kf_id)
+        if par_id is None or par_id not in self.keyframes:
+            nb = [k for k in self.covisible(kf_id) if k != kf_id]
+            if not nb:
+                return False
+            par_id = nb[0]
+        parent = self.keyframes[par_id]
+        # children pick their strongest neighbour among the parent and re-parented siblings
+        children = sorted(c for c, p in self.parent.items() if p == kf_id)
+        cands = {par_id}
+        for c in children:
+            w = self.covis.get(c, {})
+            best = max((k for k in cands if k in w), key=lambda k: w[k], default=par_id)
+            self.parent[c] = best
+            cands.add(c)
+        kf.T_cp = kf.T_cw @ invert(parent.T_cw)
+        kf.parent_kf = parent
+        # observations: drop them; points referenced by this keyframe get another reference
+        n = self._obs_n
+        rows = np.flatnonzero(self.obs_alive[:n] & (self.obs_kf[:n] == kf_id))
+        pts = self.obs_pt[rows]
+        self.erase_observations(rows)
+        kf.point_ids[:] = -1
+        orphan = pts[self.alive[pts] & (self.ref_kf[pts] == kf_id)]
+        if orphan.size:
+            r = self._rows_with_points(orphan)
+            p_u, first = np.unique(self.obs_pt[r], return_index=True)
+            self.ref_kf[p_u] = self.obs_kf[r[first]]
+        for other in self.covis.pop(kf_id, {}):
+            self.covis.get(other, {}).pop(kf_id, None)
+        self.parent.pop(kf_id, None)
+        del self.keyframes[kf_id]
+        kf.bad = True
+        self.n_culled_keyframes += 1
+        return True
+
+    def redundant_fraction(self, kf_id: int, th_depth: float, min_obs: int = 3) -> float:
+        """Fraction of ``kf_id``'s close points (stereo depth ≤ ``th_depth``) that at least
+        ``min_obs`` other keyframes observe at the same or a finer scale (octave ≤ own + 1,
+        as ORB-SLAM's keyframe culling). 0 for a keyframe without close points."""
+        kf = self.keyframes[kf_id]
+        f = np.flatnonzero(kf.point_ids >= 0)
+        f = f[self.alive[kf.point_ids[f]] & (kf.depth[f] > 0) & (kf.depth[f] <= th_depth)]
+        if f.size == 0:
+            return 0.0
+        pts = kf.point_ids[f]
+        own_oct = np.full(self._n, -1, np.int64)
+        own_oct[pts] = kf.octave[f]
+        rows = self._rows_with_points(pts)
+        rows = rows[self.obs_kf[rows] != kf_id]
+        rp = self.obs_pt[rows]
+        fine = self.obs_oct[rows] <= own_oct[rp] + 1
+        cnt = np.bincount(rp[fine], minlength=self._n)
+        # ORB-SLAM only counts points with more than min_obs observation units
+        redundant = (cnt[pts] >= min_obs) & (self.n_obs[pts] > min_obs)
+        return float(redundant.sum()) / float(pts.size)
+
+    def compact_observations(self, min_dead_fraction: float = 0.5) -> bool:
+        """Drop dead observation rows when they are at least this fraction of the table
+        (row numbers change: only when no :class:`LocalWindow` is outstanding)."""
+        n = self._obs_n
+        if n < 4096:
+            return False
+        live = self.obs_alive[:n]
+        n_live = int(live.sum())
+        if n - n_live < min_dead_fraction * n:
+            return False
+        cap = max(4096, 2 * n_live)
+        for name in _OBS_COLUMNS:
+            arr = getattr(self, name)
+            out = np.zeros(cap, arr.dtype)
+            out[:n_live] = arr[:n][live]
+            setattr(self, name, out)
+        self._obs_n = n_live
+        return True
+
     def increase_visible(self, pts: I64) -> None:
         """Points predicted to be in view of a tracked frame."""
         np.add.at(self.visible, pts, 1)
@@ -325,7 +502,8 @@ class Map:
         n = self._obs_n
         if pts.size == 0 or n == 0:
             return {}
-        sel = self.obs_alive[:n] & np.isin(self.obs_pt[:n], pts) & (self.obs_kf[:n] != kf_id)
+        sel = self.obs_alive[:n] & self.point_mask(pts)[self.obs_pt[:n]]
+        sel &= self.obs_kf[:n] != kf_id
         ks, cnt = np.unique(self.obs_kf[:n][sel], return_counts=True)
         return {int(k): int(c) for k, c in zip(ks, cnt, strict=True) if int(k) in self.keyframes}
 
@@ -381,7 +559,7 @@ class Map:
         pts = pts[self.alive[pts]]
         if pts.size == 0:
             return None
-        rows = alive_rows[np.isin(self.obs_pt[alive_rows], pts)]
+        rows = alive_rows[self.point_mask(pts)[self.obs_pt[alive_rows]]]
         kfs_all = np.unique(self.obs_kf[rows])
         kfs_all = np.array([k for k in kfs_all if int(k) in self.keyframes], dtype=np.int64)
         rows = rows[np.isin(self.obs_kf[rows], kfs_all)]
@@ -422,8 +600,10 @@ class Map:
     ) -> None:
         """Write optimised poses/points back and drop outlier observations."""
         for k_i, k in enumerate(window.kf_ids):
-            if not window.kf_fixed[k_i]:
-                self.keyframes[int(k)].T_cw = np.array(poses_cw[k_i])
-        ok = np.all(np.isfinite(points_w), axis=1)
+            kf = self.keyframes.get(int(k))
+            if kf is not None and not window.kf_fixed[k_i]:
+                kf.T_cw = np.array(poses_cw[k_i])
+        # points culled or fused away while the window was optimised stay dead
+        ok = np.all(np.isfinite(points_w), axis=1) & self.alive[window.point_ids]
         self.pos[window.point_ids[ok]] = points_w[ok]
         self.erase_observations(window.obs_row[~inlier])

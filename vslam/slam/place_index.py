@@ -389,7 +389,7 @@ class PlaceIndex:
     ``bincount`` over the entries of the query's words, with no loop over keyframes.
     """
 
-    def __init__(self, n_words: int, merge_fraction: float = 0.25) -> None:
+    def __init__(self, n_words: int, merge_fraction: float = 0.05) -> None:
         """An empty index for a vocabulary of ``n_words`` words."""
         self.n_words = int(n_words)
         self._merge_fraction = merge_fraction
@@ -401,11 +401,15 @@ class PlaceIndex:
         self._ptr = np.zeros(self.n_words + 1, dtype=np.int64)
         self._row = np.zeros(0, dtype=np.int32)
         self._val = np.zeros(0, dtype=np.float64)
-        # Pending part (unsorted).
-        self._p_word: list[NDArray[np.int32]] = []
-        self._p_row: list[NDArray[np.int32]] = []
-        self._p_val: list[NDArray[np.float64]] = []
+        # Pending part (unsorted), in preallocated arrays grown by doubling.
+        self._p_word = np.zeros(1024, dtype=np.int32)
+        self._p_row = np.zeros(1024, dtype=np.int32)
+        self._p_val = np.zeros(1024, dtype=np.float64)
         self._p_nnz = 0
+        # Scratch: the query as dense vectors over words (weight, membership), reset after use.
+        self._qdense = np.zeros(self.n_words, dtype=np.float64)
+        self._qmember = np.zeros(self.n_words, dtype=bool)
+        self._buf: tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float64]] | None = None
 
     def __len__(self) -> int:
         """Number of keyframes in the index."""
@@ -430,10 +434,18 @@ class PlaceIndex:
         self._kf_row[kf_id] = row
         self._alive = np.append(self._alive, True)
         self._bows[kf_id] = bow
-        self._p_word.append(bow.words.astype(np.int32))
-        self._p_row.append(np.full(len(bow.words), row, dtype=np.int32))
-        self._p_val.append(bow.weights.astype(np.float64))
-        self._p_nnz += len(bow.words)
+        end = self._p_nnz + len(bow.words)
+        if end > len(self._p_word):
+            cap = max(end, 2 * len(self._p_word))
+            for name in ("_p_word", "_p_row", "_p_val"):
+                old = getattr(self, name)
+                arr = np.zeros(cap, dtype=old.dtype)
+                arr[: self._p_nnz] = old[: self._p_nnz]
+                setattr(self, name, arr)
+        self._p_word[self._p_nnz : end] = bow.words
+        self._p_row[self._p_nnz : end] = row
+        self._p_val[self._p_nnz : end] = bow.weights
+        self._p_nnz = end
         if self._p_nnz > max(20_000, self._merge_fraction * len(self._row)):
             self._merge()
 
@@ -449,40 +461,71 @@ class PlaceIndex:
         """Fold the pending entries (and drop removed rows) into the word-sorted arrays."""
         counts = np.diff(self._ptr)
         words = np.repeat(np.arange(self.n_words, dtype=np.int32), counts)
-        words = np.concatenate([words, *self._p_word])
-        rows = np.concatenate([self._row, *self._p_row])
-        vals = np.concatenate([self._val, *self._p_val])
+        n = self._p_nnz
+        words = np.concatenate([words, self._p_word[:n]])
+        rows = np.concatenate([self._row, self._p_row[:n]])
+        vals = np.concatenate([self._val, self._p_val[:n]])
         keep = self._alive[rows]
         words, rows, vals = words[keep], rows[keep], vals[keep]
         order = np.argsort(words, kind="stable")
         self._row, self._val = rows[order], vals[order]
         self._ptr = np.concatenate([[0], np.cumsum(np.bincount(words, minlength=self.n_words))])
-        self._p_word, self._p_row, self._p_val, self._p_nnz = [], [], [], 0
+        self._p_nnz = 0
 
     def row_keyframes(self) -> tuple[NDArray[np.int64], NDArray[np.bool_]]:
         """(keyframe id (R,), alive (R,)) of each row, the index space of :meth:`scores`."""
         return np.array(self._rows_kf, dtype=np.int64), self._alive.copy()
 
+    def _scratch(self, n: int) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float64]]:
+        """Reusable (n,) int64, int64 and float64 buffers: fresh arrays of this size on every
+        query would cost as much in page faults as the arithmetic itself."""
+        buf = self._buf
+        if buf is None or len(buf[0]) < n:
+            cap = max(n, 2 * (0 if buf is None else len(buf[0])), 4096)
+            buf = (np.empty(cap, np.int64), np.empty(cap, np.int64), np.empty(cap, np.float64))
+            self._buf = buf
+        return buf[0][:n], buf[1][:n], buf[2][:n]
+
     def scores(self, bow: BowVector) -> tuple[NDArray[np.float64], NDArray[np.int32]]:
-        """(L1 score, shared-word count) of the query against every row (dead rows included)."""
+        """(L1 score, shared-word count) of the query against every row (dead rows included).
+
+        The entries of the query's words are gathered from the word-sorted arrays without
+        temporaries of their size: positions by a cumulative sum of unit steps with jumps at
+        each word's start, the query weight of each entry by its word slot.
+        """
         n_rows = len(self._rows_kf)
         qw, qv = bow.words.astype(np.int64), bow.weights
         starts = self._ptr[qw]
         lens = self._ptr[qw + 1] - starts
+        nz = lens > 0
+        starts, lens, qv_nz = starts[nz], lens[nz], qv[nz]
         total = int(lens.sum())
-        offs = np.repeat(starts - np.concatenate([[0], np.cumsum(lens)[:-1]]), lens)
-        idx = offs + np.arange(total)
-        rows = self._row[idx]
-        mins = np.minimum(self._val[idx], np.repeat(qv, lens))
+        pos, slot, mins = self._scratch(total)
+        if total:
+            first = np.concatenate([[0], np.cumsum(lens)[:-1]])
+            pos.fill(1)
+            pos[first] = starts - np.concatenate([[1], (starts + lens)[:-1]]) + 1
+            pos[0] = starts[0]
+            np.cumsum(pos, out=pos)
+            slot.fill(0)
+            slot[first[1:]] = 1
+            np.cumsum(slot, out=slot)
+            np.take(self._val, pos, out=mins)
+            np.minimum(mins, np.take(qv_nz, slot), out=mins)
+        rows = np.take(self._row, pos)
         if self._p_nnz:
-            pw = np.concatenate(self._p_word)
-            pos = np.clip(np.searchsorted(qw, pw), 0, max(len(qw) - 1, 0))
-            hit = (qw[pos] == pw) if len(qw) else np.zeros(len(pw), dtype=bool)
-            prow = np.concatenate(self._p_row)[hit]
-            pmin = np.minimum(np.concatenate(self._p_val)[hit], qv[pos[hit]])
-            rows = np.concatenate([rows, prow])
-            mins = np.concatenate([mins, pmin])
-        score = np.bincount(rows, weights=mins, minlength=n_rows)
+            # Pending entries: look the query weight of each entry's word up in a dense vector
+            # (one gather, no search), then keep the entries of the query's words.
+            qd, qm = self._qdense, self._qmember
+            qd[qw], qm[qw] = qv, True
+            n = self._p_nnz
+            pw = self._p_word[:n]
+            hit = qm[pw]
+            pq = qd[pw[hit]]
+            qd[qw], qm[qw] = 0.0, False
+            rows = np.concatenate([rows, self._p_row[:n][hit]])
+            mins = np.concatenate([mins, np.minimum(self._p_val[:n][hit], pq)])
+        score = np.bincount(rows, weights=mins, minlength=n_rows).astype(np.float64)
         common = np.bincount(rows, minlength=n_rows).astype(np.int32)
         return score, common
 

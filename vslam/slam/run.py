@@ -254,7 +254,7 @@ def run_slam(
                 if bar is not None and task is not None:
                     fps = (i + 1) / max(time.perf_counter() - t_start, 1e-9)
                     bar.update(task, advance=1, fps=f"{fps:5.1f} fps")
-        slam.close()
+        slam.close(global_ba_wait=300.0)  # as ORB-SLAM3, let a running global BA finish
         if rr_log is not None:
             rr_log.close()
         gt = seq.ground_truth
@@ -292,10 +292,13 @@ def run_slam(
         "new_map_frames": list(slam.tracker.new_map_frames),
         "skipped_frames": slam.skipped_frames,
         "keyframes": slam.n_keyframes,
+        "keyframes_created": slam.n_keyframes_created,
         "map_points": slam.n_map_points,
         "loops_closed": slam.loops_closed,
         "loop_ms_p50": _percentile(lc.loop_ms, 50) if lc is not None else None,
         "place_query_ms_p50": _percentile(lc.place_query_ms, 50) if lc is not None else None,
+        "global_ba_merges": len(lc.global_ba_merges) if lc is not None else None,
+        "reassociation_global_ba": len(lc.reassociations) if lc is not None else None,
         "fps": round(n_frames / max(mon.wall, 1e-9), 2),
         "track_ms_p50": _percentile(tm["total"], 50),
         "track_ms_p95": _percentile(tm["total"], 95),
@@ -303,6 +306,11 @@ def run_slam(
         "stereo_ms_p50": _percentile(tm["stereo"], 50),
         "track_stage_ms_p50": _percentile(tm["track"], 50),
         "map_ms_p50": _percentile(tm["map"], 50),
+        "local_ba_ms_p50": _percentile(tm.get("local_ba", []), 50),
+        "local_ba_ms_p95": _percentile(tm.get("local_ba", []), 95),
+        "local_mapping_ms_p50": _percentile(tm.get("local_mapping", []), 50),
+        "lock_wait_ms_max": _percentile(tm.get("lock_wait", []), 100),
+        "backpressure_ms_max": _percentile(tm.get("backpressure", []), 100),
         **mon.figures(),
         "reference": ("ins" if use_ins else "truth") if scored is not None else None,
         **figures,

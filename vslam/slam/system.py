@@ -1,15 +1,19 @@
 """The stereo SLAM system: ``Slam(settings, camera).track(frame) -> Pose | None``.
 
-Wraps the front end (ORB extraction + stereo matching), the tracker (with its inline local
-mapping and keyframe hooks for the back-end) and the bookkeeping needed for the three output
-trajectories: online poses as published, keyframe poses after the last optimisation, and
-every frame re-derived from its reference keyframe at the end. World = first camera frame.
+Wraps the front end (ORB extraction + stereo matching), the tracker, local mapping (a
+background thread by default, see :mod:`vslam.slam.local_mapping`, which calls the keyframe
+hooks of the back-end, e.g. loop closing) and the bookkeeping needed for the three output
+trajectories: online poses as published, keyframe poses after the last optimisation (culled
+keyframes left out), and every frame re-derived from its reference keyframe at the end
+(through the spanning-tree parent when that keyframe was culled). World = first camera frame.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import time
+import weakref
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
@@ -20,6 +24,7 @@ from vslam.camera import StereoCamera, StereoFrame
 from vslam.errors import SettingsError, VslamError
 from vslam.slam.frame import Frame, FrontEnd, Pyramid
 from vslam.slam.geometry import invert
+from vslam.slam.local_mapping import KeyframeDatabase, LocalMapper, LocalMappingOptions
 from vslam.slam.map import KeyFrame, Map
 from vslam.slam.settings import Settings
 from vslam.slam.tracking import KeyframeHook, Tracker, TrackerOptions, TrackState
@@ -51,7 +56,8 @@ class Pose:
 
 
 def local_ba_hook(camera: StereoCamera, n_covisible: int = 10) -> KeyframeHook | None:
-    """A keyframe hook running the project's gtsam local BA, or None when unavailable."""
+    """A keyframe hook running the gtsam local BA inline, or None when unavailable (kept for
+    callers composing their own hooks; :class:`Slam` runs BA in its local mapper)."""
     try:
         from vslam.slam.local_ba import local_bundle_adjust
     except ImportError:
@@ -106,7 +112,11 @@ class Slam:
         local_ba: bool = True,
         hooks: list[KeyframeHook] | None = None,
         tracker_options: TrackerOptions | None = None,
+        mapping_options: LocalMappingOptions | None = None,
     ) -> None:
+        """``local_ba`` switches the mapper's bundle adjustment; ``mapping_options`` picks the
+        rest (``threaded=False`` for deterministic runs; without it the tracker options'
+        triangulation choices are used); ``hooks`` run before loop closing."""
         cam = camera if camera is not None else settings.camera
         if cam is None:
             raise SettingsError("no camera: pass one or load settings with Camera.* entries")
@@ -114,18 +124,28 @@ class Slam:
         self.camera = cam
         self.pyramid = Pyramid.from_settings(settings)
         self.front = FrontEnd(settings, cam)
-        all_hooks: list[KeyframeHook] = []
-        if local_ba:
-            h = local_ba_hook(cam)
-            if h is not None:
-                all_hooks.append(h)
-        all_hooks.extend(hooks or [])
+        all_hooks: list[KeyframeHook] = list(hooks or [])
         self.loop_closer: LoopCloser | None = None
         if settings.loop_closing:
             self.loop_closer = _make_loop_closer(cam)
             if self.loop_closer is not None:
                 all_hooks.append(self.loop_closer)
-        self.tracker = Tracker(settings, cam, self.pyramid, all_hooks, tracker_options)
+        topt = tracker_options or TrackerOptions()
+        mopt = mapping_options or LocalMappingOptions(
+            triangulate=topt.triangulate, triangulation_neighbours=topt.triangulation_neighbours
+        )
+        if not local_ba and mopt.local_ba:
+            mopt = dataclasses.replace(mopt, local_ba=False)
+        db: KeyframeDatabase | None = None
+        if mopt.place_index:
+            vocab = getattr(self.loop_closer, "vocab", None)
+            db = KeyframeDatabase(vocab) if vocab is not None else KeyframeDatabase.default()
+        self.mapper = LocalMapper(
+            cam, self.pyramid, settings.depth_threshold(cam), all_hooks, mopt, database=db
+        )
+        self.tracker = Tracker(settings, cam, self.pyramid, None, topt, mapper=self.mapper)
+        # an unclosed Slam must not leave the mapper thread or its BA worker process behind
+        weakref.finalize(self, self.mapper.shutdown)
         if self.loop_closer is not None:
             self.loop_closer.on_correction = self.tracker.notify_map_corrected
         self._stamps: list[float] = []
@@ -139,6 +159,14 @@ class Slam:
             "track": [],
             "map": [],
             "total": [],
+            # filled by the mapper (thread): per keyframe
+            "local_ba": self.mapper.ba_ms,
+            "local_mapping": self.mapper.process_ms,
+            "mapping_lock": self.mapper.max_lock_ms,
+            # per frame: ms tracking waited for the map lock
+            "lock_wait": self.tracker.lock_wait_ms,
+            # per keyframe: ms tracking waited for room in the mapper's queue
+            "backpressure": self.tracker.backpressure_ms,
         }
         self.skipped_frames = 0
         self.frames_seen = 0
@@ -181,14 +209,24 @@ class Slam:
         self._stamps.append(f.timestamp)
         self._online.append(invert(T_cw))
         ref = res.ref_kf
-        assert ref is not None
+        assert ref is not None and res.T_c_ref is not None
         self._refs.append(ref)
-        # a keyframe is its own reference (its pose may have moved in local BA since)
-        self._rel.append(np.eye(4) if res.keyframe else T_cw @ invert(ref.T_cw))
+        # relative to the reference as tracked (under the map lock); a keyframe is its own
+        self._rel.append(res.T_c_ref)
         return Pose(f.timestamp, invert(T_cw), keyframe=res.keyframe, relocalized=res.relocalized)
 
-    def close(self) -> None:
-        """Release worker threads."""
+    def flush(self) -> None:
+        """Wait until local mapping has processed every keyframe."""
+        self.mapper.flush()
+
+    def close(self, global_ba_wait: float = 0.0) -> None:
+        """Finish local mapping, let the loop closer merge a finished (or, waiting up to
+        ``global_ba_wait`` s, a running) global BA, and release worker threads/processes."""
+        self.mapper.close()
+        closer = getattr(self.loop_closer, "close", None)
+        if callable(closer):
+            with self.tracker.lock:
+                closer(self.map, global_ba_wait)
         self.front.close()
 
     # ----------------------------------------------------------------- accessors
@@ -199,7 +237,12 @@ class Slam:
 
     @property
     def n_keyframes(self) -> int:
-        """Keyframes over all maps."""
+        """Live keyframes over all maps (culled ones not counted)."""
+        return sum(not k.bad for k in self.keyframes_all)
+
+    @property
+    def n_keyframes_created(self) -> int:
+        """Keyframes ever inserted (live + culled)."""
         return len(self.keyframes_all)
 
     @property
@@ -214,8 +257,9 @@ class Slam:
         return Trajectory.from_matrices(np.array(self._stamps), np.stack(self._online), name)
 
     def keyframe_trajectory(self, name: str = "keyframes") -> Trajectory:
-        """Keyframe poses after the last optimisation, in time order."""
-        kfs = sorted(self.keyframes_all, key=lambda k: k.timestamp)
+        """Live (not culled) keyframe poses after the last optimisation, in time order."""
+        self.flush()
+        kfs = sorted((k for k in self.keyframes_all if not k.bad), key=lambda k: k.timestamp)
         if not kfs:
             return Trajectory.empty(name)
         mats = invert(np.stack([k.T_cw for k in kfs]))
@@ -225,7 +269,8 @@ class Slam:
         """Every tracked frame re-derived from its reference keyframe's final pose."""
         if not self._stamps:
             return Trajectory.empty(name)
-        ref_cw = np.stack([k.T_cw for k in self._refs])
+        self.flush()
+        ref_cw = np.stack([k.final_T_cw() for k in self._refs])
         T_cw = np.einsum("nij,njk->nik", np.stack(self._rel), ref_cw)
         return Trajectory.from_matrices(np.array(self._stamps), invert(T_cw), name)
 

@@ -3,10 +3,13 @@
 Per frame: predict with a constant-velocity model and search the last frame's points by
 projection (falling back to descriptor matching against the reference keyframe), optimise the
 pose, then track the local map (covisible keyframes and their points) and optimise again.
-Keyframes are inserted by ORB-SLAM's stereo rules; a minimal inline local mapping adds
-observations, creates stereo points and culls rarely-found points. When tracking is lost the
-frame is relocalised against keyframes (descriptor matches + EPnP RANSAC + refinement); when
-that keeps failing a new map is started from the last good pose.
+Keyframes are inserted by ORB-SLAM's stereo rules (observations of the tracked points and new
+close stereo points are added here); the rest of local mapping runs in
+:class:`~vslam.slam.local_mapping.LocalMapper` (a thread, or inline). Tracking holds the map
+lock for one frame. When tracking is lost the frame is relocalised against candidate
+keyframes from the place index (brute-force descriptor votes without a vocabulary), by
+descriptor matches + EPnP RANSAC + refinement; when that keeps failing a new map is started
+from the last good pose.
 """
 
 from __future__ import annotations
@@ -24,6 +27,7 @@ from numpy.typing import NDArray
 from vslam.camera import StereoCamera
 from vslam.slam.frame import Frame, Pyramid
 from vslam.slam.geometry import invert, orthonormalize, transform
+from vslam.slam.local_mapping import KeyframeDatabase, LocalMapper, LocalMappingOptions
 from vslam.slam.map import KeyFrame, Map
 from vslam.slam.matching import (
     TH_HIGH,
@@ -94,6 +98,8 @@ class TrackResult:
     n_inliers: int = 0
     ref_kf: KeyFrame | None = field(default=None, repr=False)
     map_ms: float = 0.0
+    #: The frame's pose relative to ``ref_kf`` when it was tracked (identity for a keyframe).
+    T_c_ref: F64 | None = field(default=None, repr=False)
 
 
 class Tracker:
@@ -106,7 +112,10 @@ class Tracker:
         pyramid: Pyramid,
         hooks: list[KeyframeHook] | None = None,
         options: TrackerOptions | None = None,
+        mapper: LocalMapper | None = None,
     ) -> None:
+        """Without ``mapper`` an inline one runs ``hooks`` (no BA, no culling of keyframes);
+        with one, ``hooks`` must be empty (the mapper calls its own)."""
         self.settings = settings
         self.camera = camera
         self.pyramid = pyramid
@@ -120,9 +129,28 @@ class Tracker:
         self.reloc_kf_lockout = opt.reloc_keyframe_lockout
         self.map_desc_for_last = opt.map_descriptors_for_last_frame
         self.n_triangulation_neighbours = opt.triangulation_neighbours
-        self.hooks: list[KeyframeHook] = list(hooks or [])
+        if mapper is None:
+            mapper = LocalMapper(
+                camera,
+                pyramid,
+                self.th_depth,
+                hooks,
+                LocalMappingOptions(
+                    threaded=False,
+                    local_ba=False,
+                    triangulate=opt.triangulate,
+                    triangulation_neighbours=opt.triangulation_neighbours,
+                    fuse=False,
+                    cull_keyframes=False,
+                    place_index=False,
+                ),
+            )
+        elif hooks:
+            raise ValueError("pass the hooks to the LocalMapper, not to the Tracker")
+        self.mapper = mapper
+        self.lock = mapper.lock
         self.max_frames = round(settings.fps) if settings.fps > 0 else 10
-        self.map = Map(pyramid, map_id=0)
+        self.map = Map(pyramid, map_id=0, lock=self.lock)
         self.maps: list[Map] = [self.map]
         self.state = TrackState.NOT_INITIALIZED
         self.last_frame: Frame | None = None
@@ -143,15 +171,56 @@ class Tracker:
         self.n_matched_inliers = 0
         self._last_ref: KeyFrame | None = None
         self._map_corrected = False
+        #: Per frame: ms waited for the map lock (local mapping's structural updates).
+        self.lock_wait_ms: list[float] = []
+        #: Per keyframe: ms waited for room in the mapper's queue (backpressure).
+        self.backpressure_ms: list[float] = []
+        #: Where relocalisation candidates came from: "place_index" or "brute_force".
+        self.reloc_sources: list[str] = []
+
+    @property
+    def hooks(self) -> list[KeyframeHook]:
+        """The back-end hooks local mapping calls after each keyframe."""
+        return self.mapper.hooks
+
+    @property
+    def database(self) -> KeyframeDatabase | None:
+        """The place index used for relocalisation (None: brute-force candidates)."""
+        return self.mapper.database
 
     def notify_map_corrected(self) -> None:
         """The back-end moved keyframes and points (a loop closure) inside a keyframe hook:
-        the frame being made a keyframe takes its keyframe's corrected pose and points."""
+        the frame being made a keyframe (inline mapping), or the last frame (threaded), takes
+        the corrected pose and point positions."""
         self._map_corrected = True
 
     # ================================================================ public entry
     def track(self, frame: Frame) -> TrackResult:
-        """Track one frame; updates map and state."""
+        """Track one frame under the map lock; updates map and state."""
+        t0 = time.perf_counter()
+        with self.lock:
+            self.lock_wait_ms.append((time.perf_counter() - t0) * 1e3)
+            if self._map_corrected:
+                self._refresh_after_correction()
+            res = self._track(frame)
+        if res.keyframe:
+            self.backpressure_ms.append(self.mapper.wait_for_room())
+        return res
+
+    def _refresh_after_correction(self) -> None:
+        """A loop correction happened in the mapper thread: the last frame's matched points
+        take their corrected positions (its pose follows its reference keyframe already)."""
+        self._map_corrected = False
+        last = self.last_frame
+        if last is None:
+            return
+        pid = last.point_ids
+        m = pid >= 0
+        m[m] = self.map.alive[pid[m]]
+        pid[(pid >= 0) & ~m] = -1
+        last.point_xyz[m] = self.map.pos[pid[m]]
+
+    def _track(self, frame: Frame) -> TrackResult:
         self.n_frames += 1
         fid = self.n_frames
         if self.state is TrackState.NOT_INITIALIZED:
@@ -202,6 +271,7 @@ class Tracker:
         self.last_T_ref = np.eye(4)
         self.last_good_T_cw = frame.T_cw.copy()
         self.velocity = None
+        self.mapper.insert(self.map, kf)
         log.info("map %d initialised with %d points", self.map.map_id, ids.size)
         return TrackResult(
             frame.T_cw.copy(),
@@ -210,6 +280,7 @@ class Tracker:
             n_inliers=ids.size,
             ref_kf=kf,
             new_map=self.map.map_id > 0,
+            T_c_ref=np.eye(4),
         )
 
     def _new_kf_id(self) -> int:
@@ -224,7 +295,7 @@ class Tracker:
         log.warning(
             "relocalisation failed %d times: starting map %d", self.lost_in_row, self.map.map_id + 1
         )
-        self.map = Map(self.pyramid, map_id=self.map.map_id + 1)
+        self.map = Map(self.pyramid, map_id=self.map.map_id + 1, lock=self.lock)
         self.maps.append(self.map)
         self.state = TrackState.NOT_INITIALIZED
         self.last_frame = None
@@ -241,14 +312,16 @@ class Tracker:
         return orthonormalize(self.last_T_ref @ self.last_ref_kf_pose())
 
     def last_ref_kf_pose(self) -> F64:
-        """T_cw of the reference keyframe of the last frame."""
+        """T_cw of the reference keyframe of the last frame (via its parent when culled)."""
         assert self._last_ref is not None
-        return self._last_ref.T_cw
+        return self._last_ref.final_T_cw()
 
     def _track_frame(self, frame: Frame, fid: int) -> bool:
         last = self.last_frame
         if last is None or self.ref_kf is None:
             return False
+        if self.ref_kf.bad:  # culled by local mapping: its live ancestor
+            self.ref_kf = self.ref_kf.resolve()[0]
         last.T_cw = self._last_frame_pose()
         self._update_last_frame(last)
         ok = False
@@ -435,8 +508,7 @@ class Tracker:
         pids = pids[mp.alive[pids]]
         if pids.size == 0:
             return [], None
-        n = mp._obs_n
-        rows = np.flatnonzero(mp.obs_alive[:n] & np.isin(mp.obs_pt[:n], pids))
+        rows = mp._rows_with_points(pids)
         ks, cnt = np.unique(mp.obs_kf[rows], return_counts=True)
         order = np.argsort(-cnt, kind="stable")
         ks = [int(k) for k in ks[order] if int(k) in mp.keyframes]
@@ -556,6 +628,8 @@ class Tracker:
             map_ms = (time.perf_counter() - t0) * 1e3
             is_kf = True
         assert self.ref_kf is not None
+        if self.ref_kf.bad:
+            self.ref_kf = self.ref_kf.resolve()[0]
         self._last_ref = self.ref_kf
         if is_kf:
             self.last_T_ref = np.eye(4)  # the new keyframe, possibly moved by local BA
@@ -571,6 +645,7 @@ class Tracker:
             n_inliers=self.n_inliers,
             ref_kf=self.ref_kf,
             map_ms=map_ms,
+            T_c_ref=self.last_T_ref.copy(),
         )
 
     def _need_keyframe(self, frame: Frame, fid: int) -> bool:
@@ -592,15 +667,25 @@ class Tracker:
         need_close = n_tracked_close < 100 and n_untracked_close > 70
         ratio = 0.4 if n_kfs < 2 else 0.75
         n_inl = int(tracked.sum())
+        idle = self.mapper.idle
+        backpressure = self.mapper.options.backpressure
         c1a = fid >= self.last_kf_frame + self.max_frames
-        c1b = True  # the inline local mapper is always idle
+        c1b = idle or backpressure  # with backpressure a busy mapper still takes keyframes
         c1c = n_inl < 0.25 * n_ref or need_close
         # > 15 inliers counts visual-odometry matches too, so a thinning map is replenished
         c2 = (n_inl < ratio * n_ref or need_close) and max(n_inl, self.n_matched_inliers) > 15
-        return (c1a or c1b or c1c) and c2
+        if not ((c1a or c1b or c1c) and c2):
+            return False
+        if idle:
+            return True
+        # busy mapper (ORB-SLAM, stereo): interrupt its BA, insert unless the queue is full
+        # (with backpressure the queue has room: tracking waited for it after the last one)
+        self.mapper.interrupt_ba()
+        return backpressure or self.mapper.queue_len < self.mapper.options.max_queue
 
     def _create_keyframe(self, frame: Frame, fid: int) -> None:
-        """New keyframe: observations of tracked points, new close stereo points, culling."""
+        """New keyframe: observations of tracked points and new close stereo points, then
+        local mapping (queued, or inline with the hooks)."""
         mp = self.map
         kf = KeyFrame.from_frame(self._new_kf_id(), frame, mp.map_id)
         mp.add_keyframe(kf)
@@ -622,15 +707,8 @@ class Tracker:
             frame.point_ids[new] = ids
             frame.point_xyz[new] = xyz_w
         mp.update_connections(kf.id)
-        mp.cull_recent_points(kf.id)
-        if self.triangulate:
-            from vslam.slam.triangulate import triangulate_new_points
-
-            triangulate_new_points(mp, kf, self.camera, self.n_triangulation_neighbours)
-            mp.update_connections(kf.id)
-        for hook in self.hooks:
-            hook(mp, kf)
-        if self._map_corrected:
+        self.mapper.insert(mp, kf)
+        if self._map_corrected and self.mapper.options.threaded is False:
             self._map_corrected = False
             frame.T_cw = kf.T_cw.copy()
             pid = frame.point_ids
@@ -647,18 +725,7 @@ class Tracker:
         mp = self.map
         if mp.n_keyframes == 0:
             return False
-        live = mp.point_ids()
-        if live.size < 15:
-            return False
-        qi, ti = knn_match(frame.descriptors, mp.desc[live], ratio=0.9, th=TH_HIGH)
-        if qi.size < 15:
-            return False
-        pts = live[ti]
-        n = mp._obs_n
-        rows = np.flatnonzero(mp.obs_alive[:n] & np.isin(mp.obs_pt[:n], pts))
-        ks, cnt = np.unique(mp.obs_kf[rows], return_counts=True)
-        order = np.argsort(-cnt, kind="stable")
-        cands = [int(k) for k in ks[order][:5] if int(k) in mp.keyframes]
+        cands = self._reloc_candidates(frame)
         for kid in cands:
             if self._relocalize_kf(frame, mp.keyframes[kid], fid):
                 self.ref_kf = mp.keyframes[kid]
@@ -666,6 +733,29 @@ class Tracker:
         frame.clear_matches()
         frame.T_cw = None
         return False
+
+    def _reloc_candidates(self, frame: Frame) -> list[int]:
+        """Keyframes sharing words with the frame (place index); without a vocabulary, or when
+        the index has none of this map's keyframes, the ones observing most brute-force
+        descriptor matches."""
+        mp = self.map
+        db = self.database
+        if db is not None and len(db):
+            cands = db.candidates(mp, frame.descriptors)
+            if cands:
+                self.reloc_sources.append("place_index")
+                return cands
+        self.reloc_sources.append("brute_force")
+        live = mp.point_ids()
+        if live.size < 15:
+            return []
+        qi, ti = knn_match(frame.descriptors, mp.desc[live], ratio=0.9, th=TH_HIGH)
+        if qi.size < 15:
+            return []
+        rows = mp._rows_with_points(live[ti])
+        ks, cnt = np.unique(mp.obs_kf[rows], return_counts=True)
+        order = np.argsort(-cnt, kind="stable")
+        return [int(k) for k in ks[order][:5] if int(k) in mp.keyframes]
 
     def _relocalize_kf(self, frame: Frame, kf: KeyFrame, fid: int) -> bool:
         mp = self.map

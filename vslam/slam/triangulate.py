@@ -14,10 +14,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from vslam.camera import StereoCamera
+from vslam.slam.frame import Pyramid
 from vslam.slam.map import KeyFrame, Map
 from vslam.slam.matching import TH_LOW, orientation_consistent
 
-__all__ = ["triangulate_new_points"]
+__all__ = ["commit_pair", "triangulate_new_points", "triangulate_pair"]
 
 F64 = NDArray[np.float64]
 I64 = NDArray[np.int64]
@@ -78,100 +79,126 @@ def _chi2(kf: KeyFrame, feat: I64, Xw: F64, cam: StereoCamera, inv_s2: F64) -> F
     return np.where(np.isfinite(chi2), chi2 / thr, np.inf)
 
 
-def triangulate_new_points(
-    mp: Map, kf: KeyFrame, camera: StereoCamera, n_neighbours: int = 10
-) -> int:
-    """Create map points from ``kf``'s unmatched features and its best neighbours'; count."""
-    pyr = mp.pyramid
+def triangulate_pair(
+    pyr: Pyramid, kf: KeyFrame, kf2: KeyFrame, camera: StereoCamera
+) -> tuple[I64, I64, F64]:
+    """Candidate new points between two keyframes: (features of ``kf`` (N,), features of
+    ``kf2`` (N,), world points (N,3)). Reads only the two keyframes (no map state), so local
+    mapping runs it outside the map lock and commits with :func:`commit_pair`."""
     K = camera.K
     s = pyr.scale_factors
     inv_s2 = pyr.inv_level_sigma2
-    created = 0
+    empty = (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 3)))
     c1 = kf.center
     P1 = K @ kf.T_cw[:3]
-    for nid in mp.covisible(kf.id, n_neighbours):
+    c2 = kf2.center
+    if np.linalg.norm(c2 - c1) < camera.baseline:
+        return empty
+    u1 = np.flatnonzero(kf.point_ids < 0)
+    u2 = np.flatnonzero(kf2.point_ids < 0)
+    if u1.size == 0 or u2.size == 0:
+        return empty
+    F = _fundamental(kf, kf2, K)
+    # epipolar line in image 2 of each x1: l2 = F^T x1
+    x1h = np.column_stack([kf.xy[u1], np.ones(u1.size)]).astype(np.float32)
+    l2 = x1h @ F.astype(np.float32)  # (N,3) epipolar lines in image 2
+    l2 /= np.sqrt(l2[:, 0:1] ** 2 + l2[:, 1:2] ** 2) + np.float32(1e-12)
+    x2 = kf2.xy[u2].astype(np.float32)
+    # (N,M) point-line distances by broadcasting (a K=3 matmul is slow in BLAS)
+    num = l2[:, 0:1] * x2[None, :, 0]
+    num += l2[:, 1:2] * x2[None, :, 1]
+    num += l2[:, 2:3]
+    lim = np.sqrt(3.84 * pyr.level_sigma2[kf2.octave[u2]]).astype(np.float32)
+    ok = np.abs(num, out=num) < lim[None, :]
+    # the epipole region (points too close to the other camera centre) is excluded
+    ep = K @ (kf2.T_cw[:3, :3] @ c1 + kf2.T_cw[:3, 3])
+    if ep[2] > 1e-9:
+        e_uv = ep[:2] / ep[2]
+        near = np.sum((kf2.xy[u2] - e_uv) ** 2, axis=1) < 100 * s[kf2.octave[u2]]
+        ok &= ~near[None, :]
+    if not ok.any():
+        return empty
+    i1, i2, d1 = _masked_knn(kf.descriptors[u1], kf2.descriptors[u2], ok)
+    good = d1 <= TH_LOW
+    i1, i2, d1 = i1[good], i2[good], d1[good]
+    if i1.size == 0:
+        return empty
+    # one-to-one: keep the best per feature in kf2
+    o = np.lexsort((d1, i2))
+    i1, i2 = i1[o], i2[o]
+    first = np.ones(i2.size, bool)
+    first[1:] = i2[1:] != i2[:-1]
+    i1, i2 = i1[first], i2[first]
+    f1, f2 = u1[i1], u2[i2]
+    keep = orientation_consistent(kf.angle[f1], kf2.angle[f2])
+    f1, f2 = f1[keep], f2[keep]
+    if f1.size == 0:
+        return empty
+    P2 = K @ kf2.T_cw[:3]
+    X = _triangulate(P1, P2, kf.xy[f1], kf2.xy[f2])
+    finite = np.all(np.isfinite(X), axis=1)
+    # parallax between the rays (ORB-SLAM: cos < 0.9998)
+    r1 = X - c1
+    r2 = X - c2
+    n1 = np.linalg.norm(r1, axis=1)
+    n2 = np.linalg.norm(r2, axis=1)
+    cos_par = np.einsum("ij,ij->i", r1, r2) / np.maximum(n1 * n2, 1e-12)
+    valid = finite & (cos_par < 0.9998) & (cos_par > 0)
+    # prefer a stereo point when stereo gives more parallax (ORB-SLAM does the same)
+    has_st = kf.depth[f1] > 0
+    if has_st.any():
+        st_cos = np.cos(2 * np.arctan2(camera.baseline / 2, np.maximum(kf.depth[f1], 1e-6)))
+        use_st = has_st & (st_cos < cos_par)
+        if use_st.any():
+            xc = camera.backproject(kf.xy[f1[use_st]], kf.depth[f1[use_st]])
+            X[use_st] = (xc - kf.T_cw[:3, 3]) @ kf.T_cw[:3, :3]
+            valid[use_st] = True
+    if not valid.any():
+        return empty
+    f1, f2, X = f1[valid], f2[valid], X[valid]
+    err1 = _chi2(kf, f1, X, camera, inv_s2)
+    err2 = _chi2(kf2, f2, X, camera, inv_s2)
+    ok2 = (err1 < 1.0) & (err2 < 1.0)
+    # scale consistency
+    d_1 = np.linalg.norm(X - c1, axis=1)
+    d_2 = np.linalg.norm(X - c2, axis=1)
+    ratio_dist = d_2 / np.maximum(d_1, 1e-9)
+    ratio_oct = s[kf.octave[f1]] / s[kf2.octave[f2]]
+    ok2 &= (ratio_dist * 1.5 > ratio_oct) & (ratio_dist < ratio_oct * 1.5)
+    return f1[ok2], f2[ok2], X[ok2]
+
+
+def commit_pair(mp: Map, kf: KeyFrame, kf2: KeyFrame, f1: I64, f2: I64, X: F64) -> int:
+    """Create the points of :func:`triangulate_pair` whose features are still free in both
+    keyframes (something may have matched them meanwhile); #created."""
+    if f1.size == 0 or kf.bad or kf2.bad:
+        return 0
+    ok = (kf.point_ids[f1] < 0) & (kf2.point_ids[f2] < 0)
+    f1, f2, X = f1[ok], f2[ok], X[ok]
+    if f1.size == 0:
+        return 0
+    ids = mp.create_points(kf, f1, X)
+    mp.add_observations(kf2, f2, ids)
+    return int(ids.size)
+
+
+def triangulate_new_points(
+    mp: Map,
+    kf: KeyFrame,
+    camera: StereoCamera,
+    n_neighbours: int = 10,
+    neighbours: list[int] | None = None,
+) -> int:
+    """Create map points from ``kf``'s unmatched features and its best neighbours'; count.
+
+    ``neighbours`` (keyframe ids) replaces the ``n_neighbours`` best covisible keyframes.
+    """
+    created = 0
+    nbs = mp.covisible(kf.id, n_neighbours) if neighbours is None else neighbours
+    for nid in nbs:
         kf2 = mp.keyframes.get(nid)
         if kf2 is None:
             continue
-        c2 = kf2.center
-        if np.linalg.norm(c2 - c1) < camera.baseline:
-            continue
-        u1 = np.flatnonzero(kf.point_ids < 0)
-        u2 = np.flatnonzero(kf2.point_ids < 0)
-        if u1.size == 0 or u2.size == 0:
-            continue
-        F = _fundamental(kf, kf2, K)
-        # epipolar line in image 2 of each x1: l2 = F^T x1
-        x1h = np.column_stack([kf.xy[u1], np.ones(u1.size)]).astype(np.float32)
-        l2 = x1h @ F.astype(np.float32)  # (N,3) epipolar lines in image 2
-        l2 /= np.sqrt(l2[:, 0:1] ** 2 + l2[:, 1:2] ** 2) + np.float32(1e-12)
-        x2 = kf2.xy[u2].astype(np.float32)
-        # (N,M) point-line distances by broadcasting (a K=3 matmul is slow in BLAS)
-        num = l2[:, 0:1] * x2[None, :, 0]
-        num += l2[:, 1:2] * x2[None, :, 1]
-        num += l2[:, 2:3]
-        lim = np.sqrt(3.84 * pyr.level_sigma2[kf2.octave[u2]]).astype(np.float32)
-        ok = np.abs(num, out=num) < lim[None, :]
-        # the epipole region (points too close to the other camera centre) is excluded
-        ep = K @ (kf2.T_cw[:3, :3] @ c1 + kf2.T_cw[:3, 3])
-        if ep[2] > 1e-9:
-            e_uv = ep[:2] / ep[2]
-            near = np.sum((kf2.xy[u2] - e_uv) ** 2, axis=1) < 100 * s[kf2.octave[u2]]
-            ok &= ~near[None, :]
-        if not ok.any():
-            continue
-        i1, i2, d1 = _masked_knn(kf.descriptors[u1], kf2.descriptors[u2], ok)
-        good = d1 <= TH_LOW
-        i1, i2, d1 = i1[good], i2[good], d1[good]
-        if i1.size == 0:
-            continue
-        # one-to-one: keep the best per feature in kf2
-        o = np.lexsort((d1, i2))
-        i1, i2 = i1[o], i2[o]
-        first = np.ones(i2.size, bool)
-        first[1:] = i2[1:] != i2[:-1]
-        i1, i2 = i1[first], i2[first]
-        f1, f2 = u1[i1], u2[i2]
-        keep = orientation_consistent(kf.angle[f1], kf2.angle[f2])
-        f1, f2 = f1[keep], f2[keep]
-        if f1.size == 0:
-            continue
-        P2 = K @ kf2.T_cw[:3]
-        X = _triangulate(P1, P2, kf.xy[f1], kf2.xy[f2])
-        finite = np.all(np.isfinite(X), axis=1)
-        # parallax between the rays (ORB-SLAM: cos < 0.9998)
-        r1 = X - c1
-        r2 = X - c2
-        n1 = np.linalg.norm(r1, axis=1)
-        n2 = np.linalg.norm(r2, axis=1)
-        cos_par = np.einsum("ij,ij->i", r1, r2) / np.maximum(n1 * n2, 1e-12)
-        valid = finite & (cos_par < 0.9998) & (cos_par > 0)
-        # prefer a stereo point when stereo gives more parallax (ORB-SLAM does the same)
-        has_st = kf.depth[f1] > 0
-        if has_st.any():
-            st_cos = np.cos(2 * np.arctan2(camera.baseline / 2, np.maximum(kf.depth[f1], 1e-6)))
-            use_st = has_st & (st_cos < cos_par)
-            if use_st.any():
-                xc = camera.backproject(kf.xy[f1[use_st]], kf.depth[f1[use_st]])
-                X[use_st] = (xc - kf.T_cw[:3, 3]) @ kf.T_cw[:3, :3]
-                valid[use_st] = True
-        if not valid.any():
-            continue
-        f1, f2, X = f1[valid], f2[valid], X[valid]
-        err1 = _chi2(kf, f1, X, camera, inv_s2)
-        err2 = _chi2(kf2, f2, X, camera, inv_s2)
-        ok2 = (err1 < 1.0) & (err2 < 1.0)
-        # scale consistency
-        d_1 = np.linalg.norm(X - c1, axis=1)
-        d_2 = np.linalg.norm(X - c2, axis=1)
-        ratio_dist = d_2 / np.maximum(d_1, 1e-9)
-        ratio_oct = s[kf.octave[f1]] / s[kf2.octave[f2]]
-        ok2 &= (ratio_dist * 1.5 > ratio_oct) & (ratio_dist < ratio_oct * 1.5)
-        ok2 &= (kf.point_ids[f1] < 0) & (kf2.point_ids[f2] < 0)
-        if not ok2.any():
-            continue
-        f1, f2, X = f1[ok2], f2[ok2], X[ok2]
-        ids = mp.create_points(kf, f1, X)
-        mp.add_observations(kf2, f2, ids)
-        created += int(ids.size)
+        f1, f2, X = triangulate_pair(mp.pyramid, kf, kf2, camera)
+        created += commit_pair(mp, kf, kf2, f1, f2, X)
     return created
