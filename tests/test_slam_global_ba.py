@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
+from slam_keyframes import CAM, observing_keyframe
 
-from vslam.camera import StereoCamera
 from vslam.slam.frame import Pyramid
 from vslam.slam.geometry import invert
 from vslam.slam.global_ba import (
@@ -22,8 +22,6 @@ from vslam.slam.global_ba import (
 from vslam.slam.map import KeyFrame, Map
 from vslam.slam.settings import Settings
 
-CAM = StereoCamera(450.0, 450.0, 376.0, 240.0, 0.32, 752, 480)
-
 
 def truth_poses(n: int) -> NDArray[np.float64]:
     """T_wc of n cameras 0.4 m apart along x, looking along +z, slightly yawed."""
@@ -36,21 +34,7 @@ def truth_poses(n: int) -> NDArray[np.float64]:
 def keyframe(kf_id: int, T_wc_est: NDArray, T_wc_true: NDArray, pts_w: NDArray,
              rng: np.random.Generator) -> tuple[KeyFrame, NDArray[np.int64]]:
     """A keyframe at the estimated pose observing the true points (0.5 px noise)."""
-    pc = (pts_w - T_wc_true[:3, 3]) @ T_wc_true[:3, :3]
-    uvr = CAM.project(pc)
-    vis = np.flatnonzero(
-        (pc[:, 2] > 1.0) & (uvr[:, 0] > 0) & (uvr[:, 0] < CAM.width) & (uvr[:, 1] > 0)
-        & (uvr[:, 1] < CAM.height) & (uvr[:, 2] > 0)
-    )
-    uvr = uvr[vis] + rng.normal(0.0, 0.5, (len(vis), 3))
-    n = len(vis)
-    kf = KeyFrame(
-        id=kf_id, frame_index=kf_id, timestamp=float(kf_id), T_cw=invert(T_wc_est),
-        xy=uvr[:, :2].copy(), octave=np.zeros(n, np.int32), angle=np.zeros(n, np.float32),
-        descriptors=rng.integers(0, 256, (n, 32), dtype=np.uint8), u_right=uvr[:, 2].copy(),
-        depth=CAM.bf / (uvr[:, 0] - uvr[:, 2]), point_ids=np.full(n, -1, np.int64),
-    )
-    return kf, vis
+    return observing_keyframe(kf_id, T_wc_est, T_wc_true, pts_w, rng, 0.5)
 
 
 def drifted_map(n_kf: int = 6, seed: int = 0) -> tuple[Map, NDArray, NDArray, NDArray]:

@@ -7,12 +7,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from slam_keyframes import CAM, observing_keyframe
 from slam_planar_world import PlanarCorridor
 
-from vslam.camera import StereoCamera
 from vslam.metrics import ape
 from vslam.slam.frame import Pyramid
-from vslam.slam.geometry import invert
 from vslam.slam.global_ba import GlobalBAParams
 from vslam.slam.loop_closing import LoopCloser, LoopClosingParams
 from vslam.slam.map import KeyFrame, Map
@@ -45,28 +44,13 @@ def _keyframe(kf_id: int, n: int, T_cw: np.ndarray) -> KeyFrame:
     )
 
 
-CAM = StereoCamera(450.0, 450.0, 376.0, 240.0, 0.32, 752, 480)
 
 
 def _observing_keyframe(
     kf_id: int, T_est: np.ndarray, T_true: np.ndarray, pts_w: np.ndarray, rng: np.random.Generator
 ) -> tuple[KeyFrame, np.ndarray]:
     """A keyframe at the estimated pose observing the true points it sees (0.3 px noise)."""
-    pc = (pts_w - T_true[:3, 3]) @ T_true[:3, :3]
-    uvr = CAM.project(pc)
-    vis = np.flatnonzero(
-        (pc[:, 2] > 1.0) & (uvr[:, 0] > 0) & (uvr[:, 0] < CAM.width) & (uvr[:, 1] > 0)
-        & (uvr[:, 1] < CAM.height) & (uvr[:, 2] > 0)
-    )
-    uvr = uvr[vis] + rng.normal(0.0, 0.3, (len(vis), 3))
-    n = len(vis)
-    kf = KeyFrame(
-        id=kf_id, frame_index=kf_id, timestamp=float(kf_id), T_cw=invert(T_est),
-        xy=uvr[:, :2].copy(), octave=np.zeros(n, np.int32), angle=np.zeros(n, np.float32),
-        descriptors=rng.integers(0, 256, (n, 32), dtype=np.uint8), u_right=uvr[:, 2].copy(),
-        depth=CAM.bf / (uvr[:, 0] - uvr[:, 2]), point_ids=np.full(n, -1, np.int64),
-    )
-    return kf, vis
+    return observing_keyframe(kf_id, T_est, T_true, pts_w, rng, 0.3)
 
 
 def _track_into_map(

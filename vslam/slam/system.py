@@ -33,7 +33,7 @@ from vslam.trajectory import Trajectory
 if TYPE_CHECKING:
     from vslam.slam.loop_closing import LoopCloser
 
-__all__ = ["Pose", "Slam", "local_ba_hook"]
+__all__ = ["Pose", "Slam"]
 
 log = logging.getLogger(__name__)
 
@@ -53,38 +53,6 @@ class Pose:
     def position(self) -> F64:
         """Camera centre in the world."""
         return self.T_wc[:3, 3].copy()
-
-
-def local_ba_hook(camera: StereoCamera, n_covisible: int = 10) -> KeyframeHook | None:
-    """A keyframe hook running the gtsam local BA inline, or None when unavailable (kept for
-    callers composing their own hooks; :class:`Slam` runs BA in its local mapper)."""
-    try:
-        from vslam.slam.local_ba import local_bundle_adjust
-    except ImportError:
-        return None
-
-    def hook(mp: Map, kf: KeyFrame) -> None:
-        win = mp.local_window(kf.id, n_covisible)
-        if win is None or win.obs_kf.size < 10:
-            return
-        try:
-            res = local_bundle_adjust(
-                camera,
-                win.kf_poses_cw,
-                win.kf_fixed,
-                win.points_w,
-                win.obs_kf,
-                win.obs_pt,
-                win.obs_uvr,
-                win.obs_octave,
-                mp.pyramid.inv_level_sigma2,
-            )
-        except Exception as err:  # a failed BA must never stop tracking
-            log.warning("local BA at keyframe %d failed: %s", kf.id, err)
-            return
-        mp.apply_window(win, res.kf_poses_cw, res.points_w, res.inlier_mask)
-
-    return hook
 
 
 def _make_loop_closer(camera: StereoCamera) -> LoopCloser | None:
