@@ -38,9 +38,10 @@ ConfigName = Literal["no-nmpc", "sdnn", "full"]
 CONFIGS: tuple[str, ...] = ("no-nmpc", "sdnn", "full")
 TERRAINS: tuple[str, ...] = ("asphalt", "soft-soil")
 #: RSDNN gains for the closed loop: the same as the actuation comparison's (``RsdnnGains()``,
-#: ε = 1500). Measured, full lap, "full", truth poses (`/tmp/exp8.py`-style run_scenario
-#: calls): soft soil max E 0.079 m, wheel RMSE 0.027 rad/s, V̄̇ ≤ −μV̄ + ℓ violated on 0 % of
-#: samples; with ε = 400: 0.078 m, 0.036 rad/s, 0 %. (An earlier turning-load model that
+#: ε = 1500). Measured, full lap, "full", truth poses (``run_scenario("soft-soil", "full",
+#: laps=1.0, gains=RsdnnGains(epsilon=e, kappa=e / 2))``): soft soil max E 0.079 m, wheel
+#: RMSE 0.027 rad/s, Lyapunov bound violated on 0 % of samples; with ε = 400: 0.078 m,
+#: 0.036 rad/s, 0 %. (An earlier turning-load model that
 #: loaded both drives alike made ε = 1500 ring in the tight turns; that was the model's
 #: positive feedback, not the law.)
 CLOSED_LOOP_GAINS = RsdnnGains()

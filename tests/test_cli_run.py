@@ -98,7 +98,7 @@ def test_resource_monitor_counts_child_processes() -> None:
     burn = "import time\nt = time.process_time()\nwhile time.process_time() - t < 0.5: pass"
     hold = (
         "import time\nb = bytearray(200 * 2**20)\n"
-        "b[::4096] = b'x' * len(b[::4096])\ntime.sleep(0.6)"
+        "b[::4096] = b'x' * len(b[::4096])\ntime.sleep(1.5)"  # > the 1 s child re-listing
     )
     with ResourceMonitor(interval=0.02) as mon:
         own = mon.rss_now

@@ -84,12 +84,13 @@ class ResourceMonitor:
             total += ct.user + ct.system
         return float(total)
 
-    def _rss(self) -> int:
-        """RSS of this process plus its live children (bytes)."""
+    def _rss(self, children: list[Any] | None = None) -> int:
+        """RSS of this process plus its live children (bytes); ``children`` reuses a list
+        (finding children scans every process on the machine, ~1.6 ms at 70 processes)."""
         import psutil
 
         rss = int(self._proc.memory_info().rss)
-        for child in self._children():
+        for child in self._children() if children is None else children:
             try:
                 rss += int(child.memory_info().rss)
             except psutil.Error:
@@ -97,8 +98,15 @@ class ResourceMonitor:
         return rss
 
     def _run(self) -> None:
+        # children are re-listed about once a second, their RSS read on every sample
+        relist = max(1, round(1.0 / self._interval))
+        children: list[Any] = []
+        k = 0
         while not self._stop.wait(self._interval):
-            self.peak_rss = max(self.peak_rss, self._rss())
+            if k % relist == 0:
+                children = self._children()
+            k += 1
+            self.peak_rss = max(self.peak_rss, self._rss(children))
 
     def __enter__(self) -> ResourceMonitor:
         self._t0 = time.perf_counter()
