@@ -10,7 +10,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from control_loop.plant import FloatArray, as_finite_vector, check_dt
-from control_loop.terrain import Terrain
+from control_loop.terrain import Terrain, rolling_factor
 from vslam.errors import ControlError
 
 __all__ = [
@@ -31,13 +31,14 @@ class RobotParams:
     gives ≤ 0.4 m/s, i.e. a ~50 m lemniscate lap in about 3 minutes as in the paper.
 
     The drive load is normalised to the drive's rated load torque (1.0 = rated):
-    ``rolling_load`` on both sides, plus ± ``turn_load_gain`` × the signed turning tightness
-    (θ̇_R − θ̇_L) / (|θ̇_R| + |θ̇_L|) (0 straight, ±1 spinning on the spot; it equals c·κ for a
-    path of curvature κ) on the outer/inner side, clipped to ±``max_load``. Skid steering must
-    scrub the tyres sideways to turn: the resisting yaw moment loads the outer drive far more
-    than straight driving and back-drives the inner one, which must then brake. (Loading both
-    sides alike would be a positive feedback: a lagging inner wheel would raise the load that
-    slows it further.)"""
+    ``rolling_load`` (asphalt's; the terrain scales it, see
+    :func:`control_loop.terrain.rolling_factor`) on both sides, plus ± ``turn_load_gain`` ×
+    the signed turning tightness (θ̇_R − θ̇_L) / (|θ̇_R| + |θ̇_L|) (0 straight, ±1 spinning on
+    the spot; it equals c·κ for a path of curvature κ) on the outer/inner side, clipped to
+    ±``max_load``. Skid steering must scrub the tyres sideways to turn: the resisting yaw
+    moment loads the outer drive far more than straight driving and back-drives the inner
+    one, which must then brake. (Loading both sides alike would be a positive feedback: a
+    lagging inner wheel would raise the load that slows it further.)"""
 
     wheel_radius: float = 0.5
     half_track: float = 0.9
@@ -146,7 +147,8 @@ class SkidSteerRobot:
     def turning_load(self, theta_dot: FloatArray) -> FloatArray:
         """Normalised drive loads (2,) (R, L) for wheel speeds ``theta_dot`` (1.0 = the
         drive's rated load torque, negative = the ground drives the wheel): the rolling share
-        on both sides plus the skid-steer turning-resistance moment, which loads the outer
+        on both sides (× the terrain's rolling factor at the current pose) plus the
+        skid-steer turning-resistance moment, which loads the outer
         side and back-drives the inner side (its drive must brake) in proportion to the
         signed turning tightness (θ̇_R − θ̇_L) / (|θ̇_R| + |θ̇_L| + eps)."""
         td = np.asarray(theta_dot, dtype=np.float64)
@@ -156,9 +158,5 @@ class SkidSteerRobot:
         signed = float(td[0] - td[1]) / (abs(float(td[0])) + abs(float(td[1])) + p.speed_eps)
         m = p.turn_load_gain * signed
         lim = p.max_load
-        return np.array(
-            [
-                min(max(p.rolling_load + m, -lim), lim),
-                min(max(p.rolling_load - m, -lim), lim),
-            ]
-        )
+        roll = p.rolling_load * rolling_factor(self.terrain, self.pose[:2])
+        return np.array([min(max(roll + m, -lim), lim), min(max(roll - m, -lim), lim)])

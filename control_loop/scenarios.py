@@ -37,14 +37,18 @@ __all__ = [
 ConfigName = Literal["no-nmpc", "sdnn", "full"]
 CONFIGS: tuple[str, ...] = ("no-nmpc", "sdnn", "full")
 TERRAINS: tuple[str, ...] = ("asphalt", "soft-soil")
-#: RSDNN gains for the closed loop: the same as the actuation comparison's (``RsdnnGains()``,
-#: ε = 1500). Measured, full lap, "full", truth poses (``run_scenario("soft-soil", "full",
-#: laps=1.0, gains=RsdnnGains(epsilon=e, kappa=e / 2))``): soft soil max E 0.079 m, wheel
-#: RMSE 0.027 rad/s, Lyapunov bound violated on 0 % of samples; with ε = 400: 0.078 m,
-#: 0.036 rad/s, 0 %. (An earlier turning-load model that
-#: loaded both drives alike made ε = 1500 ring in the tight turns; that was the model's
-#: positive feedback, not the law.)
-CLOSED_LOOP_GAINS = RsdnnGains()
+#: RSDNN gains for the closed loop: the actuation comparison's (``RsdnnGains()``, ε = 1500)
+#: plus integral action k_I = 1000 rpm per rad, which is NOT in the paper (``ki=0`` is the
+#: paper's law; ``vslam closed-loop --rsdnn-ki 0``). Why: without pose feedback, config
+#: "no-nmpc" needs < 1 % dead-reckoning error, and the paper's proportional law (gain capped
+#: near 1,000 rpm per rad/s by the drive's 3 Hz hydraulic mode) leaves 5–10 % wheel-speed
+#: error under the skid-steer turning load. Measured, one full lap, truth poses
+#: (``run_scenario(terrain, config, gains=replace(CLOSED_LOOP_GAINS, ki=k))``), max E in m:
+#: k_I = 0: asphalt no-nmpc stopped at the barrier, sdnn 0.027, full 0.017; soft soil
+#: no-nmpc stopped, sdnn 0.119, full 0.099. k_I = 1000: asphalt no-nmpc completes (0.203,
+#: wheel RMSE 0.0037 rad/s), full 0.011; soft soil full 0.085 (sdnn, no integrator: same).
+#: k_I = 3000 oscillates in the step test (Table III overshoot 0.14 m/s), so 1000.
+CLOSED_LOOP_GAINS = RsdnnGains(ki=1000.0)
 JSON_KEYS: tuple[str, ...] = (
     "terrain",
     "config",

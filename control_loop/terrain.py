@@ -20,6 +20,7 @@ __all__ = [
     "Terrain",
     "TerrainName",
     "make_terrain",
+    "rolling_factor",
 ]
 
 TerrainName = Literal["asphalt", "soft-soil", "ideal"]
@@ -34,6 +35,14 @@ class Terrain(Protocol):
     def slip(self, xy: NDArray[np.float64]) -> tuple[float, float, float]:
         """Return ``(slip_R, slip_L, lateral_drift_gain)`` at ``xy`` (2,)."""
         ...
+
+
+def rolling_factor(terrain: Terrain, xy: NDArray[np.float64]) -> float:
+    """Rolling resistance at ``xy`` relative to asphalt (multiplies
+    ``RobotParams.rolling_load``), from the terrain's optional ``rolling_factor(xy)``
+    method; 1.0 for terrains that do not define one (users' slip-only models)."""
+    fn = getattr(terrain, "rolling_factor", None)
+    return 1.0 if fn is None else float(fn(xy))
 
 
 class SmoothField:
@@ -69,6 +78,10 @@ class IdealTerrain:
         """Always ``(0, 0, 0)``."""
         return 0.0, 0.0, 0.0
 
+    def rolling_factor(self, xy: NDArray[np.float64]) -> float:
+        """Asphalt-like rolling resistance (1.0)."""
+        return 1.0
+
 
 class _FieldTerrain:
     """Slip from a smooth field: base slip in ``slip_range``, relative side difference up to
@@ -81,8 +94,12 @@ class _FieldTerrain:
         differential: float,
         drift_range: tuple[float, float],
         wavelength_m: tuple[float, float],
+        rolling_range: tuple[float, float] = (1.0, 1.0),
     ) -> None:
         lo, hi = slip_range
+        if not (0.0 < rolling_range[0] <= rolling_range[1]):
+            raise ControlError(f"rolling_range: expected 0 < low <= high, got {rolling_range}")
+        self.rolling_range = (float(rolling_range[0]), float(rolling_range[1]))
         if not (0.0 <= lo <= hi < 1.0):
             raise ControlError(f"slip_range: expected 0 <= low <= high < 1, got {slip_range}")
         if not (0.0 <= differential < 1.0):
@@ -125,6 +142,14 @@ class _FieldTerrain:
         dlo, dhi = self.drift_range
         return base * (1.0 + d), base * (1.0 - d), dlo + (dhi - dlo) * fk
 
+    def rolling_factor(self, xy: NDArray[np.float64]) -> float:
+        """Rolling resistance relative to asphalt at ``xy``: ``rolling_range`` mapped by the
+        same field as the base slip (deep, loose patches both slip and resist more)."""
+        lo, hi = self.rolling_range
+        if lo == hi:
+            return lo
+        return lo + (hi - lo) * float(self._base(np.asarray(xy, dtype=np.float64)[:2]))
+
 
 class Asphalt(_FieldTerrain):
     """Asphalt: minimal, nearly uniform slip. Default base slip 0.1–0.3 % (±10 % between
@@ -149,7 +174,12 @@ class Asphalt(_FieldTerrain):
 class SoftSoil(_FieldTerrain):
     """Soft soil: slip of varying intensity along the path, base 5–25 % from a seeded smooth
     field with 4–16 m wavelengths, up to ±25 % relative difference between sides (heading
-    drift), and lateral drift gain 0.05–0.15 s."""
+    drift), lateral drift gain 0.05–0.15 s, and rolling resistance 2.5–4.5× asphalt's,
+    highest where the slip is (sinkage: rolling-resistance coefficients of ~0.04–0.07 on
+    soft or loose soil against ~0.015 on asphalt). With ``RobotParams.rolling_load`` = 0.12
+    that is a straight-line drive load of 0.30–0.54, beyond the SDNN's training loads
+    (0–0.33), so the pure SDNN policy undershoots there: the out-of-distribution condition
+    the adaptive law is meant for."""
 
     def __init__(
         self,
@@ -157,8 +187,11 @@ class SoftSoil(_FieldTerrain):
         slip_range: tuple[float, float] = (0.05, 0.25),
         differential: float = 0.25,
         drift_range: tuple[float, float] = (0.05, 0.15),
+        rolling_range: tuple[float, float] = (2.5, 4.5),
     ) -> None:
-        super().__init__(seed, slip_range, differential, drift_range, (4.0, 16.0))
+        super().__init__(
+            seed, slip_range, differential, drift_range, (4.0, 16.0), rolling_range
+        )
 
 
 def make_terrain(name: str, seed: int = 0) -> Terrain:

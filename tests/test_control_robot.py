@@ -97,3 +97,13 @@ def test_robot_is_a_plant_and_rejects_bad_input() -> None:
         robot.step(np.array([0.1, 0.0]), 0.0)
     with pytest.raises(ControlError, match="wheel_radius"):
         RobotParams(wheel_radius=-1.0)
+
+
+def test_soft_soil_scales_the_rolling_share_of_the_load() -> None:
+    p = RobotParams()
+    soil = SoftSoil(seed=3)
+    robot = SkidSteerRobot(p, soil, pose=np.array([2.0, 1.0, 0.0]))
+    factor = soil.rolling_factor(robot.pose[:2])
+    np.testing.assert_allclose(robot.turning_load(np.array([0.6, 0.6])), p.rolling_load * factor)
+    gentle = robot.turning_load(np.array([0.65, 0.55]))  # unclipped: a pure yaw moment on top
+    np.testing.assert_allclose(gentle.sum(), 2 * p.rolling_load * factor)

@@ -86,10 +86,10 @@ def test_paper_outcomes_on_soft_soil_short_path() -> None:
     r2, r3 = runs["sdnn"], runs["full"]
     assert r2.completed and r3.completed
     assert r2.max_E < 0.4 and r3.max_E < 0.4
-    # (3) tracks the wheels best; its pose error is no worse than (2)'s (the NMPC makes up
-    # most of the SDNN's lag, so here the two are within a few percent of each other).
+    # (3) tracks the wheels best and has the smaller pose error: soft soil's rolling
+    # resistance lies beyond the SDNN's training loads, so the pure SDNN policy undershoots.
     assert r3.wheel_rmse < r2.wheel_rmse
-    assert r3.rms_E <= 1.1 * r2.rms_E
+    assert r3.rms_E < r2.rms_E and r3.max_E < r2.max_E
     # Stability claim along (3): V̄̇ ≤ −μV̄ + ℓ on (nearly) every logged sample.
     assert r3.lyapunov_violation_fraction is not None and r3.lyapunov_violation_fraction < 0.01
 
@@ -117,24 +117,21 @@ def test_sdnn_errors_peak_at_the_tight_turn() -> None:
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(
-    reason="without pose feedback the lap needs < 1 % dead-reckoning error; the paper's P-type "
-    "law (gain limit ~1000 rpm per rad/s from the drive's 3 Hz hydraulic mode) leaves 5-10 % "
-    "wheel-speed errors under skid-steer turning loads, and asphalt slip alone gives E 0.48 m",
-    strict=False,
-)
 def test_no_nmpc_finishes_on_asphalt_short_path() -> None:
     res = run_scenario("asphalt", "no-nmpc", laps=SHORT)
     assert res.completed, res.stopped_by
-    assert res.max_E < 0.4
+    assert res.max_E < 0.25
+    assert res.wheel_rmse < 0.01
 
 
 @pytest.mark.slow
-def test_no_nmpc_finishes_on_asphalt_with_the_optional_integral_term() -> None:
-    # the diagnosis of the xfail above: give the low level integral action (not in the
-    # paper) and the open-loop run stays within the barrier
-    gains = dataclasses.replace(CLOSED_LOOP_GAINS, ki=1000.0)
-    res = run_scenario("asphalt", "no-nmpc", laps=SHORT, gains=gains)
-    assert res.completed, res.stopped_by
-    assert res.max_E < 0.25
-    assert res.wheel_rmse < 0.01
+def test_paper_law_alone_leaves_large_wheel_errors_without_nmpc() -> None:
+    # why CLOSED_LOOP_GAINS carries integral action: the paper's proportional law (k_I = 0)
+    # tracks the asphalt wheel references far worse, which without pose feedback is drift
+    paper = run_scenario(
+        "asphalt", "no-nmpc", laps=SHORT, gains=dataclasses.replace(CLOSED_LOOP_GAINS, ki=0.0)
+    )
+    ours = run_scenario("asphalt", "no-nmpc", laps=SHORT)
+    assert CLOSED_LOOP_GAINS.ki > 0
+    assert paper.wheel_rmse > 5.0 * ours.wheel_rmse
+    assert paper.max_E > ours.max_E

@@ -5,7 +5,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from control_loop.terrain import Asphalt, IdealTerrain, SoftSoil, Terrain, make_terrain
+from control_loop.terrain import (
+    Asphalt,
+    IdealTerrain,
+    SoftSoil,
+    Terrain,
+    make_terrain,
+    rolling_factor,
+)
 from vslam.errors import ControlError
 
 
@@ -52,3 +59,28 @@ def test_make_terrain_and_protocol() -> None:
         make_terrain("ice", 0)
     with pytest.raises(ControlError, match="slip_range"):
         SoftSoil(slip_range=(0.3, 0.1))
+
+
+def test_soft_soil_resists_rolling_more_where_it_slips_more() -> None:
+    soil = SoftSoil(seed=1)
+    xy = _grid()[::37]
+    factor = np.array([soil.rolling_factor(p) for p in xy])
+    assert factor.min() >= 2.5 and factor.max() <= 4.5 and np.ptp(factor) > 1.0
+    base = soil.slip_field(xy)[:, :2].mean(axis=1)
+    # both come from the same field: the factor is an increasing affine map of the base slip
+    np.testing.assert_allclose(factor, 2.5 + 2.0 * (base - 0.05) / 0.20, atol=1e-9)
+    assert rolling_factor(Asphalt(seed=1), xy[0]) == 1.0
+    assert rolling_factor(IdealTerrain(), xy[0]) == 1.0
+
+
+def test_rolling_factor_defaults_to_one_for_slip_only_terrains() -> None:
+    class SlipOnly:
+        def slip(self, xy: np.ndarray) -> tuple[float, float, float]:
+            return 0.1, 0.1, 0.0
+
+    assert rolling_factor(SlipOnly(), np.zeros(2)) == 1.0
+
+
+def test_rolling_range_is_validated() -> None:
+    with pytest.raises(ControlError, match="rolling_range"):
+        SoftSoil(rolling_range=(0.0, 1.0))

@@ -89,7 +89,7 @@ def run_closed_loop_cli(args: argparse.Namespace) -> int:
     nmpc_params = NmpcParams(horizon_s=horizon, dt_ocp=dt_ocp, period_s=period_s)
     slam_settings = _slam_settings(args) if args.pose_source == "slam" else None
     pose_timeout = _positive("pose-timeout-s", float(args.pose_timeout_s))
-    ki = float(args.rsdnn_ki)
+    ki = CLOSED_LOOP_GAINS.ki if args.rsdnn_ki is None else float(args.rsdnn_ki)
     if not (math.isfinite(ki) and ki >= 0.0):
         raise SettingsError(f"--rsdnn-ki: expected a finite value >= 0, got {args.rsdnn_ki}")
     gains = replace(CLOSED_LOOP_GAINS, ki=ki)
@@ -293,9 +293,10 @@ def register(subparsers: Any) -> None:
     p.add_argument(
         "--rsdnn-ki",
         type=float,
-        default=0.0,
-        help="RSDNN integral gain in rpm per rad (default 0 = the paper's law; not in the "
-        "paper: lets 'no-nmpc' finish on asphalt, see control_loop.rsdnn)",
+        default=None,
+        help="RSDNN integral gain in rpm per rad (default 1000; 0 = the paper's law exactly; "
+        "the integral term is not in the paper: it lets 'no-nmpc' finish on asphalt, see "
+        "control_loop.scenarios.CLOSED_LOOP_GAINS)",
     )
     p.add_argument("--seed", type=int, default=0, help="terrain / noise seed (default 0)")
     p.add_argument(
