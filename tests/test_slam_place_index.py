@@ -148,7 +148,7 @@ def test_scores_are_the_same_across_merges_of_the_inverted_file() -> None:
         index.add(i, b)
         if i == 30:
             index.remove(3)
-    assert len(index._row) > 20_000 and index._p_nnz > 0  # both parts in use
+    assert index.merged_entries > 20_000 and index.pending_entries > 0  # both parts in use
     q = vocab.transform(leaf[rng.integers(0, len(leaf), 400)])[0]
     score, common = index.scores(q)
     ids, alive = index.row_keyframes()
@@ -158,6 +158,133 @@ def test_scores_are_the_same_across_merges_of_the_inverted_file() -> None:
         assert score[r] == pytest.approx(bow_score(q, bows[k]), abs=1e-12)
         assert common[r] == len(np.intersect1d(q.words, bows[k].words))
     assert 3 not in dict(index.query(q))
+
+
+def random_bow(rng: np.random.Generator, n_words: int, n: int, p: NDArray[np.float64]) -> BowVector:
+    """``n`` distinct words drawn with probabilities ``p`` (a few frequent words, as in real
+    images), random positive weights normalised to sum 1."""
+    words = np.sort(rng.choice(n_words, size=n, replace=False, p=p)).astype(np.int32)
+    w = rng.random(n) + 1e-3
+    return BowVector(words, w / w.sum())
+
+
+def brute_force(
+    q: BowVector, kfs: dict[int, BowVector], n_words: int
+) -> dict[int, tuple[float, int]]:
+    """Per keyframe (sum of min of the dense weight vectors, shared-word count), computed on
+    dense vectors independently of the inverted file."""
+    dq = dense(q, n_words)
+    out = {}
+    for k, b in kfs.items():
+        db = dense(b, n_words)
+        out[k] = (float(np.minimum(dq, db).sum()), int(((dq > 0) & (db > 0)).sum()))
+    return out
+
+
+def check_against_brute_force(
+    index: PlaceIndex, q: BowVector, kfs: dict[int, BowVector], n_words: int
+) -> None:
+    """Every live keyframe's score and shared-word count equal the dense reference; dead rows
+    never surface in query(); query() orders and filters like a sort of the reference."""
+    ref = brute_force(q, kfs, n_words)
+    score, common = index.scores(q)
+    ids, alive = index.row_keyframes()
+    assert sorted(ids[alive].tolist()) == sorted(kfs)
+    for r in np.flatnonzero(alive).tolist():
+        s_ref, c_ref = ref[int(ids[r])]
+        assert score[r] == pytest.approx(s_ref, rel=0, abs=1e-12)
+        assert common[r] == c_ref
+    # Each stored entry of a query word is read once and counted once, dead rows included.
+    assert index.entries_touched(q) == int(common.sum())
+    exclude = set(list(kfs)[:3])
+    got = index.query(q, exclude=exclude, min_score=0.05, top=7, min_common_words=3)
+    want = sorted(
+        ((k, s) for k, (s, c) in ref.items() if k not in exclude and c >= 3 and s >= 0.05),
+        key=lambda kv: -kv[1],
+    )[:7]
+    assert [k for k, _ in got] == [k for k, _ in want]  # random weights: no ties
+    np.testing.assert_allclose([s for _, s in got], [s for _, s in want], rtol=0, atol=1e-12)
+
+
+def test_scores_equal_a_dense_brute_force_through_adds_removes_and_merges() -> None:
+    """Random bag-of-words vectors (Zipf-like word frequencies, so some postings are long) go
+    through adds, removals, re-adds of the same id and several merges of the pending part;
+    after each phase every score and shared-word count equals the dense reference."""
+    rng = np.random.default_rng(21)
+    n_words = 3000
+    p = 1.0 / np.arange(1, n_words + 1) ** 0.8
+    p = rng.permutation(p / p.sum())
+    index = PlaceIndex(n_words)
+    queries = [random_bow(rng, n_words, 250, p) for _ in range(3)]
+    empty = BowVector(np.zeros(0, np.int32), np.zeros(0))
+    queries.append(empty)
+    score, common = index.scores(queries[0])
+    assert score.shape == common.shape == (0,) and index.query(queries[0]) == []
+    kfs: dict[int, BowVector] = {999: empty}  # a keyframe without words scores 0
+    index.add(999, empty)
+    merges, saw_pending = 0, False
+    for step in range(260):
+        kf = int(rng.integers(0, 220))  # ids repeat: re-adding replaces the old vector
+        kfs[kf] = random_bow(rng, n_words, int(rng.integers(1, 400)), p)
+        pending_before = index.pending_entries
+        index.add(kf, kfs[kf])
+        merges += index.pending_entries < pending_before
+        if step % 7 == 3:  # remove a live keyframe (merged or still pending)
+            gone = int(rng.choice(list(kfs)))
+            index.remove(gone)
+            del kfs[gone]
+        if step % 40 == 39:
+            saw_pending |= index.pending_entries > 0 and index.merged_entries > 0
+            for q in queries:
+                check_against_brute_force(index, q, kfs, n_words)
+    assert merges >= 2 and saw_pending  # both parts and the merge were exercised
+    own = next(k for k, b in kfs.items() if len(b))
+    for q in [*queries, kfs[own]]:
+        check_against_brute_force(index, q, kfs, n_words)
+    assert dict(index.query(kfs[own]))[own] == pytest.approx(1.0, abs=1e-12)
+    assert index.query(queries[-1]) == []  # no shared word, nothing returned
+
+
+def test_merge_drops_removed_keyframes_and_keeps_every_live_entry() -> None:
+    """The pending part is merged once it exceeds 20,000 entries: with 300 words per keyframe
+    that is at the 67th add. Each merge leaves exactly the live keyframes' entries (removed
+    ones, pending or merged, are dropped) and scores still equal the dense reference."""
+    rng = np.random.default_rng(22)
+    n_words = 1000
+    p = np.full(n_words, 1.0 / n_words)
+    index = PlaceIndex(n_words)
+    kfs: dict[int, BowVector] = {}
+    q = random_bow(rng, n_words, 300, p)
+
+    def add(ids: range) -> None:
+        for k in ids:
+            kfs[k] = random_bow(rng, n_words, 300, p)
+            index.add(k, kfs[k])
+
+    def remove(ids: tuple[int, ...]) -> None:
+        for k in ids:
+            index.remove(k)
+            del kfs[k]
+
+    add(range(60))
+    assert (index.merged_entries, index.pending_entries) == (0, 18_000)
+    remove((0, 5, 59))  # removed while pending
+    check_against_brute_force(index, q, kfs, n_words)
+    add(range(60, 67))  # the 67th add makes 20,100 pending entries: merge
+    assert (index.merged_entries, index.pending_entries) == (64 * 300, 0)
+    check_against_brute_force(index, q, kfs, n_words)
+    remove((10, 20))  # removed after the merge
+    add(range(100, 166))
+    assert index.pending_entries == 66 * 300 and index.merged_entries == 64 * 300
+    check_against_brute_force(index, q, kfs, n_words)
+    add(range(166, 167))  # second merge
+    assert (index.merged_entries, index.pending_entries) == (129 * 300, 0)
+    assert index.merged_entries == sum(len(b) for b in kfs.values())
+    check_against_brute_force(index, q, kfs, n_words)
+    _, common = index.scores(q)
+    ids, alive = index.row_keyframes()
+    assert not alive[np.isin(ids, [0, 5, 59, 10, 20])].any()
+    assert (common[~alive] == 0).all()  # their entries are gone, not just hidden
 
 
 def test_vocabulary_save_load_roundtrip(vocab: Vocabulary, tmp_path: Path) -> None:

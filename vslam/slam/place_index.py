@@ -384,9 +384,12 @@ class Vocabulary:
 class PlaceIndex:
     """Inverted file over keyframe bag-of-words vectors with DBoW2's L1 score.
 
-    Entries are kept sorted by word in flat arrays (CSC-like); new keyframes go to a small
-    pending buffer merged in when it grows, so ``add`` is cheap and ``query`` is a gather +
-    ``bincount`` over the entries of the query's words, with no loop over keyframes.
+    Entries live in two word-sorted CSC parts (per word a contiguous block of (row, weight)):
+    a large merged part and a small pending part that ``add`` inserts into (work proportional
+    to the pending part); the pending part is folded into the merged one by a linear merge once
+    it outgrows ``merge_fraction`` of it. A query reads, in each part, only the blocks of its
+    own words and sums ``min(q_w, v_w)`` per row with ``bincount``: the cost is the number of
+    entries touched plus a few passes over the query's words, with no loop over keyframes.
     """
 
     def __init__(self, n_words: int, merge_fraction: float = 0.05) -> None:
@@ -397,19 +400,15 @@ class PlaceIndex:
         self._kf_row: dict[int, int] = {}
         self._alive = np.zeros(0, dtype=bool)
         self._bows: dict[int, BowVector] = {}
-        # Merged part, sorted by word.
+        # Merged and pending parts, each sorted by word: word w's entries are
+        # row[ptr[w]:ptr[w + 1]] and val[ptr[w]:ptr[w + 1]].
         self._ptr = np.zeros(self.n_words + 1, dtype=np.int64)
         self._row = np.zeros(0, dtype=np.int32)
         self._val = np.zeros(0, dtype=np.float64)
-        # Pending part (unsorted), in preallocated arrays grown by doubling.
-        self._p_word = np.zeros(1024, dtype=np.int32)
-        self._p_row = np.zeros(1024, dtype=np.int32)
-        self._p_val = np.zeros(1024, dtype=np.float64)
-        self._p_nnz = 0
-        # Scratch: the query as dense vectors over words (weight, membership), reset after use.
-        self._qdense = np.zeros(self.n_words, dtype=np.float64)
-        self._qmember = np.zeros(self.n_words, dtype=bool)
-        self._buf: tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float64]] | None = None
+        self._pptr = np.zeros(self.n_words + 1, dtype=np.int64)
+        self._prow = np.zeros(0, dtype=np.int32)
+        self._pval = np.zeros(0, dtype=np.float64)
+        self._ar = np.arange(4096, dtype=np.int64)  # 0, 1, 2, ... reused by every query
 
     def __len__(self) -> int:
         """Number of keyframes in the index."""
@@ -423,6 +422,23 @@ class PlaceIndex:
         """The stored vector of a keyframe."""
         return self._bows[kf_id]
 
+    @property
+    def merged_entries(self) -> int:
+        """Entries in the merged part (removed keyframes' entries included until a merge)."""
+        return len(self._row)
+
+    @property
+    def pending_entries(self) -> int:
+        """Entries added since the last merge."""
+        return len(self._prow)
+
+    def entries_touched(self, bow: BowVector) -> int:
+        """Inverted-file entries a query with ``bow`` reads (both parts): its cost measure."""
+        qw = bow.words.astype(np.int64)
+        m = self._ptr[qw + 1] - self._ptr[qw]
+        p = self._pptr[qw + 1] - self._pptr[qw]
+        return int(m.sum() + p.sum())
+
     def add(self, kf_id: int, bow: BowVector) -> None:
         """Index a keyframe's bag of words (replacing an earlier entry for the same id)."""
         if kf_id in self._kf_row:
@@ -434,19 +450,17 @@ class PlaceIndex:
         self._kf_row[kf_id] = row
         self._alive = np.append(self._alive, True)
         self._bows[kf_id] = bow
-        end = self._p_nnz + len(bow.words)
-        if end > len(self._p_word):
-            cap = max(end, 2 * len(self._p_word))
-            for name in ("_p_word", "_p_row", "_p_val"):
-                old = getattr(self, name)
-                arr = np.zeros(cap, dtype=old.dtype)
-                arr[: self._p_nnz] = old[: self._p_nnz]
-                setattr(self, name, arr)
-        self._p_word[self._p_nnz : end] = bow.words
-        self._p_row[self._p_nnz : end] = row
-        self._p_val[self._p_nnz : end] = bow.weights
-        self._p_nnz = end
-        if self._p_nnz > max(20_000, self._merge_fraction * len(self._row)):
+        w = bow.words.astype(np.int64)
+        if len(w):
+            # Each new entry goes after the pending entries of its word (words are unique and
+            # sorted, so np.insert keeps them in order); the block starts shift accordingly.
+            at = self._pptr[w + 1]
+            self._prow = np.insert(self._prow, at, row)
+            self._pval = np.insert(self._pval, at, bow.weights.astype(np.float64))
+            step = np.zeros(self.n_words + 1, dtype=np.int64)
+            step[w + 1] = 1
+            self._pptr += np.cumsum(step)
+        if len(self._prow) > max(20_000, self._merge_fraction * len(self._row)):
             self._merge()
 
     def remove(self, kf_id: int) -> None:
@@ -458,75 +472,93 @@ class PlaceIndex:
         del self._bows[kf_id]
 
     def _merge(self) -> None:
-        """Fold the pending entries (and drop removed rows) into the word-sorted arrays."""
-        counts = np.diff(self._ptr)
-        words = np.repeat(np.arange(self.n_words, dtype=np.int32), counts)
-        n = self._p_nnz
-        words = np.concatenate([words, self._p_word[:n]])
-        rows = np.concatenate([self._row, self._p_row[:n]])
-        vals = np.concatenate([self._val, self._p_val[:n]])
-        keep = self._alive[rows]
-        words, rows, vals = words[keep], rows[keep], vals[keep]
-        order = np.argsort(words, kind="stable")
-        self._row, self._val = rows[order], vals[order]
-        self._ptr = np.concatenate([[0], np.cumsum(np.bincount(words, minlength=self.n_words))])
-        self._p_nnz = 0
+        """Fold the pending part into the merged one and drop removed rows (linear, no sort).
+
+        Word w's block becomes its merged entries followed by its pending ones, so the pending
+        entries of w are inserted before merged position ``ptr[w + 1]`` and the block starts
+        add up: ``ptr + pptr``.
+        """
+        ptr, row, val = self._drop_dead(self._ptr, self._row, self._val)
+        pptr, prow, pval = self._drop_dead(self._pptr, self._prow, self._pval)
+        at = np.repeat(ptr[1:], np.diff(pptr))
+        self._ptr = ptr + pptr
+        self._row = np.insert(row, at, prow)
+        self._val = np.insert(val, at, pval)
+        self._pptr = np.zeros(self.n_words + 1, dtype=np.int64)
+        self._prow = np.zeros(0, dtype=np.int32)
+        self._pval = np.zeros(0, dtype=np.float64)
+
+    def _drop_dead(
+        self, ptr: NDArray[np.int64], row: NDArray[np.int32], val: NDArray[np.float64]
+    ) -> tuple[NDArray[np.int64], NDArray[np.int32], NDArray[np.float64]]:
+        """One part without the entries of removed rows (block starts shifted accordingly)."""
+        keep = self._alive[row]
+        if keep.all():
+            return ptr, row, val
+        dead_word = np.searchsorted(ptr, np.flatnonzero(~keep), side="right") - 1
+        shift = np.concatenate([[0], np.cumsum(np.bincount(dead_word, minlength=self.n_words))])
+        return ptr - shift, row[keep], val[keep]
+
+    def _arange(self, n: int) -> NDArray[np.int64]:
+        """A view ``0..n-1`` of a reused buffer (no fresh arange per query)."""
+        if len(self._ar) < n:
+            self._ar = np.arange(max(n, 2 * len(self._ar)), dtype=np.int64)
+        return self._ar[:n]
 
     def row_keyframes(self) -> tuple[NDArray[np.int64], NDArray[np.bool_]]:
         """(keyframe id (R,), alive (R,)) of each row, the index space of :meth:`scores`."""
         return np.array(self._rows_kf, dtype=np.int64), self._alive.copy()
 
-    def _scratch(self, n: int) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float64]]:
-        """Reusable (n,) int64, int64 and float64 buffers: fresh arrays of this size on every
-        query would cost as much in page faults as the arithmetic itself."""
-        buf = self._buf
-        if buf is None or len(buf[0]) < n:
-            cap = max(n, 2 * (0 if buf is None else len(buf[0])), 4096)
-            buf = (np.empty(cap, np.int64), np.empty(cap, np.int64), np.empty(cap, np.float64))
-            self._buf = buf
-        return buf[0][:n], buf[1][:n], buf[2][:n]
+    def _part_scores(
+        self,
+        ptr: NDArray[np.int64],
+        row: NDArray[np.int32],
+        val: NDArray[np.float64],
+        qw: NDArray[np.int64],
+        qv: NDArray[np.float64],
+        n_rows: int,
+    ) -> tuple[NDArray[np.float64], NDArray[np.int64]] | None:
+        """(sum of min weights, shared words) per row from one part, or None if none shared.
+
+        The query's word blocks are gathered in one pass: entry k of the gathered list is at
+        ``start(word) + (k - offset(word))``, a repeat of per-word constants plus 0..n-1.
+        """
+        starts = ptr[qw]
+        lens = ptr[qw + 1] - starts
+        ends = np.cumsum(lens)
+        total = int(ends[-1]) if len(ends) else 0
+        if total == 0:
+            return None
+        pos = np.repeat(starts - (ends - lens), lens)
+        pos += self._arange(total)
+        mins = np.take(val, pos)
+        np.minimum(mins, np.repeat(qv, lens), out=mins)
+        rows = np.take(row, pos)
+        return (
+            np.bincount(rows, weights=mins, minlength=n_rows),
+            np.bincount(rows, minlength=n_rows),
+        )
 
     def scores(self, bow: BowVector) -> tuple[NDArray[np.float64], NDArray[np.int32]]:
         """(L1 score, shared-word count) of the query against every row (dead rows included).
 
-        The entries of the query's words are gathered from the word-sorted arrays without
-        temporaries of their size: positions by a cumulative sum of unit steps with jumps at
-        each word's start, the query weight of each entry by its word slot.
+        Score of row r: ``sum over shared words w of min(q_w, v_w)`` (DBoW2's L1 score of
+        L1-normalised vectors), accumulated in ascending word order. A row's entries are all in
+        one part, so adding the two parts' sums adds exact zeros.
         """
         n_rows = len(self._rows_kf)
-        qw, qv = bow.words.astype(np.int64), bow.weights
-        starts = self._ptr[qw]
-        lens = self._ptr[qw + 1] - starts
-        nz = lens > 0
-        starts, lens, qv_nz = starts[nz], lens[nz], qv[nz]
-        total = int(lens.sum())
-        pos, slot, mins = self._scratch(total)
-        if total:
-            first = np.concatenate([[0], np.cumsum(lens)[:-1]])
-            pos.fill(1)
-            pos[first] = starts - np.concatenate([[1], (starts + lens)[:-1]]) + 1
-            pos[0] = starts[0]
-            np.cumsum(pos, out=pos)
-            slot.fill(0)
-            slot[first[1:]] = 1
-            np.cumsum(slot, out=slot)
-            np.take(self._val, pos, out=mins)
-            np.minimum(mins, np.take(qv_nz, slot), out=mins)
-        rows = np.take(self._row, pos)
-        if self._p_nnz:
-            # Pending entries: look the query weight of each entry's word up in a dense vector
-            # (one gather, no search), then keep the entries of the query's words.
-            qd, qm = self._qdense, self._qmember
-            qd[qw], qm[qw] = qv, True
-            n = self._p_nnz
-            pw = self._p_word[:n]
-            hit = qm[pw]
-            pq = qd[pw[hit]]
-            qd[qw], qm[qw] = 0.0, False
-            rows = np.concatenate([rows, self._p_row[:n][hit]])
-            mins = np.concatenate([mins, np.minimum(self._p_val[:n][hit], pq)])
-        score = np.bincount(rows, weights=mins, minlength=n_rows).astype(np.float64)
-        common = np.bincount(rows, minlength=n_rows).astype(np.int32)
+        qw = bow.words.astype(np.int64)
+        qv = bow.weights.astype(np.float64)
+        score = np.zeros(n_rows, dtype=np.float64)
+        common = np.zeros(n_rows, dtype=np.int32)
+        for ptr, row, val in (
+            (self._ptr, self._row, self._val),
+            (self._pptr, self._prow, self._pval),
+        ):
+            part = self._part_scores(ptr, row, val, qw, qv, n_rows) if len(row) else None
+            if part is not None:
+                score += part[0]
+                common += part[1].astype(np.int32)
         return score, common
 
     def query(
@@ -554,7 +586,9 @@ class PlaceIndex:
             part = np.argpartition(-score[rows], top - 1)[:top]
             rows = rows[part]
         rows = rows[np.argsort(-score[rows], kind="stable")]
-        return [(self._rows_kf[r], float(score[r])) for r in rows.tolist()]
+        # tolist() converts in C: a float() of each numpy scalar would cost ~1 us per result
+        rows_kf = self._rows_kf
+        return list(zip([rows_kf[r] for r in rows.tolist()], score[rows].tolist(), strict=True))
 
 
 def descriptors_from_sequences(
