@@ -1,8 +1,12 @@
 """Loop closing in the SLAM system: a revisited place closes a loop and lowers the keyframe APE
-against exact truth; sequences without a revisit close none; the loop fusion bookkeeping."""
+against exact truth; sequences without a revisit close none; the loop fusion bookkeeping; the
+closer holds the map lock only for short sections and copes with keyframes culled or added
+while it verifies and optimises unlocked."""
 
 from __future__ import annotations
 
+import contextlib
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -274,3 +278,238 @@ def test_loop_implying_more_drift_than_allowed_is_rejected() -> None:
     slam.close()
     assert strict.loops_closed == 0
     assert any(r.startswith("correction") for _, _, r in strict.rejected)
+
+
+# ----------------------------------------------------------------------------- unlocked closing
+def _drive_loop(
+    closer: LoopCloser, lock: threading.RLock | None = None, n_out: int = 21, window: int = 3
+) -> tuple[Map, np.ndarray, np.ndarray]:
+    """A drifted loop without re-association: keyframes 0.5 m apart along x (facing +z) out
+    to x = 10 and back along the same line; on the way back the estimate is off by 0.4 m in
+    y (a drift step at the turn, so each leg is rigid in itself). Each world point has its
+    own descriptor (a revisit shares words); a keyframe re-uses only points seen by the last
+    ``window`` keyframes (tracking's local map), so the way back maps the start anew
+    (duplicates, no covisibility with the way out) and only place recognition can close the
+    loop. The closer runs after each keyframe (with ``lock``); the drive stops at the first
+    loop closed (later keyframes would still be inserted drifted). Returns (map, true T_wc,
+    estimated T_wc at insertion) per keyframe."""
+    rng = np.random.default_rng(7)
+    pts = np.column_stack(
+        [rng.uniform(-4, 14, 1800), rng.uniform(-2, 2, 1800), rng.uniform(2, 3.5, 1800)]
+    )
+    desc = rng.integers(0, 256, (len(pts), 32), dtype=np.uint8)
+    x = np.concatenate([0.5 * np.arange(n_out), 0.5 * np.arange(n_out - 2, 0, -1)])
+    n = len(x)
+    truth = np.tile(np.eye(4), (n, 1, 1))
+    truth[:, 0, 3] = x
+    est = truth.copy()
+    est[n_out:, 1, 3] += 0.4
+    mp = Map(Pyramid.from_settings(Settings()))
+    pid = np.full(len(pts), -1, np.int64)
+    last_seen = np.full(len(pts), -(10**6), np.int64)
+    for k in range(n):
+        kf, vis = _observing_keyframe(k, est[k], truth[k], pts, rng)
+        kf.descriptors = desc[vis].copy()
+        with lock if lock is not None else contextlib.nullcontext():
+            mp.add_keyframe(kf)
+            reuse = (pid[vis] >= 0) & (last_seen[vis] >= k - window)
+            reuse[reuse] = mp.alive[pid[vis[reuse]]]
+            new = ~reuse
+            p_est = (pts[vis[new]] - truth[k, :3, 3]) + est[k, :3, 3]
+            pid[vis[new]] = mp.create_points(kf, np.flatnonzero(new), p_est)
+            mp.add_observations(kf, np.flatnonzero(reuse), pid[vis[reuse]])
+            last_seen[vis] = k
+            mp.update_connections(k)
+        closer(mp, kf, lock)
+        if closer.loops_closed:
+            break
+    return mp, truth, est
+
+
+def _assert_map_consistent(mp: Map) -> None:
+    """Observation table, keyframe feature slots, spanning tree and values agree."""
+    n = mp._obs_n
+    rows = np.flatnonzero(mp.obs_alive[:n])
+    assert np.isin(mp.obs_kf[rows], list(mp.keyframes)).all()
+    assert mp.alive[mp.obs_pt[rows]].all()
+    for k, kf in mp.keyframes.items():
+        assert not kf.bad and np.all(np.isfinite(kf.T_cw))
+        mine = rows[mp.obs_kf[rows] == k]
+        np.testing.assert_array_equal(kf.point_ids[mp.obs_feat[mine]], mp.obs_pt[mine])
+        assert int((kf.point_ids >= 0).sum()) == len(mine)
+        if k != mp.root:
+            assert mp.parent[k] in mp.keyframes
+    live = mp.point_ids()
+    assert np.all(np.isfinite(mp.pos[live]))
+
+
+def _loop_error(mp: Map, truth: np.ndarray, a: int, b: int) -> float:
+    """|estimated - true| position of keyframe b relative to keyframe a (m)."""
+    rel = mp.keyframes[a].T_cw @ mp.keyframes[b].T_wc
+    rel_true = np.linalg.inv(truth[a]) @ truth[b]
+    return float(np.linalg.norm(rel[:3, 3] - rel_true[:3, 3]))
+
+
+def _gba_off_closer() -> LoopCloser:
+    return LoopCloser(CAM, params=LoopClosingParams(global_ba=GlobalBAParams(mode="off")))
+
+
+def test_drifted_loop_is_closed_by_place_recognition_and_corrected() -> None:
+    """The way back is 0.4 m off the way out; the loop is detected, verified and the
+    essential graph puts the returning keyframe within 3 cm of the old one it revisits."""
+    closer = _gba_off_closer()
+    mp, truth, est = _drive_loop(closer)
+    assert closer.loops_closed == 1, closer.rejected
+    ev = closer.events[0]
+    assert ev.current_kf > 21 and ev.loop_kf < 20
+    assert abs(truth[ev.current_kf, 0, 3] - truth[ev.loop_kf, 0, 3]) <= 1.0
+    before = np.linalg.norm(est[ev.current_kf, :3, 3] - est[ev.loop_kf, :3, 3]
+                            - truth[ev.current_kf, :3, 3] + truth[ev.loop_kf, :3, 3])
+    assert before > 0.3
+    assert _loop_error(mp, truth, ev.loop_kf, ev.current_kf) < 0.03
+    # the correction was spread: the keyframe half-way back moved too, by part of the drift
+    mid = (ev.current_kf + 21) // 2
+    assert np.linalg.norm(mp.keyframes[mid].T_wc[:3, 3] - est[mid, :3, 3]) > 0.05
+    assert ev.n_fused > 0
+    _assert_map_consistent(mp)
+    # every locked section was timed; verification and the pose graph ran outside them
+    assert {"loop_detect", "loop_snapshot", "loop_graph", "loop_apply"} <= set(closer.lock_ms)
+    assert len(closer.unlocked_ms["pose_graph"]) == 1 and closer.unlocked_ms["verify"]
+
+
+def test_map_lock_is_free_while_verifying_and_optimising() -> None:
+    """Another thread (tracking) gets the map lock at once during both unlocked stages."""
+    lock = threading.RLock()
+    closer = _gba_off_closer()
+    got: dict[str, bool] = {}
+
+    def probe(mp: Map, stage: str, kf_id: int, loop_id: int) -> None:
+        def other() -> None:
+            ok = lock.acquire(timeout=1.0)
+            got[stage] = ok
+            if ok:
+                lock.release()
+
+        t = threading.Thread(target=other)
+        t.start()
+        t.join()
+
+    closer.unlocked_hook = probe
+    _drive_loop(closer, lock)
+    assert closer.loops_closed == 1
+    assert got == {"verify": True, "pose_graph": True}
+
+
+def test_keyframes_culled_and_added_while_unlocked_are_handled() -> None:
+    """Between the graph snapshot and the write-back, one keyframe of the loop's old side is
+    culled and tracking adds a keyframe (parent: the current one) with a new point. The loop
+    is still closed, the culled keyframe is gone cleanly, the new keyframe and its point
+    follow their parent's correction, and the loop keyframes agree within 3 cm."""
+    closer = _gba_off_closer()
+    seen: dict[str, object] = {}
+
+    def meanwhile(mp: Map, stage: str, kf_id: int, loop_id: int) -> None:
+        if stage != "pose_graph" or "culled" in seen:
+            return
+        victim = next(k for k in mp.covisible(loop_id) if k not in (mp.root, loop_id))
+        assert mp.erase_keyframe(victim)
+        seen["culled"] = victim
+        cur = mp.keyframes[kf_id]
+        T_wc = cur.T_wc.copy()
+        T_wc[0, 3] -= 0.3  # a new keyframe just beside the current one
+        new_id = max(mp.keyframes) + 1
+        kf = _keyframe(new_id, 4, np.linalg.inv(T_wc))
+        mp.add_keyframe(kf)
+        mp.parent[new_id] = kf_id
+        pt = mp.create_points(kf, np.array([0]), (T_wc @ [0.1, 0.2, 6.0, 1.0])[None, :3])
+        seen.update(new=new_id, pt=int(pt[0]), rel=kf.T_cw @ cur.T_wc, T_wc=T_wc,
+                    p_c=(kf.T_cw @ np.append(mp.pos[pt[0]], 1.0))[:3])
+
+    closer.unlocked_hook = meanwhile
+    mp, truth, _ = _drive_loop(closer)
+    assert closer.loops_closed == 1, closer.rejected
+    ev = closer.events[0]
+    assert seen["culled"] not in mp.keyframes
+    new = mp.keyframes[int(seen["new"])]  # type: ignore[call-overload]
+    np.testing.assert_allclose(new.T_cw @ mp.keyframes[ev.current_kf].T_wc, seen["rel"],
+                               atol=1e-9)
+    # it moved with the current keyframe, by about the 0.4 m drift
+    assert np.linalg.norm(new.T_wc[:3, 3] - seen["T_wc"][:3, 3]) > 0.3  # type: ignore[index]
+    p_c = (new.T_cw @ np.append(mp.pos[int(seen["pt"])], 1.0))[:3]  # type: ignore[call-overload]
+    np.testing.assert_allclose(p_c, seen["p_c"], atol=1e-9)
+    assert _loop_error(mp, truth, ev.loop_kf, ev.current_kf) < 0.03
+    _assert_map_consistent(mp)
+
+
+def test_loop_keyframe_culled_during_verification_abandons_that_loop() -> None:
+    """The candidate is culled while verification runs unlocked: the loop is dropped with a
+    reason, nothing crashes and the map stays consistent (a later keyframe may close it with
+    another keyframe of the old side)."""
+    closer = _gba_off_closer()
+    culled: list[int] = []
+
+    def cull_candidate(mp: Map, stage: str, kf_id: int, loop_id: int) -> None:
+        if stage == "verify" and not culled and loop_id != mp.root:
+            snapshot = {k: kf.T_cw.copy() for k, kf in mp.keyframes.items()}
+            assert mp.erase_keyframe(loop_id)
+            culled.append(loop_id)
+            culled_poses.update(snapshot)
+
+    culled_poses: dict[int, np.ndarray] = {}
+    closer.unlocked_hook = cull_candidate
+    mp, truth, _ = _drive_loop(closer)
+    assert culled
+    abandoned = [r for r in closer.rejected if r[1] == culled[0]]
+    assert abandoned and all("culled" in r[2] for r in abandoned)
+    assert all(ev.loop_kf != culled[0] for ev in closer.events)
+    _assert_map_consistent(mp)
+    for ev in closer.events:
+        assert _loop_error(mp, truth, ev.loop_kf, ev.current_kf) < 0.03
+
+
+def test_large_pose_graph_goes_to_the_offload_and_matches_in_thread() -> None:
+    """Above ``pose_graph_worker_keyframes`` the graph is handed to ``offload`` (the mapper's
+    worker process in the system); the loop comes out as when solved in the thread."""
+    params = LoopClosingParams(global_ba=GlobalBAParams(mode="off"), pose_graph_worker_keyframes=5)
+    closer = LoopCloser(CAM, params=params)
+    calls: list[int] = []
+
+    def offload(fn: object, *args: object) -> object:
+        calls.append(len(args[0]))  # type: ignore[arg-type]
+        return fn(*args)  # type: ignore[operator]
+
+    closer.offload = offload
+    mp, truth, _ = _drive_loop(closer)
+    assert closer.loops_closed == 1 and len(calls) == 1 and calls[0] == mp.n_keyframes
+    ev = closer.events[0]
+    ref = _gba_off_closer()
+    mp_ref, _, _ = _drive_loop(ref)
+    for k in mp.keyframes:
+        np.testing.assert_allclose(mp.keyframes[k].T_cw, mp_ref.keyframes[k].T_cw, atol=1e-9)
+    assert _loop_error(mp, truth, ev.loop_kf, ev.current_kf) < 0.03
+
+
+def test_mapper_worker_process_solves_the_pose_graph() -> None:
+    """The local mapper's worker process (spawned) runs a pose graph like the thread does."""
+    from vslam.slam.local_mapping import LocalMapper, LocalMappingOptions
+    from vslam.slam.pose_graph import EDGE_LOOP, EDGE_TREE, optimize_essential_graph
+
+    poses = np.tile(np.eye(4), (6, 1, 1))
+    poses[:, 0, 3] = np.arange(6.0)
+    drifted = poses.copy()
+    drifted[:, 1, 3] += 0.05 * np.arange(6)
+    ei = np.array([0, 1, 2, 3, 4, 0])
+    ej = np.array([1, 2, 3, 4, 5, 5])
+    odometry = np.linalg.inv(drifted[ei[:5]]) @ drifted[ej[:5]]
+    rel = np.concatenate([odometry, (np.linalg.inv(poses[0]) @ poses[5])[None]])
+    kind = np.array([EDGE_TREE] * 5 + [EDGE_LOOP])
+    args = (drifted, ei, ej, rel, kind, 0)
+    mapper = LocalMapper(CAM, Pyramid.from_settings(Settings()), 10.0,
+                         options=LocalMappingOptions(threaded=True, ba_process=True))
+    try:
+        out = mapper.run_in_worker(optimize_essential_graph, *args)
+        assert mapper._pool is not None  # it went to the spawned worker
+    finally:
+        mapper.close()
+    np.testing.assert_allclose(out, optimize_essential_graph(*args), atol=1e-9)
+    assert abs(out[5, 1, 3]) < abs(drifted[5, 1, 3]) / 2  # the loop pulled the end back

@@ -268,3 +268,35 @@ def test_synthetic_repetitive_world_revisits_accepted_lookalikes_rejected() -> N
     assert n_far == 3 * len(queries)
     assert rejected_far == n_far  # a false loop is worse than a missed one
     assert accepted_true >= len(queries) - 1
+
+
+def test_guided_search_equals_dense_brute_force() -> None:
+    """The k-d tree search picks, per projected point, the same keypoint as checking every
+    keypoint: within the octave-scaled radius, lowest Hamming distance, then lowest index."""
+    from vslam.slam.loop_verify import _search
+
+    rng = np.random.default_rng(11)
+    for trial in range(30):
+        n, m = int(rng.integers(0, 120)), int(rng.integers(0, 120))
+        uv_p = rng.uniform(0, 120, (n, 2))
+        uv_d = rng.uniform(0, 120, (m, 2))
+        if trial % 2:  # integer pixels: exact ties in distance and in Hamming
+            uv_p, uv_d = np.round(uv_p), np.round(uv_d)
+        d_src = rng.integers(0, 256, (n, 32), dtype=np.uint8)
+        d_dst = rng.integers(0, 256, (m, 32), dtype=np.uint8)
+        k = min(n, m)
+        d_dst[:k] = flip_bits(d_src[:k], 8, rng) if k else d_dst[:k]
+        octave = rng.integers(0, 8, m)
+        got = _search(uv_p, d_src, uv_d, octave, d_dst, 7.5, 1.2, 50)
+        want = np.full(n, -1)
+        bits_s, bits_d = np.unpackbits(d_src, axis=1), np.unpackbits(d_dst, axis=1)
+        for i in range(n):
+            best, best_h = -1, 51
+            for j in range(m):
+                r = 7.5 * 1.2 ** octave[j]
+                if ((uv_p[i] - uv_d[j]) ** 2).sum() <= r * r:
+                    h = int((bits_s[i] != bits_d[j]).sum())
+                    if h < best_h:
+                        best, best_h = j, h
+            want[i] = best
+        np.testing.assert_array_equal(got, want)

@@ -10,7 +10,9 @@ process instead (``mode="background"``) and :class:`GlobalBundleAdjuster` merges
 on a later keyframe-hook call. ``mode="inline"`` solves at once (tests, deterministic runs).
 
 Pieces: :func:`snapshot_map` (the map as arrays, copied), :func:`solve_global_ba` (pure, runs
-in the worker), :func:`merge_global_ba` (writes a result into the live map).
+in the worker), :func:`merge_global_ba` (writes a result into the live map), and
+:func:`apply_keyframe_correction` (the propagation to what was added meanwhile, shared with
+the loop correction).
 """
 
 from __future__ import annotations
@@ -41,6 +43,7 @@ __all__ = [
     "GlobalBAProblem",
     "GlobalBAResult",
     "GlobalBundleAdjuster",
+    "apply_keyframe_correction",
     "merge_global_ba",
     "snapshot_map",
     "solve_global_ba",
@@ -203,23 +206,19 @@ def solve_global_ba(
     )
 
 
-def merge_global_ba(
-    mp: Map, problem: GlobalBAProblem, result: GlobalBAResult, wait_s: float = 0.0
-) -> GlobalBAMerge:
-    """Write a finished global BA into the live map without losing what was added meanwhile.
-
-    Keyframes of the problem still in the map take the optimised pose; the others (created
-    during the BA) keep their pose relative to their spanning-tree parent, walked from the
-    corrected ones. Points of the problem still alive take the optimised position; other live
-    points move rigidly with their reference keyframe. Outlier observations are dropped only
-    where the map row still holds the same keyframe and point.
+def apply_keyframe_correction(
+    mp: Map, new_cw: dict[int, F64], keep_points: NDArray[np.bool_] | None = None
+) -> tuple[int, int]:
+    """Set the corrected ``T_cw`` of keyframes (``new_cw``, id -> pose) in the live map and
+    carry the correction to everything else: keyframes not in ``new_cw`` (created or not
+    optimised meanwhile) keep their pose relative to their spanning-tree parent, walked from
+    the corrected ones, and live points move rigidly with their reference keyframe, except
+    those marked in ``keep_points`` (a mask over point ids, already set). Shared by the
+    global-BA merge and the loop correction; returns (#keyframes propagated, #points moved).
     """
     old_cw = {k: kf.T_cw.copy() for k, kf in mp.keyframes.items()}
-    new_cw: dict[int, F64] = {}
-    for k, T in zip(problem.kf_ids.tolist(), result.kf_poses_cw, strict=True):
-        if k in mp.keyframes and np.all(np.isfinite(T)):
-            new_cw[k] = orthonormalize(T)
-    n_opt = len(new_cw)
+    new_cw = {k: T for k, T in new_cw.items() if k in mp.keyframes}
+    n_given = len(new_cw)
     # Propagate through the spanning tree: T_child' = (T_child T_parent^-1) T_parent'.
     pending = deque(sorted(k for k in mp.keyframes if k not in new_cw))
     stalled = 0
@@ -234,15 +233,10 @@ def merge_global_ba(
             stalled += 1
     for k, T in new_cw.items():
         mp.keyframes[k].T_cw = T
-    # Points: optimised where they were in the problem, else with the reference keyframe.
-    alive = mp.alive[problem.point_ids] & np.all(np.isfinite(result.points_w), axis=1)
-    mp.pos[problem.point_ids[alive]] = result.points_w[alive]
-    in_problem = np.zeros(len(mp.alive), dtype=bool)
-    in_problem[problem.point_ids[alive]] = True
     live = mp.point_ids()
-    rest = live[~in_problem[live]]
+    rest = live if keep_points is None else live[~keep_points[live]]
     ref = mp.ref_kf[rest]
-    movable = np.array([int(r) in new_cw for r in ref.tolist()], dtype=bool)
+    movable = np.isin(ref, np.fromiter(new_cw, np.int64, len(new_cw)))
     rest, ref = rest[movable], ref[movable]
     if rest.size:
         ref_u, inv = np.unique(ref, return_inverse=True)
@@ -251,6 +245,31 @@ def merge_global_ba(
         corr = new @ old  # T_wc' T_cw: old world -> corrected world
         p = mp.pos[rest]
         mp.pos[rest] = np.einsum("nij,nj->ni", corr[inv, :3, :3], p) + corr[inv, :3, 3]
+    return len(new_cw) - n_given, int(rest.size)
+
+
+def merge_global_ba(
+    mp: Map, problem: GlobalBAProblem, result: GlobalBAResult, wait_s: float = 0.0
+) -> GlobalBAMerge:
+    """Write a finished global BA into the live map without losing what was added meanwhile.
+
+    Keyframes of the problem still in the map take the optimised pose; the others (created
+    during the BA) keep their pose relative to their spanning-tree parent, walked from the
+    corrected ones. Points of the problem still alive take the optimised position; other live
+    points move rigidly with their reference keyframe. Outlier observations are dropped only
+    where the map row still holds the same keyframe and point.
+    """
+    new_cw: dict[int, F64] = {}
+    for k, T in zip(problem.kf_ids.tolist(), result.kf_poses_cw, strict=True):
+        if k in mp.keyframes and np.all(np.isfinite(T)):
+            new_cw[k] = orthonormalize(T)
+    n_opt = len(new_cw)
+    # Points: optimised where they were in the problem, else with the reference keyframe.
+    alive = mp.alive[problem.point_ids] & np.all(np.isfinite(result.points_w), axis=1)
+    mp.pos[problem.point_ids[alive]] = result.points_w[alive]
+    in_problem = np.zeros(len(mp.alive), dtype=bool)
+    in_problem[problem.point_ids[alive]] = True
+    n_prop, n_moved = apply_keyframe_correction(mp, new_cw, in_problem)
     # Outliers: only rows that still mean the same observation (the table may have been
     # compacted meanwhile, which renumbers rows).
     bad = ~result.inlier_mask
@@ -267,9 +286,9 @@ def merge_global_ba(
     return GlobalBAMerge(
         problem.loop_kf,
         n_opt,
-        len(new_cw) - n_opt,
+        n_prop,
         int(alive.sum()),
-        int(rest.size),
+        n_moved,
         int(same.sum()),
         result.seconds,
         wait_s,

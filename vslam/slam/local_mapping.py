@@ -52,6 +52,8 @@ F64 = NDArray[np.float64]
 I64 = NDArray[np.int64]
 
 #: Called after each new keyframe with (map, keyframe): the back-end hooks (loop closing).
+#: A hook with a true ``takes_map_lock`` attribute is called outside the map lock as
+#: ``hook(map, keyframe, lock)`` and takes the lock itself for short sections.
 KeyframeHook = Callable[[Map, KeyFrame], None]
 
 
@@ -453,6 +455,20 @@ class LocalMapper:
             self._pool.shutdown(wait=False, cancel_futures=True)
             self._pool = None
 
+    def run_in_worker(self, fn: Callable[..., Any], *args: Any) -> Any:
+        """``fn(*args)`` in the BA worker process when there is one (call from the mapper
+        thread, e.g. a hook's gtsam solve, which would hold the GIL here), else in this
+        thread. ``fn`` and its arguments must pickle."""
+        pool = self._worker()
+        if pool is not None:
+            try:
+                return pool.submit(fn, *args).result()
+            except (BrokenProcessPool, OSError) as err:
+                log.warning("worker process unavailable (%s): running in-process", err)
+                self._pool_failed = True
+                self.shutdown_worker()
+        return fn(*args)
+
     def _worker(self) -> ProcessPoolExecutor | None:
         """The BA worker process (spawned on first use), or None when BA runs in-process."""
         if not (self.options.threaded and self.options.ba_process) or self._pool_failed:
@@ -551,8 +567,15 @@ class LocalMapper:
                 if self.database is not None:
                     self.database.add(kf, bow)
                 for hook in self.hooks:
-                    hook(mp, kf)
-                mp.compact_observations()
+                    if not getattr(hook, "takes_map_lock", False):
+                        hook(mp, kf)
+        # hooks that take the lock themselves for short sections (loop closing) get it
+        for hook in self.hooks:
+            if getattr(hook, "takes_map_lock", False) and not kf.bad:
+                hook(mp, kf, guard)  # type: ignore[call-arg]
+        guard.stage = "compact"
+        with guard:
+            mp.compact_observations()
         guard.done()
         self.processed += 1
         self.max_lock_ms.append(guard.max_ms)

@@ -17,21 +17,42 @@ map reaches the old keyframes before any place candidate would), the old keyfram
 covisible with the current one and are excluded from detection, in ORB-SLAM3 too; the loop is
 then closed in the map but its interior keeps the drift. The closer recognises such a return
 (points re-observed after a long gap in their observations) and starts the same global BA.
+
+Locking, as ORB-SLAM3: called with the map ``lock`` (local mapping passes its timed lock), the
+closer holds it only for short structural steps: the detection query, a snapshot of what
+verification needs (copies of the two keyframes' keypoints, 3-D points and poses), a snapshot
+of the essential graph, and the write-back. Verification (RANSAC, guided matching) and the
+pose-graph optimisation run unlocked; before the write-back the loop's keyframes are checked
+to be still alive (culled meanwhile: the loop is abandoned) and keyframes and points created
+meanwhile follow the correction through the spanning tree / their reference keyframe
+(:func:`vslam.slam.global_ba.apply_keyframe_correction`, shared with the global-BA merge).
+gtsam holds the GIL for a whole solve, so a large essential graph (>= 100 keyframes by
+default) is optimised in the mapper's worker process (``offload``). The essential graph
+carries ORB-SLAM's loop connections: every keyframe of the current group to every keyframe
+of the loop keyframe's covisible group.
 """
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import AbstractContextManager
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from vslam.camera import StereoCamera
 from vslam.slam.geometry import invert, orthonormalize, so3_log, transform
-from vslam.slam.global_ba import GlobalBAMerge, GlobalBAParams, GlobalBundleAdjuster
+from vslam.slam.global_ba import (
+    GlobalBAMerge,
+    GlobalBAParams,
+    GlobalBundleAdjuster,
+    apply_keyframe_correction,
+)
 from vslam.slam.loop_verify import (
     LoopConsistency,
     LoopKeyframe,
@@ -45,16 +66,21 @@ from vslam.slam.pose_graph import (
     EDGE_COVIS,
     EDGE_LOOP,
     EDGE_TREE,
-    correct_points,
     optimize_essential_graph,
     relative_poses,
 )
 
-__all__ = ["LoopClosedEvent", "LoopCloser", "LoopClosingParams"]
+__all__ = ["EssentialGraph", "LoopClosedEvent", "LoopCloser", "LoopClosingParams"]
 
 log = logging.getLogger(__name__)
 
 F64 = NDArray[np.float64]
+I64 = NDArray[np.int64]
+
+#: Called while the closer does not hold the map lock, with (map, stage, current keyframe id,
+#: loop keyframe id); stage is "verify" (candidates snapshot taken) or "pose_graph" (graph
+#: snapshot taken, before the write-back). For tests and instrumentation.
+UnlockedHook = Callable[[Map, str, int, int], None]
 
 
 @dataclass(frozen=True, slots=True)
@@ -77,6 +103,10 @@ class LoopClosingParams:
     candidate survives the covisibility exclusion (ORB-SLAM3 behaves the same); the drift
     inside the loop is then spread by a global BA, as after a loop closure (not ORB-SLAM).
     Once per return: re-armed after ``consecutive`` keyframes without re-observation.
+    ``pose_graph_worker_keyframes``: an essential graph this large is optimised in the
+    worker process given as ``LoopCloser.offload`` (measured: gtsam holds the GIL for the
+    whole solve, 30 ms at 200 keyframes, 56 ms at 400, 95 ms at 800; smaller ones solve in
+    the mapper thread, unlocked).
     """
 
     min_keyframes: int = 12
@@ -98,6 +128,7 @@ class LoopClosingParams:
     reassociation_min_weight: int = 20
     reassociation_consecutive: int = 3
     reassociation_max_chord: float = 0.5
+    pose_graph_worker_keyframes: int = 100
 
 
 @dataclass(frozen=True, slots=True)
@@ -111,6 +142,37 @@ class LoopClosedEvent:
     n_inliers: int
     n_fused: int
     ms: float
+
+
+@dataclass(frozen=True, eq=False)
+class EssentialGraph:
+    """The essential graph of a loop, copied under the map lock, optimised outside it.
+
+    ``kf_ids`` (K,) sorted keyframe ids; ``old_wc`` (K,4,4) their ``T_wc`` at the snapshot and
+    ``init_wc`` the initial guess (the current covisible ``group`` moved by the loop
+    correction); edges ``ei``/``ej`` (E,) index ``kf_ids`` with measurements ``rel`` (E,4,4)
+    and ``kind`` (E,) ``EDGE_*`` codes; ``fixed`` indexes the held keyframe.
+    """
+
+    current_kf: int
+    loop_kf: int
+    kf_ids: I64 = field(repr=False)
+    old_wc: F64 = field(repr=False)
+    init_wc: F64 = field(repr=False)
+    ei: I64 = field(repr=False)
+    ej: I64 = field(repr=False)
+    rel: F64 = field(repr=False)
+    kind: I64 = field(repr=False)
+    fixed: int
+    group: tuple[int, ...]
+
+    def optimize(self, run: Callable[..., Any] | None = None) -> F64:
+        """Optimised (K,4,4) ``T_wc`` (gtsam; needs no map or lock). ``run(fn, *args)``
+        runs the solve elsewhere (a worker process: gtsam holds the GIL while it solves)."""
+        args = (self.init_wc, self.ei, self.ej, self.rel, self.kind, self.fixed)
+        if run is None:
+            return optimize_essential_graph(*args)
+        return np.asarray(run(optimize_essential_graph, *args), dtype=np.float64)
 
 
 class LoopCloser:
@@ -135,6 +197,16 @@ class LoopCloser:
         self.loop_edges: list[tuple[int, int]] = []
         self.place_query_ms: list[float] = []
         self.loop_ms: list[float] = []
+        #: Per locked section (``loop_*``), each hold of the map lock (ms).
+        self.lock_ms: dict[str, list[float]] = {}
+        #: Unlocked work per loop attempt (ms): "verify" per candidate, "pose_graph" per loop.
+        self.unlocked_ms: dict[str, list[float]] = {}
+        #: Called between the snapshot and the write-back, lock released (tests).
+        self.unlocked_hook: UnlockedHook | None = None
+        #: ``offload(fn, *args)`` runs a pose graph of >= ``pose_graph_worker_keyframes``
+        #: keyframes in a worker process (the system passes the mapper's BA worker); None:
+        #: in this thread.
+        self.offload: Callable[..., Any] | None = None
         self._last_loop_kf = -(10**9)
         self._reassoc_streak = 0
         self._reassoc_armed = True
@@ -143,6 +215,27 @@ class LoopCloser:
         self.reassociations: list[tuple[int, int]] = []
         self.gba = GlobalBundleAdjuster(camera, self.params.global_ba)
         self._gba_map: Map | None = None
+
+    #: Local mapping calls this hook outside its map lock, passing the lock (see ``__call__``).
+    takes_map_lock = True
+
+    @contextlib.contextmanager
+    def _locked(self, lock: AbstractContextManager[Any], stage: str) -> Iterator[None]:
+        """Hold ``lock`` for one short section labelled ``stage`` (timed, and named on a lock
+        that records holds per stage, as local mapping's)."""
+        if hasattr(lock, "stage"):
+            lock.stage = stage
+        with lock:
+            t0 = time.perf_counter()
+            try:
+                yield
+            finally:
+                self.lock_ms.setdefault(stage, []).append((time.perf_counter() - t0) * 1e3)
+
+    def _unlocked(self, mp: Map, stage: str, kf_id: int, loop_id: int) -> None:
+        """Call :attr:`unlocked_hook` (the lock is not held here)."""
+        if self.unlocked_hook is not None:
+            self.unlocked_hook(mp, stage, kf_id, loop_id)
 
     @property
     def global_ba_merges(self) -> list[GlobalBAMerge]:
@@ -166,19 +259,29 @@ class LoopCloser:
         return len(self.events)
 
     # ----------------------------------------------------------------- hook
-    def __call__(self, mp: Map, kf: KeyFrame) -> None:
-        """Process a new keyframe of ``mp``: index it, maybe detect, verify and close a loop."""
+    def __call__(
+        self, mp: Map, kf: KeyFrame, lock: AbstractContextManager[Any] | None = None
+    ) -> None:
+        """Process a new keyframe of ``mp``: index it, maybe detect, verify and close a loop.
+
+        ``lock``: the map lock, taken only for short sections (verification and the pose
+        graph run without it); None when the caller already holds it (or runs alone)."""
+        guard: AbstractContextManager[Any] = lock if lock is not None else contextlib.nullcontext()
         t0 = time.perf_counter()
-        self._merge_global_ba(mp)
+        with self._locked(guard, "loop_merge_gba"):
+            self._merge_global_ba(mp)
         bow, _ = self.vocab.transform(kf.descriptors, self.params.node_level)
         try:
-            cands = self._detect(mp, kf, bow)
+            with self._locked(guard, "loop_detect"):
+                cands = [] if kf.bad else self._detect(mp, kf, bow)
             self.place_query_ms.append((time.perf_counter() - t0) * 1e3)
             n_loops = len(self.events)
             if cands:
-                self._verify_and_close(mp, kf, cands, t0)
+                self._verify_and_close(mp, kf, cands, t0, guard)
             if len(self.events) == n_loops:
-                self._check_reassociation(mp, kf)
+                with self._locked(guard, "loop_reassociation"):
+                    if not kf.bad:
+                        self._check_reassociation(mp, kf)
         finally:
             self.index.add(kf.id, bow)
 
@@ -346,31 +449,75 @@ class LoopCloser:
         c = np.stack([mp.keyframes[k].center for k in ids])
         return float(np.linalg.norm(np.diff(c, axis=0), axis=1).sum())
 
-    def _verify_and_close(self, mp: Map, kf: KeyFrame, cands: list[int], t0: float) -> None:
+    def _verify_and_close(
+        self,
+        mp: Map,
+        kf: KeyFrame,
+        cands: list[int],
+        t0: float,
+        guard: AbstractContextManager[Any],
+    ) -> None:
+        """Verify the candidates on snapshots (unlocked), close the first accepted loop."""
         p = self.params
-        cur = self._loop_keyframe(mp, kf)
-        for c in cands:
-            ck = mp.keyframes.get(c)
-            if ck is None:
-                continue
-            res = verify_loop(self.camera, cur, self._loop_keyframe(mp, ck), params=p.verify)
+        with self._locked(guard, "loop_snapshot"):
+            if kf.bad or kf.id not in mp.keyframes:
+                return
+            cur = self._loop_keyframe(mp, kf)
+            T_wc_cur = kf.T_wc.copy()
+            snaps = [
+                (c, self._loop_keyframe(mp, ck), ck.T_wc.copy(), self._travelled(mp, c, kf.id))
+                for c in cands
+                if (ck := mp.keyframes.get(c)) is not None
+            ]
+        for c, cand, T_wc_cand, travelled in snaps:
+            self._unlocked(mp, "verify", kf.id, c)
+            tv = time.perf_counter()
+            res = verify_loop(self.camera, cur, cand, params=p.verify)
+            self.unlocked_ms.setdefault("verify", []).append((time.perf_counter() - tv) * 1e3)
             if not res.accepted:
                 self.rejected.append((kf.id, c, res.reason))
                 log.debug("loop %d-%d rejected: %s", kf.id, c, res.reason)
                 continue
             # corrected current pose: T_wc_cur' = T_wc_cand · T_cur_cand^-1
-            T_wc_new = orthonormalize(ck.T_wc @ invert(res.T_cur_cand))
-            corr = invert(kf.T_wc) @ T_wc_new
-            d_t = float(np.linalg.norm(T_wc_new[:3, 3] - kf.T_wc[:3, 3]))
+            T_wc_new = orthonormalize(T_wc_cand @ invert(res.T_cur_cand))
+            corr = invert(T_wc_cur) @ T_wc_new
+            d_t = float(np.linalg.norm(T_wc_new[:3, 3] - T_wc_cur[:3, 3]))
             d_r = float(np.degrees(np.linalg.norm(so3_log(corr[:3, :3]))))
-            bound = p.drift_allowance_m + p.max_drift_fraction * self._travelled(mp, c, kf.id)
+            bound = p.drift_allowance_m + p.max_drift_fraction * travelled
             if d_t > bound or d_r > p.max_drift_rot_deg:
                 reason = f"correction {d_t:.2f} m / {d_r:.1f} deg above {bound:.2f} m"
                 self.rejected.append((kf.id, c, reason))
                 log.info("loop %d-%d rejected: %s", kf.id, c, reason)
                 continue
-            self.gba.abort()  # ORB-SLAM: a new loop stops the running global BA
-            n_fused = self._correct(mp, kf, ck, T_wc_new, res)
+            with self._locked(guard, "loop_graph"):
+                graph = None
+                if self._alive(mp, kf.id, c):
+                    # from the live candidate pose (the same unless moved meanwhile)
+                    T_wc_new = orthonormalize(mp.keyframes[c].T_wc @ invert(res.T_cur_cand))
+                    graph = self._essential_graph(mp, kf, c, T_wc_new)
+            if graph is None:
+                self._abandon(kf.id, c, "keyframe culled during verification")
+                continue
+            tp = time.perf_counter()
+            big = len(graph.kf_ids) >= p.pose_graph_worker_keyframes
+            new_wc = graph.optimize(self.offload if big else None)
+            self.unlocked_ms.setdefault("pose_graph", []).append((time.perf_counter() - tp) * 1e3)
+            self._unlocked(mp, "pose_graph", kf.id, c)
+            with self._locked(guard, "loop_apply"):
+                if not self._alive(mp, kf.id, c):
+                    closed = False
+                else:
+                    closed = True
+                    self.gba.abort()  # ORB-SLAM: a new loop stops the running global BA
+                    n_fused = self._apply(mp, kf, mp.keyframes[c], graph, new_wc, res)
+                    self._last_loop_kf = kf.id
+                    self._reassoc_armed = False  # the loop's fusion re-observes the loop kf
+                    self.consistency.reset()
+                    if self.on_correction is not None:
+                        self.on_correction()
+            if not closed:
+                self._abandon(kf.id, c, "keyframe culled during the pose graph")
+                continue
             ms = (time.perf_counter() - t0) * 1e3
             self.loop_ms.append(ms)
             ev = LoopClosedEvent(kf.id, c, d_t, d_r, res.n_guided_inliers, n_fused, ms)
@@ -379,34 +526,40 @@ class LoopCloser:
                 "loop closed: keyframe %d with %d (%d inliers), correction %.3f m %.2f deg",
                 kf.id, c, res.n_guided_inliers, d_t, d_r,
             )
-            self._last_loop_kf = kf.id
-            self._reassoc_armed = False  # the loop's fusion re-observes the loop keyframe
-            self.consistency.reset()
-            if self.on_correction is not None:
-                self.on_correction()
-            if self.gba.start(mp, kf.id):
-                self._gba_map = mp
-                if self.params.global_ba.mode == "inline":
-                    self._merge_global_ba(mp)
+            with self._locked(guard, "loop_start_gba"):
+                if self.gba.start(mp, kf.id):
+                    self._gba_map = mp
+                    if self.params.global_ba.mode == "inline":
+                        self._merge_global_ba(mp)
             return
 
+    @staticmethod
+    def _alive(mp: Map, kf_id: int, loop_id: int) -> bool:
+        """Both keyframes of a loop are still in the map (culling may have removed one)."""
+        return all(k in mp.keyframes and not mp.keyframes[k].bad for k in (kf_id, loop_id))
+
+    def _abandon(self, kf_id: int, loop_id: int, reason: str) -> None:
+        """Drop a verified loop whose keyframes are gone (ORB-SLAM3 checks isBad the same)."""
+        self.rejected.append((kf_id, loop_id, reason))
+        log.info("loop %d-%d abandoned: %s", kf_id, loop_id, reason)
+
     # ----------------------------------------------------------------- correction
-    def _correct(
-        self, mp: Map, kf: KeyFrame, loop_kf: KeyFrame, T_wc_new: F64, res: LoopVerification
-    ) -> int:
-        """Essential-graph optimisation, point correction and loop fusion; #points fused."""
+    def _essential_graph(
+        self, mp: Map, kf: KeyFrame, loop_id: int, T_wc_new: F64
+    ) -> EssentialGraph:
+        """Copy the essential graph of ``mp`` for the loop ``kf`` -> ``loop_id`` (under the
+        lock): tree, strong covisibility and previous loop edges from the current estimates
+        (as ORB-SLAM), the new loop between the loop keyframe and the current group."""
         p = self.params
         ids = np.array(sorted(mp.keyframes), dtype=np.int64)
         pos = {int(k): i for i, k in enumerate(ids)}
         old_wc = invert(np.stack([mp.keyframes[int(k)].T_cw for k in ids]))
-        # 1. initial guess: the current covisible group moved rigidly by the loop correction
-        group = [kf.id, *mp.covisible(kf.id)]
+        # initial guess: the current covisible group moved rigidly by the loop correction
+        group = tuple(g for g in (kf.id, *mp.covisible(kf.id)) if g in pos)
         corr = T_wc_new @ invert(old_wc[pos[kf.id]])
         init = old_wc.copy()
-        for g in group:
-            init[pos[g]] = corr @ old_wc[pos[g]]
-        # 2. essential graph: tree, strong covisibility, previous loops (from the current
-        #    estimates, as ORB-SLAM), and the new loop between the loop keyframe and the group
+        gi = np.array([pos[g] for g in group], np.int64)
+        init[gi] = corr @ old_wc[gi]
         ei: list[int] = []
         ej: list[int] = []
         kind: list[int] = []
@@ -431,48 +584,68 @@ class LoopCloser:
                 ej.append(pos[b])
                 kind.append(EDGE_LOOP)
         rel = relative_poses(old_wc, np.array(ei, np.int64), np.array(ej, np.int64))
-        rel = rel.reshape(-1, 4, 4)
-        new_i = [pos[loop_kf.id]] * len(group)
-        new_j = [pos[g] for g in group]
-        rel_new = relative_poses(init, np.array(new_i, np.int64), np.array(new_j, np.int64))
-        ei += new_i
-        ej += new_j
-        kind += [EDGE_LOOP] * len(group)
-        rel = np.concatenate([rel, rel_new])
+        # loop connections (ORB-SLAM's): every keyframe of the loop keyframe's covisible
+        # group to every keyframe of the current group, measured on the corrected guess
+        loop_group = [loop_id, *(k for k in mp.covisible(loop_id, p.group_neighbours)
+                                 if k in pos and k not in group)]
+        li = np.array([pos[k] for k in loop_group], np.int64)
+        new_i = np.repeat(li, len(gi))
+        gi_all = np.tile(gi, len(li))
+        rel_new = relative_poses(init, new_i, gi_all)
         root = mp.root if mp.root in pos else int(ids[0])
-        new_wc = optimize_essential_graph(
-            init,
-            np.array(ei, np.int64),
-            np.array(ej, np.int64),
-            rel,
-            np.array(kind, np.int64),
-            fixed_kf=pos[int(root)],  # type: ignore[arg-type]
+        return EssentialGraph(
+            current_kf=kf.id,
+            loop_kf=loop_id,
+            kf_ids=ids,
+            old_wc=old_wc,
+            init_wc=init,
+            ei=np.concatenate([np.array(ei, np.int64), new_i]),
+            ej=np.concatenate([np.array(ej, np.int64), gi_all]),
+            rel=np.concatenate([rel.reshape(-1, 4, 4), rel_new.reshape(-1, 4, 4)]),
+            kind=np.concatenate([np.array(kind, np.int64), np.full(len(new_i), EDGE_LOOP)]),
+            fixed=pos[int(root)],  # type: ignore[index]
+            group=group,
         )
+
+    def _apply(
+        self,
+        mp: Map,
+        kf: KeyFrame,
+        loop_kf: KeyFrame,
+        graph: EssentialGraph,
+        new_wc: F64,
+        res: LoopVerification,
+    ) -> int:
+        """Write an optimised essential graph into the live map (under the lock) and fuse the
+        loop's matched points; #points fused.
+
+        Keyframes of the graph still alive take the optimised pose; keyframes created since
+        the snapshot follow their spanning-tree parent and every live point its reference
+        keyframe (:func:`apply_keyframe_correction`); culled ones are simply absent."""
         self.loop_edges.append((loop_kf.id, kf.id))
-        # 3. poses and points: each point moves with its reference keyframe
-        for k, i in pos.items():
-            mp.keyframes[k].T_cw = orthonormalize(invert(new_wc[i]))
-        pts = mp.point_ids()
-        r = mp.ref_kf[pts]
-        ref = np.minimum(np.searchsorted(ids, r), len(ids) - 1)
-        ok = ids[ref] == r
-        if ok.any():
-            mp.pos[pts[ok]] = correct_points(mp.pos[pts[ok]], ref[ok], old_wc, new_wc)
-        # 4. fuse the loop's matched points: the current keyframe's point becomes the loop one
-        n_fused = 0
-        for ic, ik in res.matches.tolist():
-            pk = int(loop_kf.point_ids[ik])
-            if pk < 0 or not mp.alive[pk]:
-                continue
-            pc = int(kf.point_ids[ic])
-            if pc >= 0 and mp.alive[pc]:
-                if pc != pk:
-                    mp.replace_point(pc, pk)
-                    n_fused += 1
-            elif not np.any(kf.point_ids == pk):
-                mp.add_observations(kf, np.array([ic]), np.array([pk]))
-                n_fused += 1
-        for k in {kf.id, loop_kf.id, *group}:
+        new_cw = {
+            int(k): orthonormalize(invert(new_wc[i]))
+            for i, k in enumerate(graph.kf_ids.tolist())
+            if k in mp.keyframes
+        }
+        apply_keyframe_correction(mp, new_cw)
+        # fuse the loop's matched points: the current keyframe's point becomes the loop one,
+        # a free feature of the current keyframe gains the loop point (vectorised)
+        ic, ik = res.matches[:, 0], res.matches[:, 1]
+        pk = loop_kf.point_ids[ik]
+        ok = pk >= 0
+        ok[ok] = mp.alive[pk[ok]]
+        ic, pk = ic[ok], pk[ok]
+        pc = kf.point_ids[ic]
+        has = pc >= 0
+        has[has] = mp.alive[pc[has]]
+        swap = has & (pc != pk)
+        n_fused = mp.replace_points(pc[swap], pk[swap])
+        free = ~has & ~np.isin(pk, kf.point_ids)
+        n_before = int((kf.point_ids >= 0).sum())
+        mp.add_observations(kf, ic[free], pk[free])
+        n_fused += int((kf.point_ids >= 0).sum()) - n_before
+        for k in {kf.id, loop_kf.id, *graph.group}:
             if k in mp.keyframes:
                 mp.update_connections(k)
         return n_fused

@@ -116,6 +116,7 @@ class Slam:
         weakref.finalize(self, self.mapper.shutdown)
         if self.loop_closer is not None:
             self.loop_closer.on_correction = self.tracker.notify_map_corrected
+            self.loop_closer.offload = self.mapper.run_in_worker  # large pose graphs
         self._stamps: list[float] = []
         self._online: list[F64] = []
         self._refs: list[KeyFrame] = []
