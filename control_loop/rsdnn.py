@@ -133,7 +133,9 @@ class RSDNN(LowLevelController):
     proportional law leaves 5–10 % wheel-speed error under the skid-steer turning load
     (its gain is capped near 1,000 rpm per rad/s by the drive's 3 Hz hydraulic mode), and
     without pose feedback that integrates to E ≥ O after 60 s; with k_I = 1,000 the lap
-    completes (max E 0.20 m, wheel RMSE 0.004 rad/s)."""
+    completes (max E 0.20 m, wheel RMSE 0.004 rad/s). The closed-loop scenarios therefore use
+    k_I = 1,000 by default (:data:`control_loop.scenarios.CLOSED_LOOP_GAINS`); the class
+    default stays the paper's law."""
 
     def __init__(
         self,

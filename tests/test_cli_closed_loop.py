@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from control_loop.scenarios import JSON_KEYS
+from control_loop.scenarios import CLOSED_LOOP_GAINS, JSON_KEYS
 from vslam.cli.main import main
 
 
@@ -47,6 +47,7 @@ def test_closed_loop_writes_json_and_series(
     assert run["min_margin"] == pytest.approx(0.4 - run["max_E"])
     full = json.loads((out_dir / "closed_loop.json").read_text())
     assert full["runs"][0]["max_E"] == run["max_E"]
+    assert full["rsdnn_ki"] == CLOSED_LOOP_GAINS.ki  # the default low level is recorded
     with np.load(out_dir / "asphalt_no-nmpc.npz") as z:
         assert {"t", "pose", "ref", "E", "state", "wheel_ref", "wheel_meas"} <= set(z.files)
         assert z["E"].max() == pytest.approx(run["max_E"], abs=0.01)

@@ -162,6 +162,7 @@ def run_closed_loop_cli(args: argparse.Namespace) -> int:
             "horizon_s": horizon,
             "nmpc_period_ms": args.nmpc_period_ms,
             "laps": laps,
+            "rsdnn_ki": gains.ki,
             "runs": [
                 {
                     **r.to_json(),
