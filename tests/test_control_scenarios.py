@@ -102,18 +102,28 @@ def test_nmpc_configs_finish_on_asphalt_short_path() -> None:
         assert res.max_E < 0.4
 
 
+def _assert_errors_peak_in_the_tight_turn(res: ScenarioResult) -> None:
+    turn = tight_turn_mask(res)
+    moving = (res.t > 15.0) & (res.t < res.t[-1] - 10.0)
+    assert turn[int(np.argmax(np.where(moving, res.E, 0.0)))]
+    assert res.E[turn & moving].mean() > res.E[~turn & moving].mean()
+
+
+@pytest.mark.slow
+def test_sdnn_errors_peak_at_the_tight_turn_on_asphalt() -> None:
+    # (2)'s largest errors at the sharp turn: the turning load makes the pure SDNN policy
+    # lag on the outer side (measured: max E at t = 48 s, inside the 1.9 m-radius turn)
+    _assert_errors_peak_in_the_tight_turn(run_scenario("asphalt", "sdnn", laps=SHORT))
+
+
 @pytest.mark.slow
 @pytest.mark.xfail(
-    reason="not reproduced with the current plant: the NMPC absorbs the SDNN's turn-induced "
-    "lag; (2)'s largest errors come from high-slip patches of the soft soil instead",
+    reason="on soft soil (2)'s largest errors come from the high-slip, high-resistance "
+    "patches of the seeded field, not from the turn (measured: max E at t = 18.8 s, straight)",
     strict=False,
 )
-def test_sdnn_errors_peak_at_the_tight_turn() -> None:
-    r2 = run_scenario("soft-soil", "sdnn", laps=SHORT)
-    turn = tight_turn_mask(r2)
-    moving = (r2.t > 15.0) & (r2.t < r2.t[-1] - 10.0)
-    assert turn[int(np.argmax(np.where(moving, r2.E, 0.0)))]
-    assert r2.E[turn & moving].mean() > r2.E[~turn & moving].mean()
+def test_sdnn_errors_peak_at_the_tight_turn_on_soft_soil() -> None:
+    _assert_errors_peak_in_the_tight_turn(run_scenario("soft-soil", "sdnn", laps=SHORT))
 
 
 @pytest.mark.slow
