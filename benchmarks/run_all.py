@@ -1,5 +1,6 @@
 """Run every ``bench_*.py`` script in this folder in turn and let each print its figures.
-``bench_slam_memory.py`` (a 10-minute sequence, ~50 min here) is left out; run it alone."""
+``bench_slam_memory.py`` (a 10-minute sequence, ~50 min here) and ``bench_lemniscate_loops.py``
+(two lemniscate laps with a keyframe probe, ~10 min) are left out; run them alone."""
 
 from __future__ import annotations
 
@@ -8,7 +9,7 @@ import sys
 from pathlib import Path
 
 #: Benchmarks too long for a routine `make bench`.
-LONG = frozenset({"bench_slam_memory.py"})
+LONG = frozenset({"bench_slam_memory.py", "bench_lemniscate_loops.py"})
 
 
 def main() -> int:
