@@ -10,7 +10,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from control_loop.plant import FloatArray, as_finite_vector, check_dt
-from control_loop.terrain import Terrain, rolling_factor
+from control_loop.terrain import Terrain, ground
 from vslam.errors import ControlError
 
 __all__ = [
@@ -107,6 +107,8 @@ class SkidSteerRobot:
             np.zeros(3) if pose is None else as_finite_vector(pose, 3, "pose").copy()
         )
         self.last_slip: tuple[float, float, float] = (0.0, 0.0, 0.0)
+        self._ground_xy: tuple[float, float] | None = None
+        self._ground: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 1.0)
         self._J = wheel_jacobian(params)
 
     def reset(self, pose: FloatArray) -> None:
@@ -117,9 +119,18 @@ class SkidSteerRobot:
         """True pose (a copy)."""
         return self.pose.copy()
 
+    def _ground_here(self) -> tuple[float, float, float, float]:
+        """Slip, drift gain and rolling factor at the current pose, evaluated once per pose
+        (the 1 kHz loop asks for the load and then the twist at the same pose)."""
+        xy = (float(self.pose[0]), float(self.pose[1]))
+        if xy != self._ground_xy:
+            self._ground = ground(self.terrain, self.pose[:2])
+            self._ground_xy = xy
+        return self._ground
+
     def effective_twist(self, theta_dot: FloatArray) -> FloatArray:
         """Body twist (v, v_y, ω) actually achieved at the current pose under terrain slip."""
-        s_r, s_l, k_drift = self.terrain.slip(self.pose[:2])
+        s_r, s_l, k_drift, _ = self._ground_here()
         self.last_slip = (s_r, s_l, k_drift)
         r, c = self.params.wheel_radius, self.params.half_track
         er, el = float(theta_dot[0]) * (1.0 - s_r), float(theta_dot[1]) * (1.0 - s_l)
@@ -158,5 +169,5 @@ class SkidSteerRobot:
         signed = float(td[0] - td[1]) / (abs(float(td[0])) + abs(float(td[1])) + p.speed_eps)
         m = p.turn_load_gain * signed
         lim = p.max_load
-        roll = p.rolling_load * rolling_factor(self.terrain, self.pose[:2])
+        roll = p.rolling_load * self._ground_here()[3]
         return np.array([min(max(roll + m, -lim), lim), min(max(roll - m, -lim), lim)])

@@ -19,6 +19,7 @@ __all__ = [
     "SoftSoil",
     "Terrain",
     "TerrainName",
+    "ground",
     "make_terrain",
     "rolling_factor",
 ]
@@ -43,6 +44,17 @@ def rolling_factor(terrain: Terrain, xy: NDArray[np.float64]) -> float:
     method; 1.0 for terrains that do not define one (users' slip-only models)."""
     fn = getattr(terrain, "rolling_factor", None)
     return 1.0 if fn is None else float(fn(xy))
+
+
+def ground(terrain: Terrain, xy: NDArray[np.float64]) -> tuple[float, float, float, float]:
+    """``(slip_R, slip_L, lateral_drift_gain, rolling_factor)`` at ``xy``: one fused
+    evaluation when the terrain offers ``ground(xy)`` (the field terrains), else
+    :meth:`Terrain.slip` plus :func:`rolling_factor`."""
+    fn = getattr(terrain, "ground", None)
+    if fn is not None:
+        return fn(xy)
+    s_r, s_l, k = terrain.slip(xy)
+    return s_r, s_l, k, rolling_factor(terrain, xy)
 
 
 class SmoothField:
@@ -131,24 +143,28 @@ class _FieldTerrain:
         drift = dlo + (dhi - dlo) * self._drift(xy)
         return np.stack([base * (1.0 + d), base * (1.0 - d), drift], axis=-1)
 
-    def slip(self, xy: NDArray[np.float64]) -> tuple[float, float, float]:
-        """Return ``(slip_R, slip_L, lateral_drift_gain)`` at ``xy`` (2,) (one fused
-        evaluation of the three fields; equal to :meth:`slip_field`)."""
+    def ground(self, xy: NDArray[np.float64]) -> tuple[float, float, float, float]:
+        """``(slip_R, slip_L, lateral_drift_gain, rolling_factor)`` at ``xy`` (2,): one fused
+        evaluation of the three fields (equal to :meth:`slip_field`); the rolling factor maps
+        ``rolling_range`` by the base-slip field (deep, loose patches both slip and resist
+        more)."""
         raw = np.cos(self._k_all @ np.asarray(xy, dtype=np.float64)[:2] + self._ph_all)
         fb, fd, fk = (0.5 * (1.0 + np.tanh(raw @ self._w_all))).tolist()
         lo, hi = self.slip_range
         base = lo + (hi - lo) * fb
         d = self.differential * (2.0 * fd - 1.0)
         dlo, dhi = self.drift_range
-        return base * (1.0 + d), base * (1.0 - d), dlo + (dhi - dlo) * fk
+        rlo, rhi = self.rolling_range
+        return base * (1.0 + d), base * (1.0 - d), dlo + (dhi - dlo) * fk, rlo + (rhi - rlo) * fb
+
+    def slip(self, xy: NDArray[np.float64]) -> tuple[float, float, float]:
+        """Return ``(slip_R, slip_L, lateral_drift_gain)`` at ``xy`` (2,)."""
+        s_r, s_l, k, _ = self.ground(xy)
+        return s_r, s_l, k
 
     def rolling_factor(self, xy: NDArray[np.float64]) -> float:
-        """Rolling resistance relative to asphalt at ``xy``: ``rolling_range`` mapped by the
-        same field as the base slip (deep, loose patches both slip and resist more)."""
-        lo, hi = self.rolling_range
-        if lo == hi:
-            return lo
-        return lo + (hi - lo) * float(self._base(np.asarray(xy, dtype=np.float64)[:2]))
+        """Rolling resistance relative to asphalt at ``xy`` (see :meth:`ground`)."""
+        return self.ground(xy)[3]
 
 
 class Asphalt(_FieldTerrain):
