@@ -448,3 +448,20 @@ def test_kitti_revisited_views_rank_first(shared_data: Path) -> None:
 def test_descriptors_from_sequences_rejects_bad_stride() -> None:
     with pytest.raises(PlaceIndexError, match="stride"):
         descriptors_from_sequences(["kitti:x"], stride=0)
+
+
+def test_keyframe_bow_is_computed_once_per_vocabulary(vocab: Vocabulary) -> None:
+    from types import SimpleNamespace
+
+    rng = np.random.default_rng(5)
+    desc, _ = clustered_descriptors(rng, 10, 30, 8)
+    kf = SimpleNamespace(descriptors=desc, bow_cache=None)
+    first = vocab.keyframe_bow(kf)
+    ref = vocab.transform(desc)[0]
+    np.testing.assert_array_equal(first.words, ref.words)
+    np.testing.assert_allclose(first.weights, ref.weights)
+    assert vocab.keyframe_bow(kf) is first  # cached on the keyframe
+    other = Vocabulary.default()
+    theirs = other.keyframe_bow(kf)  # another vocabulary: recomputed, not the cached one
+    np.testing.assert_array_equal(theirs.words, other.transform(desc)[0].words)
+    assert kf.bow_cache[0] is other

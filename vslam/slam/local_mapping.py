@@ -246,7 +246,7 @@ class KeyframeDatabase:
 
     def words(self, kf: KeyFrame) -> object:
         """The keyframe's bag of words (no index state: callable outside the map lock)."""
-        return self.vocab.transform(kf.descriptors)[0]
+        return self.vocab.keyframe_bow(kf)
 
     def remove(self, kf_id: int) -> None:
         """Forget a culled keyframe."""

@@ -120,7 +120,6 @@ class LoopClosingParams:
     max_drift_fraction: float = 0.1
     drift_allowance_m: float = 0.5
     max_drift_rot_deg: float = 10.0
-    node_level: int = 2
     verify: LoopVerifyParams = field(default_factory=LoopVerifyParams)
     global_ba: GlobalBAParams = field(default_factory=GlobalBAParams)
     reassociation_ba: bool = True
@@ -270,7 +269,7 @@ class LoopCloser:
         t0 = time.perf_counter()
         with self._locked(guard, "loop_merge_gba"):
             self._merge_global_ba(mp)
-        bow, _ = self.vocab.transform(kf.descriptors, self.params.node_level)
+        bow = self.vocab.keyframe_bow(kf)
         try:
             with self._locked(guard, "loop_detect"):
                 cands = [] if kf.bad else self._detect(mp, kf, bow)

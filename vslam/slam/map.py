@@ -55,6 +55,9 @@ class KeyFrame:
     #: At culling: the spanning-tree parent and ``T_cp`` = this pose relative to it.
     parent_kf: KeyFrame | None = field(default=None, repr=False)
     T_cp: F64 | None = field(default=None, repr=False)
+    #: (vocabulary, bag of words) once computed: local mapping's place index and loop
+    #: closing share one transform (see ``Vocabulary.keyframe_bow``).
+    bow_cache: tuple[object, object] | None = field(default=None, repr=False)
 
     @classmethod
     def from_frame(cls, kf_id: int, frame: Frame, map_id: int) -> KeyFrame:

@@ -323,6 +323,16 @@ class Vocabulary:
         w = w[keep] / total if total > 0 else w[keep]
         return BowVector(uw[keep].astype(np.int32), w), nodes
 
+    def keyframe_bow(self, kf: object) -> BowVector:
+        """A keyframe's bag of words over this vocabulary, computed once and kept on the
+        keyframe (``bow_cache``): local mapping's place index and loop closing both ask."""
+        cache = getattr(kf, "bow_cache", None)
+        if cache is not None and cache[0] is self:
+            return cache[1]  # type: ignore[no-any-return]
+        bow = self.transform(kf.descriptors)[0]  # type: ignore[attr-defined]
+        kf.bow_cache = (self, bow)  # type: ignore[attr-defined]
+        return bow
+
     # ---------------------------------------------------------------- files
     def save(self, path: str | Path) -> None:
         """Write the tree to a compressed ``.npz`` (via a temp file, so never half-written)."""
