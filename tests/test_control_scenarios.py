@@ -126,22 +126,30 @@ def test_sdnn_errors_peak_at_the_tight_turn_on_soft_soil() -> None:
     _assert_errors_peak_in_the_tight_turn(run_scenario("soft-soil", "sdnn", laps=SHORT))
 
 
+@pytest.fixture(scope="module")
+def asphalt_no_nmpc() -> ScenarioResult:
+    """Config (1) on asphalt, short path, default gains (shared by two slow tests)."""
+    return run_scenario("asphalt", "no-nmpc", laps=SHORT)
+
+
 @pytest.mark.slow
-def test_no_nmpc_finishes_on_asphalt_short_path() -> None:
-    res = run_scenario("asphalt", "no-nmpc", laps=SHORT)
+def test_no_nmpc_finishes_on_asphalt_short_path(asphalt_no_nmpc: ScenarioResult) -> None:
+    res = asphalt_no_nmpc
     assert res.completed, res.stopped_by
     assert res.max_E < 0.25
     assert res.wheel_rmse < 0.01
 
 
 @pytest.mark.slow
-def test_paper_law_alone_leaves_large_wheel_errors_without_nmpc() -> None:
+def test_paper_law_alone_leaves_large_wheel_errors_without_nmpc(
+    asphalt_no_nmpc: ScenarioResult,
+) -> None:
     # why CLOSED_LOOP_GAINS carries integral action: the paper's proportional law (k_I = 0)
     # tracks the asphalt wheel references far worse, which without pose feedback is drift
     paper = run_scenario(
         "asphalt", "no-nmpc", laps=SHORT, gains=dataclasses.replace(CLOSED_LOOP_GAINS, ki=0.0)
     )
-    ours = run_scenario("asphalt", "no-nmpc", laps=SHORT)
+    ours = asphalt_no_nmpc
     assert CLOSED_LOOP_GAINS.ki > 0
     assert paper.wheel_rmse > 5.0 * ours.wheel_rmse
     assert paper.max_E > ours.max_E
