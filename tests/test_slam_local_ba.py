@@ -160,7 +160,8 @@ def test_outliers_are_flagged() -> None:
 
 
 def test_should_stop_skips_the_second_pass() -> None:
-    """ORB-SLAM's abort flag: polled after the first pass; True skips the optimise-again."""
+    """ORB-SLAM's abort flag: polled after the first pass; True skips the optimise-again
+    (ORB-SLAM2's two-pass scheme; ORB-SLAM3's default has no second pass)."""
     scene = make_scene(seed=2)
     rng = np.random.default_rng(3)
     uvr = scene.uvr.copy()
@@ -171,9 +172,11 @@ def test_should_stop_skips_the_second_pass() -> None:
     args = (CAM, invert_poses(T0), fixed, scene.points, scene.kf, scene.pt, uvr, scene.octave,
             1.0 / SIGMA2)
     calls: list[int] = []
-    full = local_bundle_adjust(*args, should_stop=lambda: calls.append(1) is not None)
-    stopped = local_bundle_adjust(*args, should_stop=lambda: True)
-    first_only = local_bundle_adjust(*args, params=LocalBAParams(second_pass_iterations=0))
+    two = LocalBAParams(second_pass_iterations=10)
+    full = local_bundle_adjust(*args, params=two, should_stop=lambda: calls.append(1) is not None)
+    stopped = local_bundle_adjust(*args, params=two, should_stop=lambda: True)
+    first_only = local_bundle_adjust(*args)  # the default: one pass
+    assert LocalBAParams().second_pass_iterations == 0
     assert calls == [1]  # polled once, between the passes
     assert stopped.iterations == first_only.iterations < full.iterations
     np.testing.assert_allclose(stopped.kf_poses_cw, first_only.kf_poses_cw, atol=1e-12)

@@ -390,3 +390,38 @@ def test_backpressure_waits_for_a_stuck_mapper_instead_of_dropping_keyframes(
             assert max(slam.tracker.backpressure_ms) > 0.0
         made[backpressure] = slam.n_keyframes_created
     assert made[True] > made[False]
+
+
+def test_epipolar_two_nn_ratio_matches_opencv_masked_knn() -> None:
+    """Triangulation's pair search (epipolar band, then best-two ratio test per feature) equals
+    OpenCV's masked 2-NN matcher on the same band mask (the reference implementation)."""
+    import cv2
+
+    from vslam.slam.descriptors import hamming_pairs
+    from vslam.slam.triangulate import _best_two_ratio, _epipolar_pairs
+
+    rng = np.random.default_rng(7)
+    n, m = 300, 400
+    lines = rng.standard_normal((n, 3)).astype(np.float32)
+    lines[:, 2] *= 300
+    lines /= np.linalg.norm(lines[:, :2], axis=1, keepdims=True)
+    x2 = rng.uniform(0, 600, (m, 2))
+    lim = rng.uniform(1.0, 40.0, m)
+    base = rng.integers(0, 256, (40, 32), dtype=np.uint8)  # few prototypes: near-ties happen
+    a = base[rng.integers(0, 40, n)] ^ (rng.random((n, 32)) < 0.05).astype(np.uint8)
+    b = base[rng.integers(0, 40, m)] ^ (rng.random((m, 32)) < 0.05).astype(np.uint8)
+    mask = np.abs(lines[:, :2] @ x2.T.astype(np.float32) + lines[:, 2:3]) < lim[None, :]
+    rows, cols = _epipolar_pairs(lines, x2, lim)
+    band = np.zeros((n, m), bool)
+    band[rows, cols] = True
+    assert (band != mask).sum() <= 2  # float rounding at the band edge only
+    mask = band
+    i1, i2, d = _best_two_ratio(rows, cols, hamming_pairs(a[rows], b[cols]))
+    knn = cv2.BFMatcher(cv2.NORM_HAMMING).knnMatch(a, b, k=2, mask=mask.astype(np.uint8))
+    ref = {
+        (k[0].queryIdx, k[0].trainIdx, k[0].distance)
+        for k in knn
+        if k and k[0].distance < 0.6 * (k[1].distance if len(k) > 1 else 1e9)
+    }
+    assert len(ref) > 20
+    assert set(zip(i1.tolist(), i2.tolist(), d.tolist(), strict=True)) == ref

@@ -297,7 +297,10 @@ def merge_global_ba(
 
 def _worker(conn: Connection) -> None:
     """Worker process body: receive (camera, problem, params), solve, send the result (or the
-    error text) back."""
+    error text) back. One BLAS thread: the worker shares the cores with tracking."""
+    from vslam.slam.blas import single_threaded_blas
+
+    single_threaded_blas()
     try:
         camera, problem, params = conn.recv()
         conn.send(("ok", solve_global_ba(camera, problem, params)))

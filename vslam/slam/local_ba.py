@@ -53,16 +53,20 @@ class BundleAdjustmentError(VslamError, ValueError):
 
 @dataclass(frozen=True, slots=True)
 class LocalBAParams:
-    """Settings of one bundle adjustment; the defaults are ORB-SLAM's.
+    """Settings of one bundle adjustment; the defaults are ORB-SLAM3's.
 
     ``huber_*`` are the Huber kernel widths on the whitened residual norm (sqrt of the chi-square
     thresholds); ``fixed_prior_sigma`` is the (rad, m) sigma of the priors that pin fixed
-    keyframes; ``second_pass_iterations`` = 0 skips the optimise-again step (the first pass
-    runs for ``local_bundle_adjust(iterations=...)``); each pass also stops when the error
-    drops by less than ``relative_error_tol`` (relative) in an iteration.
+    keyframes; ``second_pass_iterations`` > 0 re-optimises without the outliers, as ORB-SLAM2
+    did (5 + 10); ORB-SLAM3 runs one pass (``local_bundle_adjust(iterations=10)``) and only
+    drops the outliers. Measured with ``benchmarks/bench_slam.py --sync`` (deterministic):
+    equal accuracy (KITTI clip keyframe APE 0.0530 m one pass vs 0.0555 m two; lemniscate
+    0.3 laps 0.0073 vs 0.0072 m), local BA p95 195 → 123 ms per keyframe on KITTI. Each pass
+    also stops when the error drops by less than ``relative_error_tol`` (relative) in an
+    iteration.
     """
 
-    second_pass_iterations: int = 10
+    second_pass_iterations: int = 0
     chi2_stereo: float = CHI2_STEREO
     chi2_mono: float = CHI2_MONO
     huber_stereo: float = math.sqrt(CHI2_STEREO)

@@ -296,8 +296,12 @@ _WORKER_ABORT: Any = None
 
 
 def _worker_init(abort: Any) -> None:
-    """Worker-process initialiser: remember the shared abort event."""
+    """Worker-process initialiser: remember the shared abort event; one BLAS thread (the
+    worker shares the cores with tracking, see :mod:`vslam.slam.blas`)."""
     global _WORKER_ABORT
+    from vslam.slam.blas import single_threaded_blas
+
+    single_threaded_blas()
     _WORKER_ABORT = abort
 
 

@@ -93,27 +93,34 @@ def _normal_equations(
         cost = float(chi2.sum())
     x, y, z = pc[:, 0], pc[:, 1], pc[:, 2]
     iz = 1.0 / z
-    iz2 = iz * iz
+    xz, yz = x * iz, y * iz
     m = pc.shape[0]
-    # d(u, v, ur)/d(pc): (m,3,3)
-    dp = np.zeros((m, 3, 3))
-    dp[:, 0, 0] = cam.fx * iz
-    dp[:, 0, 2] = -cam.fx * x * iz2
-    dp[:, 1, 1] = cam.fy * iz
-    dp[:, 1, 2] = -cam.fy * y * iz2
-    dp[:, 2, 0] = dp[:, 0, 0]
-    dp[:, 2, 2] = dp[:, 0, 2] + cam.bf * iz2
-    dp[~st, 2, :] = 0.0
-    # d(pc)/d(xi) for a left perturbation (rho, phi): [I, -[pc]x]
-    dxi = np.zeros((m, 3, 6))
-    dxi[:, 0, 0] = dxi[:, 1, 1] = dxi[:, 2, 2] = 1.0
-    dxi[:, 0, 4], dxi[:, 0, 5] = z, -y
-    dxi[:, 1, 3], dxi[:, 1, 5] = -z, x
-    dxi[:, 2, 3], dxi[:, 2, 4] = y, -x
-    J = np.einsum("mij,mjk->mik", dp, dxi)
-    wt = w * w_info
-    H = np.einsum("m,mik,mil->kl", wt, J, J)
-    b = np.einsum("m,mik,mi->k", wt, J, e)
+    # J = d(u, v, ur)/d(pc) · [I, -[pc]x] (left perturbation (rho, phi)), written out: (m,3,6)
+    J = np.empty((m, 3, 6))
+    fxz, fyz = cam.fx * iz, cam.fy * iz
+    J[:, 0, 0] = fxz
+    J[:, 0, 1] = 0.0
+    J[:, 0, 2] = -fxz * xz
+    J[:, 0, 3] = -cam.fx * xz * yz
+    J[:, 0, 4] = cam.fx * (1.0 + xz * xz)
+    J[:, 0, 5] = -cam.fx * yz
+    J[:, 1, 0] = 0.0
+    J[:, 1, 1] = fyz
+    J[:, 1, 2] = -fyz * yz
+    J[:, 1, 3] = -cam.fy * (1.0 + yz * yz)
+    J[:, 1, 4] = cam.fy * xz * yz
+    J[:, 1, 5] = cam.fy * xz
+    bz2 = cam.bf * iz * iz  # the right image's extra term on u: d(-bf/z)
+    J[:, 2, :] = J[:, 0, :]
+    J[:, 2, 2] += bz2
+    J[:, 2, 3] += bz2 * y
+    J[:, 2, 4] -= bz2 * x
+    J[~st, 2, :] = 0.0
+    # H = Σ w Jᵀ J and b = Σ w Jᵀ e as one (3m,6) product each (BLAS, no 3-operand einsum)
+    sw = np.sqrt(w * w_info)
+    A = (J * sw[:, None, None]).reshape(-1, 6)
+    H = A.T @ A
+    b = A.T @ (e * sw[:, None]).reshape(-1)
     return H, b, cost
 
 

@@ -22,6 +22,7 @@ from numpy.typing import NDArray
 
 from vslam.camera import StereoCamera, StereoFrame
 from vslam.errors import SettingsError, VslamError
+from vslam.slam.blas import single_threaded_blas
 from vslam.slam.frame import Frame, FrontEnd, Pyramid
 from vslam.slam.geometry import invert
 from vslam.slam.local_mapping import KeyframeDatabase, LocalMapper, LocalMappingOptions
@@ -88,6 +89,7 @@ class Slam:
         cam = camera if camera is not None else settings.camera
         if cam is None:
             raise SettingsError("no camera: pass one or load settings with Camera.* entries")
+        self._blas_limit = single_threaded_blas()  # restored by close()
         self.settings = settings
         self.camera = cam
         self.pyramid = Pyramid.from_settings(settings)
@@ -197,6 +199,7 @@ class Slam:
             with self.tracker.lock:
                 closer(self.map, global_ba_wait)
         self.front.close()
+        self._blas_limit.restore_original_limits()
 
     # ----------------------------------------------------------------- accessors
     @property

@@ -9,11 +9,11 @@ below 5.991 (mono) / 7.815 (stereo) in both views and scale-consistent octaves.
 
 from __future__ import annotations
 
-import cv2
 import numpy as np
 from numpy.typing import NDArray
 
 from vslam.camera import StereoCamera
+from vslam.slam.descriptors import hamming_pairs
 from vslam.slam.frame import Pyramid
 from vslam.slam.map import KeyFrame, Map
 from vslam.slam.matching import TH_LOW, orientation_consistent
@@ -24,22 +24,44 @@ F64 = NDArray[np.float64]
 I64 = NDArray[np.int64]
 
 
-def _masked_knn(
-    a: NDArray[np.uint8], b: NDArray[np.uint8], mask: NDArray[np.bool_], ratio: float = 0.6
+def _epipolar_pairs(l2: NDArray[np.float32], x2: F64, lim: F64) -> tuple[I64, I64]:
+    """(row, column) of every feature pair whose point x2[col] lies within lim[col] pixels of
+    the epipolar line l2[row] (unit normal): one (N,3)@(3,M) product with the columns
+    pre-scaled by 1/lim, so the test is |l·x| < 1 (a BLAS call, not N×M broadcasts)."""
+    inv = (1.0 / lim).astype(np.float32)
+    xs = np.empty((3, x2.shape[0]), dtype=np.float32)
+    xs[0] = x2[:, 0] * inv
+    xs[1] = x2[:, 1] * inv
+    xs[2] = inv
+    num = l2 @ xs
+    np.abs(num, out=num)
+    flat = np.flatnonzero(num < 1.0)  # row-major: sorted by row, then column
+    rows, cols = np.divmod(flat, x2.shape[0])
+    return rows, cols
+
+
+def _best_two_ratio(
+    rows: I64, cols: I64, dist: NDArray[np.int32], ratio: float = 0.6
 ) -> tuple[I64, I64, NDArray[np.float64]]:
-    """Best allowed match a→b (OpenCV Hamming, SIMD) passing the ratio test; (ia, ib, dist)."""
-    matcher = cv2.BFMatcher(cv2.NORM_HAMMING)
-    knn = matcher.knnMatch(np.ascontiguousarray(a), np.ascontiguousarray(b), k=2,
-                           mask=mask.astype(np.uint8))
-    rows = [(m[0].queryIdx, m[0].trainIdx, m[0].distance,
-             m[1].distance if len(m) > 1 else 1e9) for m in knn if m]
-    if not rows:
+    """Per row, the nearest allowed column if it passes the ratio test against the second
+    nearest (absent second = always passes), as a masked 2-NN matcher does; (ia, ib, dist).
+
+    ``rows`` must be sorted (as :func:`_epipolar_pairs` returns them): two segmented minima
+    (``reduceat``) replace a sort; ties for the best take the lowest column."""
+    if rows.size == 0:
         z = np.zeros(0, np.int64)
         return z, z, np.zeros(0)
-    arr = np.array(rows, dtype=np.float64)
-    keep = arr[:, 2] < ratio * arr[:, 3]
-    arr = arr[keep]
-    return arr[:, 0].astype(np.int64), arr[:, 1].astype(np.int64), arr[:, 2]
+    d = dist.astype(np.float64)
+    starts = np.flatnonzero(np.r_[True, rows[1:] != rows[:-1]])
+    group = np.cumsum(np.r_[False, rows[1:] != rows[:-1]])
+    d1 = np.minimum.reduceat(d, starts)
+    at_min = np.flatnonzero(d == d1[group])
+    first_min = at_min[np.r_[True, group[at_min[1:]] != group[at_min[:-1]]]]
+    d[first_min] = 1e9  # the rest of each group: the second nearest (1e9 if none)
+    d2 = np.minimum.reduceat(d, starts)
+    keep = d1 < ratio * d2
+    sel = first_min[keep]
+    return rows[sel], cols[sel], d1[keep]
 
 
 def _fundamental(kf1: KeyFrame, kf2: KeyFrame, K: F64) -> F64:
@@ -103,22 +125,20 @@ def triangulate_pair(
     x1h = np.column_stack([kf.xy[u1], np.ones(u1.size)]).astype(np.float32)
     l2 = x1h @ F.astype(np.float32)  # (N,3) epipolar lines in image 2
     l2 /= np.sqrt(l2[:, 0:1] ** 2 + l2[:, 1:2] ** 2) + np.float32(1e-12)
-    x2 = kf2.xy[u2].astype(np.float32)
-    # (N,M) point-line distances by broadcasting (a K=3 matmul is slow in BLAS)
-    num = l2[:, 0:1] * x2[None, :, 0]
-    num += l2[:, 1:2] * x2[None, :, 1]
-    num += l2[:, 2:3]
-    lim = np.sqrt(3.84 * pyr.level_sigma2[kf2.octave[u2]]).astype(np.float32)
-    ok = np.abs(num, out=num) < lim[None, :]
     # the epipole region (points too close to the other camera centre) is excluded
     ep = K @ (kf2.T_cw[:3, :3] @ c1 + kf2.T_cw[:3, 3])
     if ep[2] > 1e-9:
         e_uv = ep[:2] / ep[2]
         near = np.sum((kf2.xy[u2] - e_uv) ** 2, axis=1) < 100 * s[kf2.octave[u2]]
-        ok &= ~near[None, :]
-    if not ok.any():
+        u2 = u2[~near]
+        if u2.size == 0:
+            return empty
+    lim = np.sqrt(3.84 * pyr.level_sigma2[kf2.octave[u2]])
+    rows, cols = _epipolar_pairs(l2, kf2.xy[u2], lim)
+    if rows.size == 0:
         return empty
-    i1, i2, d1 = _masked_knn(kf.descriptors[u1], kf2.descriptors[u2], ok)
+    dist = hamming_pairs(kf.descriptors[u1[rows]], kf2.descriptors[u2[cols]])
+    i1, i2, d1 = _best_two_ratio(rows, cols, dist)
     good = d1 <= TH_LOW
     i1, i2, d1 = i1[good], i2[good], d1[good]
     if i1.size == 0:
