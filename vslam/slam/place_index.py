@@ -22,7 +22,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from vslam.errors import FormatError, InputFileError, VslamError
-from vslam.slam.descriptors import hamming_pairs
+from vslam.slam.descriptors import hamming_pairs, popcount_words
 
 __all__ = [
     "BowVector",
@@ -193,6 +193,7 @@ class Vocabulary:
         self.k = int(k)
         self.levels = int(levels)
         self._word_node = np.flatnonzero(node_word >= 0)[np.argsort(node_word[node_word >= 0])]
+        self._node_u64 = np.ascontiguousarray(node_desc).view(np.uint64)  # (n_nodes, 4)
 
     @property
     def n_words(self) -> int:
@@ -293,17 +294,17 @@ class Vocabulary:
         one batched XOR + popcount (N, k, 32); features at a leaf stay there.
         """
         desc = _check_descriptors(descriptors)
+        du = np.ascontiguousarray(desc).view(np.uint64)[:, None, :]  # (N, 1, 4)
         node = np.zeros(len(desc), dtype=np.int32)
         at_level = node
-        rows = np.arange(len(desc))
         for level in range(1, self.levels + 1):
-            ch = self.children[node]  # (N, k)
+            ch = np.take(self.children, node, axis=0)  # (N, k); np.take: 10× a fancy index
             valid = ch >= 0
             if not valid.any():
                 break
-            d = hamming_pairs(desc[:, None, :], self.node_desc[np.maximum(ch, 0)])
-            d = np.where(valid, d, np.iinfo(np.int32).max)
-            best = ch[rows, np.argmin(d, axis=1)]
+            d = popcount_words(np.bitwise_xor(du, np.take(self._node_u64, np.maximum(ch, 0), 0)))
+            d[~valid] = np.iinfo(np.int32).max
+            best = np.take_along_axis(ch, np.argmin(d, axis=1)[:, None], axis=1)[:, 0]
             node = np.where(valid.any(axis=1), best, node).astype(np.int32)
             if level <= node_level:
                 at_level = node
