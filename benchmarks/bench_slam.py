@@ -9,7 +9,8 @@
 Frames are streamed; only ``Slam.track`` is timed (decoding/rendering is not). Issue 4's
 target is ≥ 15 frames/s median at 752×480 with nFeatures 2000; issue 5's that local mapping
 never blocks tracking for longer than one frame period. Prints per-frame tracking time
-p50/p95/max, the time tracking waited for the map lock, local BA and whole local-mapping time
+p50/p95/max, the time tracking waited for the map lock and for room in the mapper's queue
+(backpressure), local BA and whole local-mapping time
 per keyframe, the longest map-lock hold of the mapper, and RSS. Asserts nothing.
 """
 
@@ -70,6 +71,8 @@ def main() -> None:
     ap.add_argument("--no-local-ba", action="store_true")
     ap.add_argument("--no-loop-closure", action="store_true")
     ap.add_argument("--sync", action="store_true", help="local mapping inline (not threaded)")
+    ap.add_argument("--no-backpressure", action="store_true",
+                    help="ORB-SLAM's rule: a full mapper queue drops the keyframe (no waiting)")
     ap.add_argument("--ba-in-thread", action="store_true",
                     help="threaded mapping with the BA in the mapper thread, not a worker process")
     args = ap.parse_args()
@@ -79,7 +82,8 @@ def main() -> None:
         settings = apply_overrides(settings, ["System.LoopClosing=0"])
     slam = Slam(settings, camera, local_ba=not args.no_local_ba,
                 mapping_options=LocalMappingOptions(threaded=not args.sync,
-                                                    ba_process=not args.ba_in_thread))
+                                                    ba_process=not args.ba_in_thread,
+                                                    backpressure=not args.no_backpressure))
     proc = psutil.Process()
     rss = []
     wall = 0.0
@@ -115,6 +119,10 @@ def main() -> None:
     print(f"  waited for the map lock: p50 {_pct(lw, 50):.2f}  p95 {_pct(lw, 95):.2f}  "
           f"max {max(lw) if lw else float('nan'):.1f} ms"
           + (f" (frame period {period:.0f} ms)" if period else ""))
+    bp = tm["backpressure"]
+    stalled = [x for x in bp if x > 1.0]
+    print(f"  waited for room in the mapper's queue: {len(stalled)} of {len(bp)} keyframes "
+          f"over 1 ms, max {max(bp) if bp else 0.0:.1f} ms")
     if tm["map"]:
         v = tm["map"]
         print(f"  keyframe insertion in tracking: p50 {np.median(v):.1f}  p95 {_pct(v, 95):.1f}  "

@@ -425,3 +425,16 @@ def test_epipolar_two_nn_ratio_matches_opencv_masked_knn() -> None:
     }
     assert len(ref) > 20
     assert set(zip(i1.tolist(), i2.tolist(), d.tolist(), strict=True)) == ref
+
+
+def test_threaded_mapper_starts_its_ba_worker_before_the_first_keyframe() -> None:
+    """The BA worker process is spawned (and warmed) with the mapper, not on the first BA,
+    so its start-up never makes tracking wait for room in the queue."""
+    import os
+
+    mapper = LocalMapper(CAM, PYR, TH_DEPTH, options=LocalMappingOptions())
+    try:
+        assert mapper._pool is not None  # exists before any keyframe was inserted
+        assert mapper.run_in_worker(os.getpid) != os.getpid()
+    finally:
+        mapper.shutdown()

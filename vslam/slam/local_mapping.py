@@ -305,6 +305,11 @@ def _worker_init(abort: Any) -> None:
     _WORKER_ABORT = abort
 
 
+def _worker_warm() -> None:
+    """Worker-process warm-up: import the bundle adjustment (and gtsam) before it is needed."""
+    import vslam.slam.local_ba  # noqa: F401
+
+
 def _worker_ba(args: tuple[Any, ...], kwargs: dict[str, Any]) -> Any:
     """Run one local BA in the worker; the abort event skips its second pass."""
     from vslam.slam.local_ba import local_bundle_adjust
@@ -394,6 +399,8 @@ class LocalMapper:
         if self.options.threaded:
             self._thread = threading.Thread(target=self._run, name="local-mapping", daemon=True)
             self._thread.start()
+            if self._ba is not None:
+                self._warm_worker()
 
     # ----------------------------------------------------------------- tracking side
     @property
@@ -472,6 +479,19 @@ class LocalMapper:
                 self._pool_failed = True
                 self.shutdown_worker()
         return fn(*args)
+
+    def _warm_worker(self) -> None:
+        """Start the BA worker now, importing gtsam there in the background: spawned on the
+        first BA instead, its ~0.5 s start-up stalled tracking once per run (KITTI clip: a
+        211 ms backpressure wait at frame 5)."""
+        pool = self._worker()
+        if pool is not None:
+            try:
+                pool.submit(_worker_warm)
+            except (BrokenProcessPool, OSError, RuntimeError) as err:
+                log.warning("worker process unavailable (%s): running in-process", err)
+                self._pool_failed = True
+                self.shutdown_worker()
 
     def _worker(self) -> ProcessPoolExecutor | None:
         """The BA worker process (spawned on first use), or None when BA runs in-process."""
