@@ -165,19 +165,24 @@ def simulate_run(
     controller: LowLevelController,
     drive: DrivePair,
     settings: ActuationSettings,
-    load: float,
+    load: float | FloatArray,
+    reference: FloatArray | None = None,
 ) -> StepRun:
-    """Run one step test through the sensor and command models of ``settings``."""
+    """Run one test through the sensor and command models of ``settings``: the step of
+    ``settings`` unless ``reference`` (N,) rad/s is given (N = duration/dt samples); ``load``
+    is a constant or (N,) per-sample drive load (both sides)."""
     s = settings
     n = round(s.duration / s.dt)
     t = np.arange(1, n + 1) * s.dt
-    ref = reference_profile(t - s.dt, s)
+    ref = reference_profile(t - s.dt, s) if reference is None else np.asarray(reference, float)
+    lo = np.broadcast_to(np.asarray(load, dtype=np.float64), (n,))
+    if ref.shape != (n,):
+        raise ControlError(f"simulate_run: reference: expected shape ({n},), got {ref.shape}")
     sensor = WheelSpeedSensor(s.sensor, s.dt, s.seed)
     channel = CommandChannel(s.command)
     w = np.empty((n, 2))
     y = np.empty((n, 2))
     us = np.empty((n, 2))
-    loads = (load, load)
     drive.reset()
     controller.reset()
     for k in range(n):
@@ -186,7 +191,7 @@ def simulate_run(
         u = channel.apply(controller.command(r, meas, s.E, s.dt), s.dt)
         y[k] = meas
         us[k] = u
-        w[k] = drive.step(u, loads, s.dt)
+        w[k] = drive.step(u, (lo[k], lo[k]), s.dt)
     return StepRun(t, ref, w, y, us)
 
 

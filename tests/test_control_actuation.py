@@ -19,6 +19,7 @@ from control_loop.actuation import (
 )
 from control_loop.sensors import CommandModel, SensorModel
 from vslam.cli.main import main
+from vslam.errors import ControlError
 
 OOD = ActuationCondition("hot-oil+heavy-turn", 0.5, 0.7)
 
@@ -127,3 +128,34 @@ def test_cli_writes_json_and_rejects_bad_input(tmp_path: Path, capsys) -> None: 
     assert "--duration" in capsys.readouterr().err
     assert main(["actuation", "--noise", "-0.1"]) == 2
     assert capsys.readouterr().err.startswith("vslam: error: --noise")
+
+
+def test_model_based_rac_integrates_to_the_static_map_at_every_level() -> None:
+    # Why Table III's steady-state ranking cannot come out here: the RBF term adapted at a
+    # fixed operating point is an integrator, so at the end of each hold of a multi-level
+    # reference the rpm command sits where the drive's own static map (independent of the
+    # simulation) gives the reference speed, with ~0 true error.
+    from control_loop.actuation import simulate_run
+    from control_loop.actuator import DrivePair, DriveParams
+    from control_loop.baselines import ModelBasedRAC
+
+    s = ActuationSettings(duration=16.0, sensor=SensorModel.ideal(), command=CommandModel(0))
+    n = round(s.duration / s.dt)
+    t = np.arange(n) * s.dt
+    ref = np.where(t < 8.0, np.minimum(0.2 * t, 0.6), np.minimum(0.6 + 0.2 * (t - 8.0), 1.2))
+    load = np.full(n, 0.15)
+    dp = DriveParams()
+    run = simulate_run(ModelBasedRAC(dp), DrivePair(dp), s, load, reference=ref)
+    static = DrivePair(dp)
+    for end, level in ((8.0, 0.6), (16.0, 1.2)):
+        sel = (t >= end - 1.0) & (t < end)
+        assert np.abs(run.w_true[sel] - level).mean() < 2e-3  # rad/s, ~0.1 % of the level
+        u = run.u[sel].mean(axis=0)
+        np.testing.assert_allclose(static.steady_state_wheel_speed(u, 0.15), level, atol=3e-3)
+    # arrays equal to the defaults reproduce the default step exactly
+    a = simulate_run(ModelBasedRAC(dp), DrivePair(dp), ActuationSettings(duration=5.0), 0.15)
+    b = simulate_run(ModelBasedRAC(dp), DrivePair(dp), ActuationSettings(duration=5.0),
+                     np.full(5000, 0.15), reference=a.ref)
+    np.testing.assert_array_equal(a.w_true, b.w_true)
+    with pytest.raises(ControlError, match="reference"):
+        simulate_run(ModelBasedRAC(dp), DrivePair(dp), s, 0.15, reference=ref[:10])
