@@ -16,7 +16,9 @@ def _u64(desc: NDArray[np.uint8]) -> NDArray[np.uint64]:
 
 
 def popcount_words(x: NDArray[np.uint64]) -> NDArray[np.int32]:
-    """Set bits of (..., 4) uint64 words (XORed descriptors), summed over the last axis."""
+    """Set bits of (..., 4) uint64 words (XORed descriptors), summed over the last axis. The
+    four counts are added explicitly: ``.sum(axis=-1)`` over a length-4 axis took 2.5× the
+    time of the whole XOR + popcount."""
     if not hasattr(np, "bitwise_count"):  # pragma: no cover - numpy < 2
         return _POPCOUNT8[np.ascontiguousarray(x).view(np.uint8)].sum(axis=-1, dtype=np.int32)
     c = np.bitwise_count(x)
@@ -30,10 +32,7 @@ def popcount_words(x: NDArray[np.uint64]) -> NDArray[np.int32]:
 def hamming_pairs(a: NDArray[np.uint8], b: NDArray[np.uint8]) -> NDArray[np.int32]:
     """Hamming distances of broadcastable (..., 32) uint8 arrays (XOR + popcount on uint64).
 
-    numpy >= 2 counts bits in hardware (``np.bitwise_count``); older numpy uses a byte table.
-    The four words' counts are added explicitly: ``.sum(axis=-1)`` over a length-4 axis is
-    about 2.5× slower than the whole XOR + popcount.
+    numpy >= 2 counts bits in hardware (``np.bitwise_count``); older numpy uses a byte table
+    (:func:`popcount_words`).
     """
-    if hasattr(np, "bitwise_count"):
-        return popcount_words(np.bitwise_xor(_u64(a), _u64(b)))
-    return _POPCOUNT8[np.bitwise_xor(a, b)].sum(axis=-1, dtype=np.int32)  # pragma: no cover
+    return popcount_words(np.bitwise_xor(_u64(a), _u64(b)))

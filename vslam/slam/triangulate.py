@@ -52,8 +52,9 @@ def _best_two_ratio(
         z = np.zeros(0, np.int64)
         return z, z, np.zeros(0)
     d = dist.astype(np.float64)
-    starts = np.flatnonzero(np.r_[True, rows[1:] != rows[:-1]])
-    group = np.cumsum(np.r_[False, rows[1:] != rows[:-1]])
+    new_row = np.r_[True, rows[1:] != rows[:-1]]
+    starts = np.flatnonzero(new_row)
+    group = np.cumsum(new_row) - 1
     d1 = np.minimum.reduceat(d, starts)
     at_min = np.flatnonzero(d == d1[group])
     first_min = at_min[np.r_[True, group[at_min[1:]] != group[at_min[:-1]]]]
