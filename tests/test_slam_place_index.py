@@ -306,7 +306,7 @@ def test_default_vocabulary_ships_and_is_small() -> None:
     path = Path(__file__).resolve().parents[1] / "vslam" / "data" / "vocab_default.npz"
     assert path.stat().st_size < 2 * 1024 * 1024
     v = Vocabulary.default()
-    assert 5000 <= v.n_words <= 10_000
+    assert 20_000 <= v.n_words <= 8**5  # k = 8, 5 levels (vslam/data/README.md)
     assert np.all(v.idf >= 0)
 
 
