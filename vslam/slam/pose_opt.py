@@ -54,15 +54,20 @@ def _residuals(
 
 
 def reprojection_chi2(
-    T_cw: F64, pw: F64, obs: F64, inv_sigma2: F64, cam: StereoCamera
+    T_cw: F64,
+    pw: F64,
+    obs: F64,
+    inv_sigma2: F64,
+    cam: StereoCamera,
+    res: tuple[F64, F64, NDArray[np.bool_]] | None = None,
 ) -> tuple[F64, NDArray[np.bool_]]:
     """χ² per observation (inverse-variance weighted squared error) and the stereo mask.
 
     ``obs`` is (M,3) ``(u_l, v, u_r)`` with ``u_r < 0`` for monocular observations; points
-    behind the camera get χ² = inf.
+    behind the camera get χ² = inf. ``res``: :func:`_residuals` at ``T_cw`` if already known.
     """
     is_stereo = obs[:, 2] >= 0
-    e, _, front = _residuals(T_cw, pw, obs, is_stereo, cam)
+    e, _, front = res if res is not None else _residuals(T_cw, pw, obs, is_stereo, cam)
     chi2 = inv_sigma2 * np.einsum("ij,ij->i", e, e)
     return np.where(front, chi2, np.inf), is_stereo
 
@@ -76,9 +81,11 @@ def _normal_equations(
     active: NDArray[np.bool_],
     delta: F64 | None,
     cam: StereoCamera,
+    res: tuple[F64, F64, NDArray[np.bool_]] | None = None,
 ) -> tuple[F64, F64, float]:
-    """H (6,6), b (6,) and robust cost of the active observations at ``T_cw``."""
-    e, pc, front = _residuals(T_cw, pw, obs, is_stereo, cam)
+    """H (6,6), b (6,) and robust cost of the active observations at ``T_cw``; ``res`` is
+    :func:`_residuals` at ``T_cw`` when the caller already has it."""
+    e, pc, front = res if res is not None else _residuals(T_cw, pw, obs, is_stereo, cam)
     act = active & front
     e, pc, w_info = e[act], pc[act], info[act]
     st = is_stereo[act]
@@ -133,8 +140,11 @@ def _robust_cost(
     active: NDArray[np.bool_],
     delta: F64 | None,
     cam: StereoCamera,
+    res: tuple[F64, F64, NDArray[np.bool_]] | None = None,
 ) -> float:
-    e, _, front = _residuals(T_cw, pw, obs, is_stereo, cam)
+    """Robust cost at ``T_cw`` (+1e6 per active point behind the camera); ``res`` as in
+    :func:`_normal_equations`."""
+    e, _, front = res if res is not None else _residuals(T_cw, pw, obs, is_stereo, cam)
     act = active & front
     chi2 = info[act] * np.einsum("ij,ij->i", e[act], e[act])
     if delta is None:
@@ -174,12 +184,14 @@ def optimize_pose(
     inlier = np.ones(m, dtype=bool)
     if m < 3:
         return PoseResult(T, np.zeros(m, bool), 0)
+    res = _residuals(T, pw, obs, is_stereo, camera)  # always the residuals at T
     for rnd in range(rounds):
         delta = delta_all if rnd < 2 else None
         lam = 1e-4
-        cost = _robust_cost(T, pw, obs, is_stereo, info, inlier, delta, camera)
+        cost = _robust_cost(T, pw, obs, is_stereo, info, inlier, delta, camera, res)
         for _ in range(iterations):
-            H, b, _ = _normal_equations(T, pw, obs, is_stereo, info, inlier, delta, camera)
+            # res at T comes from the accepted step's cost: residuals computed once per pose
+            H, b, _ = _normal_equations(T, pw, obs, is_stereo, info, inlier, delta, camera, res)
             improved = False
             for _try in range(6):
                 Hd = H + lam * np.diag(np.diag(H) + 1e-9)
@@ -189,16 +201,18 @@ def optimize_pose(
                     lam *= 10.0
                     continue
                 T_new = orthonormalize(se3_exp(step) @ T)
-                new_cost = _robust_cost(T_new, pw, obs, is_stereo, info, inlier, delta, camera)
+                new_res = _residuals(T_new, pw, obs, is_stereo, camera)
+                new_cost = _robust_cost(T_new, pw, obs, is_stereo, info, inlier, delta, camera,
+                                        new_res)
                 if new_cost <= cost:
-                    T, cost = T_new, new_cost
+                    T, cost, res = T_new, new_cost, new_res
                     lam = max(lam * 0.1, 1e-7)
                     improved = True
                     break
                 lam *= 10.0
             if not improved or float(np.abs(step).max()) < 1e-7:
                 break
-        chi2, _ = reprojection_chi2(T, pw, obs, info, camera)
+        chi2, _ = reprojection_chi2(T, pw, obs, info, camera, res)
         inlier = chi2 <= thr
         if inlier.sum() < 10:
             break
