@@ -47,6 +47,7 @@ from control_loop.actuator import DrivePair, DriveParams
 from control_loop.baselines import ModelBasedRAC, ModelBasedRacGains
 from control_loop.robot import RobotParams
 from control_loop.sdnn import default_sdnn
+from control_loop.stepinfo import stepinfo
 
 __all__ = ["main", "multi_span_reference"]
 
@@ -79,6 +80,16 @@ def _sse(t: np.ndarray, ref: np.ndarray, w: np.ndarray, a: float, b: float) -> f
     return float(RADIUS * np.abs(ref[sel, None] - w[sel]).mean())
 
 
+def _step_sse(run, settings: ActuationSettings) -> float:  # type: ignore[no-untyped-def]
+    """Table III's steady-state error of one step run (m/s), both sides: stepinfo's, as
+    ``vslam actuation`` reports it."""
+    return float(np.mean([
+        stepinfo(run.t, RADIUS * run.w_true[:, s], reference=RADIUS * run.ref, y_init=0.0,
+                 final_window=settings.final_window).steady_state_error
+        for s in range(2)
+    ]))
+
+
 def main() -> None:
     """Run the four experiments and print one table per experiment."""
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
@@ -103,8 +114,7 @@ def main() -> None:
 
     # 1. the Table III step
     def step(ctrl, drive, load):  # type: ignore[no-untyped-def]
-        run = simulate_run(ctrl, drive, base, load)
-        return _sse(run.t, run.ref, run.w_true, base.duration * 0.8, base.duration + 1)
+        return _step_sse(simulate_run(ctrl, drive, base, load), base)
 
     # 2. multi-span
     levels, hold = (0.6, 1.2, 0.4), 5.0
@@ -147,7 +157,7 @@ def main() -> None:
                               seed=base.seed)
             ctrl = ModelBasedRAC(dp, ModelBasedRacGains(sigma=sigma))
             run = simulate_run(ctrl, drive, base, cond.load)
-            sse.append(_sse(run.t, run.ref, run.w_true, base.duration * 0.8, base.duration + 1))
+            sse.append(_step_sse(run, base))
             iae.append(float(RADIUS * np.abs(run.ref[:, None] - run.w_true).mean(axis=1).sum()
                              * base.dt))
         print(f"{sigma:<26g}{np.mean(sse):17.4f}{np.mean(iae):17.4f}")
