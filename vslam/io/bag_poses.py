@@ -25,14 +25,16 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation, Slerp
 
-from vslam.errors import FormatError, InputFileError
+from vslam.errors import FormatError, InputFileError, VslamError
 from vslam.trajectory import UNIT_QUAT_TOL, Trajectory
 
 __all__ = [
     "BAG_SUFFIXES",
     "POSE_MSGTYPES",
+    "bag_open_problem",
     "bag_topics",
     "is_bag_path",
+    "open_reader",
     "read_bag_trajectory",
     "write_bag_trajectory",
 ]
@@ -61,14 +63,30 @@ def is_bag_path(path: str | os.PathLike[str]) -> bool:
     return p.suffix.lower() in BAG_SUFFIXES or (p.is_dir() and (p / "metadata.yaml").is_file())
 
 
-def _reader(path: Path) -> Any:
-    """An (unopened) rosbags AnyReader for ``path``; InputFileError when it does not exist."""
+def bag_open_problem(path: Path, err: Exception) -> str:
+    """One-line reason why rosbags cannot open ``path`` (for the error message)."""
+    if path.is_dir() and not (path / "metadata.yaml").is_file():
+        return "a folder without metadata.yaml, expected a ROS 2 bag folder"
+    if path.is_file() and path.suffix.lower() not in BAG_SUFFIXES:
+        return (f"not a ROS bag (expected a .bag, .db3 or .mcap file or a ROS 2 folder): "
+                f"{err}")
+    return f"cannot open as a ROS bag (truncated or corrupt?): {err}"
+
+
+def open_reader(path: Path) -> Any:
+    """An opened rosbags AnyReader for ``path``; InputFileError when it does not exist,
+    FormatError (one line) for anything rosbags cannot open."""
     from rosbags.highlevel import AnyReader
     from rosbags.typesys import Stores, get_typestore
 
     if not path.exists():
         raise InputFileError(f"{path}: bag not found")
-    return AnyReader([path], default_typestore=get_typestore(Stores.LATEST))
+    try:
+        reader = AnyReader([path], default_typestore=get_typestore(Stores.LATEST))
+        reader.open()
+    except Exception as err:  # rosbags raises several unrelated error types
+        raise FormatError(f"{path}: {bag_open_problem(path, err)}") from err
+    return reader
 
 
 class _Open:
@@ -76,17 +94,15 @@ class _Open:
 
     def __init__(self, path: Path) -> None:
         self.path = path
-        self.reader = _reader(path)
+        self.reader: Any = None
 
     def __enter__(self) -> Any:
-        try:
-            self.reader.open()
-        except Exception as err:  # rosbags raises several unrelated error types
-            raise FormatError(f"{self.path}: cannot open as a ROS bag ({err})") from err
+        self.reader = open_reader(self.path)
         return self.reader
 
     def __exit__(self, *exc: object) -> None:
-        self.reader.close()
+        if self.reader is not None:
+            self.reader.close()
 
 
 def bag_topics(path: str | os.PathLike[str]) -> dict[str, str]:
@@ -326,6 +342,17 @@ def read_bag_trajectory(
     (listing the bag's topics), an unsupported type, no messages or a non-unit quaternion.
     """
     path = Path(path)
+    try:
+        return _read_bag_trajectory(path, topic, orientation_topic)
+    except VslamError:
+        raise
+    except Exception as err:  # rosbags / deserialisation errors of a damaged bag
+        raise FormatError(f"{path}#{topic}: cannot read the messages (truncated or corrupt "
+                          f"bag?): {err}") from err
+
+
+def _read_bag_trajectory(path: Path, topic: str, orientation_topic: str | None) -> Trajectory:
+    """:func:`read_bag_trajectory` without the backend-error translation."""
     with _Open(path) as reader:
         types = {c.topic: c.msgtype for c in reader.connections}
         if topic not in types and ":" in topic and topic.partition(":")[0] in types:

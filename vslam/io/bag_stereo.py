@@ -146,19 +146,15 @@ def _header_stamp_ns(raw: bytes | memoryview, is2: bool) -> int:
 
 
 def _open_reader(path: Path) -> Any:
-    from rosbags.highlevel import AnyReader
-    from rosbags.typesys import Stores, get_typestore
+    """An opened AnyReader; InputFileError when missing, SequenceError when unreadable."""
+    from vslam.io.bag_poses import open_reader
 
-    if not path.exists():
-        raise InputFileError(f"{path}: bag not found")
-    reader = AnyReader([path], default_typestore=get_typestore(Stores.LATEST))
     try:
-        reader.open()
-    except Exception as err:  # rosbags raises several unrelated error types
-        raise SequenceError(
-            f"{path}: cannot open as a ROS bag (truncated or corrupt?): {err}"
-        ) from err
-    return reader
+        return open_reader(path)
+    except InputFileError:
+        raise
+    except VslamError as err:
+        raise SequenceError(str(err)) from err
 
 
 def read_ground_truth(

@@ -1,7 +1,9 @@
 """KITTI odometry pose files: 12 numbers per line (row-major 3×4 ``[R|t]``), optional times file.
 
-A poses file has no stamps. Like evo, a poses file read on its own gets stamps 0, 1, …, N−1;
-when a times file is given (or found next to it as ``<stem>_times.txt``) its stamps are used.
+A poses file has no stamps. Like evo, a poses file read on its own gets stamps 0, 1, …, N−1
+and is flagged ``index_stamps`` (see :func:`is_stampless`), so that the metrics refuse to pair
+it by time with a stamped trajectory; when a times file is given (or found next to it as
+``<stem>_times.txt``) its stamps are used.
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ __all__ = [
     "ROTATION_TOL",
     "MatrixTrajectory",
     "find_times_file",
+    "is_stampless",
     "read_kitti_poses",
     "write_kitti_poses",
 ]
@@ -45,6 +48,13 @@ class MatrixTrajectory(Trajectory):
     """
 
     rotation_matrices: NDArray[np.float64] | None = None
+    #: True when the stamps are the row indices 0..N−1 (no times file): not real times.
+    index_stamps: bool = False
+
+
+def is_stampless(traj: Trajectory) -> bool:
+    """True for a trajectory whose stamps are made-up indices (a KITTI file without times)."""
+    return bool(getattr(traj, "index_stamps", False))
 
 
 def find_times_file(path: Path) -> Path | None:
@@ -91,7 +101,8 @@ def read_kitti_poses(
         stamps = np.arange(mats.shape[0], dtype=np.float64)
     base = Trajectory.from_matrices(stamps, mats, name=str(path))
     return MatrixTrajectory(base.timestamps, base.positions, base.quaternions, name=base.name,
-                            rotation_matrices=np.ascontiguousarray(rot))
+                            rotation_matrices=np.ascontiguousarray(rot),
+                            index_stamps=times_path is None)
 
 
 def write_kitti_poses(

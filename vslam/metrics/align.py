@@ -126,12 +126,12 @@ def align_trajectory(est: Trajectory, ref: Trajectory, method: str = "se3",
         raise AlignmentError(f"unknown alignment {method!r}, expected one of {ALIGN_METHODS}")
     if len(est) != len(ref):
         raise AlignmentError(f"alignment needs equal lengths, got {len(est)} and {len(ref)}")
+    if n_to_align not in (-1, None) and n_to_align < 1:
+        raise AlignmentError(f"--n-to-align must be -1 (all) or >= 1, got {n_to_align}")
     eye, zero = np.eye(3), np.zeros(3)
     if method == "none":
         return est, Alignment("none", eye, zero, 1.0)
     n = len(est) if n_to_align in (-1, None) or n_to_align > len(est) else int(n_to_align)
-    if n_to_align not in (-1, None) and n_to_align < 1:
-        raise AlignmentError(f"--n-to-align must be -1 (all) or >= 1, got {n_to_align}")
     if method == "origin":
         if len(est) < 1:
             raise AlignmentError("too few poses to align: 0")

@@ -85,6 +85,6 @@ def ape(
     return MetricResult(
         metric="ape", relation=relation, align=align, stats=error_stats(errors), errors=errors,
         alignment=alignment, ref_name=ref.name, est_name=est.name, reference=pair.ref,
-        aligned_estimate=est_al,
+        aligned_estimate=est_al, warnings=pair.warnings,
         pairs=np.column_stack([k, k]),
     )

@@ -6,6 +6,11 @@ is added to the estimate's stamps for matching only. ``interpolate`` keeps the s
 resamples the longer trajectory at the shorter one's stamps (linear position, slerp rotation,
 clamped at the ends, like evo's ``--sync_method interpolation``). ``index`` pairs poses by
 index, as evo does for KITTI files, which carry no stamps.
+
+Two guards against a silently wrong metric: a stamp-less KITTI file (index stamps 0..N−1) is
+never paired *by time* with a stamped trajectory (AssociationError: give its times file), and
+an association that pairs under half of the shorter trajectory logs a warning that is also kept
+in :attr:`Association.warnings` (and so in the metric's JSON).
 """
 
 from __future__ import annotations
@@ -19,6 +24,7 @@ from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
 from vslam.errors import AssociationError
+from vslam.io.kitti_poses import is_stampless
 from vslam.metrics.raw import take
 from vslam.trajectory import Trajectory
 
@@ -44,6 +50,17 @@ class AssociationSettings:
     t_offset: float = 0.0
     method: Literal["nearest", "interpolate", "index"] = "nearest"
 
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.max_diff) and self.max_diff >= 0):
+            raise AssociationError(f"--t-max-diff must be a finite number of seconds >= 0, got "
+                                   f"{self.max_diff}")
+        if not np.isfinite(self.t_offset):
+            raise AssociationError(f"--t-offset must be a finite number of seconds, got "
+                                   f"{self.t_offset}")
+        if self.method not in ("nearest", "interpolate", "index"):
+            raise AssociationError(f"unknown association method {self.method!r}, expected "
+                                   "nearest, interpolate or index")
+
 
 @dataclass(frozen=True, eq=False)
 class Association:
@@ -57,6 +74,8 @@ class Association:
     est: Trajectory
     ref_indices: IntArray
     est_indices: IntArray
+    #: Warnings about the pairing (e.g. under half of the shorter trajectory paired).
+    warnings: tuple[str, ...] = ()
 
     def __len__(self) -> int:
         return len(self.ref)
@@ -94,10 +113,12 @@ def matching_time_indices(
         log.warning("timestamps are not sorted: using linear nearest-stamp search")
         return _linear_match(s1, s2, max_diff)
     in_range = (s1 >= s2[0] - max_diff) & (s1 <= s2[-1] + max_diff)
-    idx = np.minimum(np.searchsorted(s2, s1, side="right"), s2.size - 1)
-    diff_ub = s2[idx] - s1
-    prev = np.maximum(idx - 1, 0)
-    diff_lb = np.where(idx > 0, s1 - s2[prev], np.inf)
+    # upper neighbour: first stamp > s1 (none past the end); lower: the last stamp <= s1
+    raw = np.searchsorted(s2, s1, side="right")
+    idx = np.minimum(raw, s2.size - 1)
+    diff_ub = np.where(raw < s2.size, s2[idx] - s1, np.inf)
+    prev = np.maximum(raw - 1, 0)
+    diff_lb = np.where(raw > 0, s1 - s2[prev], np.inf)
     take_ub = (diff_ub <= max_diff) & (diff_ub < diff_lb)
     take_lb = ~take_ub & (diff_lb <= max_diff) & (diff_lb <= diff_ub)
     ok = in_range & (take_ub | take_lb)
@@ -137,11 +158,44 @@ def _magnitude_hint(ref: Trajectory, est: Trajectory) -> str:
     return ""
 
 
+#: An association pairing fewer than this fraction of the shorter trajectory warns.
+MIN_PAIRED_FRACTION = 0.5
+
+
+def _check_stamped(ref: Trajectory, est: Trajectory, rname: str, ename: str) -> None:
+    """AssociationError when exactly one side has made-up index stamps (KITTI without times)."""
+    ref_less, est_less = is_stampless(ref), is_stampless(est)
+    if ref_less == est_less:
+        return
+    name, other = (rname, ename) if ref_less else (ename, rname)
+    raise AssociationError(
+        f"{name}: KITTI poses without timestamps cannot be paired by time with {other}; "
+        f"give its times file as kitti:{name}#TIMES, or a TUM file"
+    )
+
+
+def _coverage_warnings(n_paired: int, ref: Trajectory, est: Trajectory, rname: str,
+                       ename: str) -> tuple[str, ...]:
+    """A warning (logged and returned) when under half of the shorter trajectory is paired."""
+    n_short = min(len(ref), len(est))
+    if n_short == 0 or n_paired >= MIN_PAIRED_FRACTION * n_short:
+        return ()
+    short = ename if len(est) <= len(ref) else rname
+    msg = (f"only {n_paired} of {n_short} poses of {short} are paired "
+           f"({100.0 * n_paired / n_short:.0f} %): the metric covers under half of the shorter "
+           "trajectory; check the stamps, --t-max-diff and --t-offset")
+    log.warning("%s", msg)
+    return (msg,)
+
+
 def associate(ref: Trajectory, est: Trajectory, settings: AssociationSettings | None = None
               ) -> Association:
-    """Pair ``ref`` and ``est`` poses (see the module docstring); AssociationError if none match."""
+    """Pair ``ref`` and ``est`` poses (see the module docstring); AssociationError if none match
+    or if a stamp-less KITTI trajectory would be paired by time with a stamped one."""
     s = settings or AssociationSettings()
     rname, ename = ref.name or "reference", est.name or "estimate"
+    if s.method != "index":
+        _check_stamped(ref, est, rname, ename)
     if s.method == "index":
         if len(ref) != len(est):
             raise AssociationError(
@@ -169,6 +223,7 @@ def associate(ref: Trajectory, est: Trajectory, settings: AssociationSettings | 
     else:
         long_m = take(long_, i_long)
     log.debug("associated %d of %d poses", i_short.size, len(short))
+    warns = _coverage_warnings(int(i_short.size), ref, est, rname, ename)
     if est_longer:
-        return Association(short_m, long_m, i_short, i_long)
-    return Association(long_m, short_m, i_long, i_short)
+        return Association(short_m, long_m, i_short, i_long, warns)
+    return Association(long_m, short_m, i_long, i_short, warns)

@@ -39,10 +39,13 @@ class DriftResult:
     per_length_segments: tuple[int, ...]
     align: str
     alignment: Alignment
+    #: Warnings about the evaluation (e.g. under half of the shorter trajectory paired).
+    warnings: tuple[str, ...] = ()
 
     def to_json(self) -> dict[str, Any]:
-        """metric, align, pairs (segments), translational %, rotational deg/100 m, per length."""
-        return {
+        """metric, align, pairs (segments), translational %, rotational deg/100 m, per length
+        (+ ``warnings`` when there are any)."""
+        out: dict[str, Any] = {
             "metric": "kitti-drift",
             "align": self.align,
             "pairs": self.segments,
@@ -55,6 +58,9 @@ class DriftResult:
                                       strict=True)
             ],
         }
+        if self.warnings:
+            out["warnings"] = list(self.warnings)
+        return out
 
 
 def kitti_segment_errors(ref: Trajectory, est: Trajectory,
@@ -127,4 +133,5 @@ def kitti_drift(
         per_length_segments=tuple(per_c),
         align=align,
         alignment=alignment,
+        warnings=pair.warnings,
     )

@@ -14,7 +14,8 @@ from vslam.trajectory import Trajectory
 
 __all__ = ["JSON_KEYS", "MetricResult"]
 
-#: The keys of ``MetricResult.to_json()`` in order (``scale`` only with sim3/scale alignment).
+#: The keys of ``MetricResult.to_json()`` in order (``scale`` only with sim3/scale alignment,
+#: then ``warnings`` only when the evaluation raised any).
 JSON_KEYS = ("metric", "relation", "align", "pairs", "rmse", "mean", "median", "std", "min",
              "max", "sse")
 
@@ -41,6 +42,8 @@ class MetricResult:
     #: of the error over time or of both paths).
     reference: Trajectory | None = None
     aligned_estimate: Trajectory | None = None
+    #: Warnings about the evaluation (e.g. under half of the shorter trajectory paired).
+    warnings: tuple[str, ...] = ()
 
     @property
     def scale(self) -> float:
@@ -48,7 +51,8 @@ class MetricResult:
         return float(self.alignment.scale)
 
     def to_json(self) -> dict[str, Any]:
-        """``metric, relation, align, pairs, rmse, mean, median, std, min, max, sse`` (+ scale)."""
+        """``metric, relation, align, pairs, rmse, mean, median, std, min, max, sse`` (+ scale,
+        + ``warnings`` when there are any, so a script sees what the log said)."""
         s = self.stats
         out: dict[str, Any] = {
             "metric": self.metric,
@@ -65,4 +69,6 @@ class MetricResult:
         }
         if self.align in ("sim3", "scale"):
             out["scale"] = self.scale
+        if self.warnings:
+            out["warnings"] = list(self.warnings)
         return out

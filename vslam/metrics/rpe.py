@@ -201,11 +201,11 @@ def rpe(
         raise SettingsError(f"unknown pose relation {relation!r}, expected one of {RELATIONS}")
     if unit not in DELTA_UNITS:
         raise SettingsError(f"unknown delta unit {unit!r}, expected one of {DELTA_UNITS}")
-    if delta <= 0 or (unit == "frames" and float(delta) != int(delta)):
-        raise SettingsError(
-            f"--delta must be positive{' and an integer for frames' if unit == 'frames' else ''}"
-            f", got {delta}"
-        )
+    if not np.isfinite(rel_delta_tol) or rel_delta_tol < 0:
+        raise SettingsError(f"--delta-tol must be a finite number >= 0, got {rel_delta_tol}")
+    if not np.isfinite(delta) or delta <= 0 or (unit == "frames" and float(delta) != int(delta)):
+        extra = " and an integer for frames" if unit == "frames" else ""
+        raise SettingsError(f"--delta must be a positive number{extra}, got {delta}")
     if (unit == "deg" and delta > 180) or (unit == "rad" and delta > np.pi):
         raise SettingsError(f"--delta {delta} {unit} is beyond a half turn")
     pair = associate(ref, est, association)
@@ -229,6 +229,6 @@ def rpe(
     return MetricResult(
         metric="rpe", relation=relation, align=align, stats=error_stats(errors), errors=errors,
         alignment=alignment, ref_name=ref.name, est_name=est.name, reference=pair.ref,
-        aligned_estimate=est_al, pairs=pairs,
+        aligned_estimate=est_al, warnings=pair.warnings, pairs=pairs,
         delta=float(delta), unit=unit, all_pairs=all_pairs,
     )
