@@ -1,6 +1,6 @@
 """Tracking pieces against independent truth: SE(3) maps, Hamming distances, motion-only BA,
 and the tracker on an exactly rendered stereo corridor (bounded error, relocalisation after
-blank frames, degenerate frames)."""
+blank frames, degenerate frames, a frozen camera)."""
 
 from __future__ import annotations
 
@@ -136,9 +136,10 @@ def test_degenerate_frames_do_not_crash_or_corrupt(
     assert slam.skipped_frames == 1
     by_index = {f.index: p for f, p in zip(stream, poses, strict=True)}
     assert by_index[100] is None and by_index[101] is None and by_index[103] is None
-    dup, orig = by_index[102], by_index[10]
-    assert dup is not None and orig is not None
-    assert np.linalg.norm(dup.position - orig.position) < 0.02
+    # the repeated pair is a frozen camera: held (no pose), and the next fresh frame is
+    # re-tracked without the stale velocity
+    assert by_index[102] is None and slam.tracker.frozen_frames == 1
+    assert by_index[10] is not None and by_index[11] is not None
     r = ape(seq.ground_truth, slam.online_trajectory().with_name("est")[
         np.flatnonzero(np.isin(slam.online_trajectory().timestamps, seq.stamps))], align="se3")
     assert r.stats.max < 0.05

@@ -5,6 +5,10 @@ then row-band stereo matching). It uses the project's ORB-SLAM-style extractor a
 matcher (``vslam.slam.features`` / ``vslam.slam.stereo``) when present; otherwise a small
 OpenCV-ORB stand-in with the same matching rules, so the tracker never depends on which is
 installed. The seam is ``FrontEnd.process(frame) -> (Frame, timings)``.
+
+``FreezeDetector`` flags a stereo pair that repeats the previous one (a frozen camera driver
+re-sending its last buffer with advancing timestamps); such a frame is marked ``frozen`` and
+carries the previous pair's features, and the tracker holds its pose instead of tracking it.
 """
 
 from __future__ import annotations
@@ -23,7 +27,7 @@ from vslam.camera import StereoCamera, StereoFrame
 from vslam.slam.descriptors import hamming_pairs
 from vslam.slam.settings import Settings
 
-__all__ = ["Frame", "FrontEnd", "Pyramid"]
+__all__ = ["Frame", "FreezeDetector", "FrontEnd", "Pyramid"]
 
 log = logging.getLogger(__name__)
 
@@ -71,6 +75,8 @@ class Frame:
     u_right: NDArray[np.float64] = field(repr=False)
     depth: NDArray[np.float64] = field(repr=False)
     T_cw: NDArray[np.float64] | None = field(default=None, repr=False)
+    #: The stereo pair repeats the previous one (see :class:`FreezeDetector`): not tracked.
+    frozen: bool = False
     point_ids: NDArray[np.int64] = field(init=False, repr=False)
     point_xyz: NDArray[np.float64] = field(init=False, repr=False)
     outlier: NDArray[np.bool_] = field(init=False, repr=False)
@@ -103,6 +109,54 @@ class Frame:
     def map_inliers(self) -> NDArray[np.bool_]:
         """Features matched to a real map point and not flagged as outliers."""
         return (self.point_ids >= 0) & ~self.outlier
+
+
+# ----------------------------------------------------------------------------- frozen camera
+class FreezeDetector:
+    """Detects a stereo pair that repeats the previous one: a frozen camera, not a still one.
+
+    Both images are sampled every ``stride`` pixels (no averaging: averaging would smooth away
+    the sensor noise that tells a live camera from a frozen one) and compared with the previous
+    pair's samples. The pair is frozen when the mean absolute difference of the left and of the
+    right samples is at most ``max_mad`` grey levels and the image has texture (sample standard
+    deviation at least ``min_std``). A live camera never repeats its noise: the standing-still
+    EuRoC V1_01 span differs by 1.2-3.1 grey levels between consecutive frames, 5x the default
+    bound. Flat images (lens cap, darkness, saturation) are equal by clipping, not by a frozen
+    driver, and are left to the tracker's blank-frame handling.
+    """
+
+    def __init__(self, max_mad: float = 0.25, stride: int = 4, min_std: float = 2.0) -> None:
+        if not (max_mad >= 0.0 and stride >= 1 and min_std >= 0.0):
+            raise ValueError("FreezeDetector: max_mad >= 0, stride >= 1 and min_std >= 0")
+        self.max_mad = float(max_mad)
+        self.stride = int(stride)
+        self.min_std = float(min_std)
+        self._prev: tuple[NDArray[np.int16], NDArray[np.int16]] | None = None
+        #: Mean absolute differences (left, right) of the last comparison; NaN when none.
+        self.last_mad: tuple[float, float] = (float("nan"), float("nan"))
+
+    def reset(self) -> None:
+        """Forget the previous pair (the next one is never frozen)."""
+        self._prev = None
+        self.last_mad = (float("nan"), float("nan"))
+
+    def _sample(self, img: NDArray[Any]) -> NDArray[np.int16]:
+        s = self.stride
+        return np.asarray(img)[::s, ::s].astype(np.int16)
+
+    def update(self, left: NDArray[Any], right: NDArray[Any]) -> bool:
+        """Compare a pair with the previous one (then remember it): True when it repeats it."""
+        cur = (self._sample(left), self._sample(right))
+        prev, self._prev = self._prev, cur
+        if prev is None or prev[0].shape != cur[0].shape or prev[1].shape != cur[1].shape:
+            self.last_mad = (float("nan"), float("nan"))
+            return False
+        mad_l = float(np.abs(cur[0] - prev[0]).mean())
+        mad_r = float(np.abs(cur[1] - prev[1]).mean())
+        self.last_mad = (mad_l, mad_r)
+        if mad_l > self.max_mad or mad_r > self.max_mad:
+            return False
+        return float(cur[0].std()) >= self.min_std and float(cur[1].std()) >= self.min_std
 
 
 # ----------------------------------------------------------------------------- stand-ins
@@ -223,7 +277,10 @@ def _stereo_match_fallback(
 class FrontEnd:
     """Extraction + stereo matching for one camera/settings; reuses one thread pool."""
 
-    def __init__(self, settings: Settings, camera: StereoCamera) -> None:
+    def __init__(
+        self, settings: Settings, camera: StereoCamera, freeze: FreezeDetector | None = None
+    ) -> None:
+        """``freeze`` decides which pairs repeat the previous one (default thresholds)."""
         self.settings = settings
         self.camera = camera
         self.pyramid = Pyramid.from_settings(settings)
@@ -234,6 +291,8 @@ class FrontEnd:
         self._match_stereo: Any = None
         self.backend = "unset"
         self.pixel_centre_fix = True
+        self.freeze = freeze if freeze is not None else FreezeDetector()
+        self._last: Frame | None = None
 
     def _make_extractors(self, shape: tuple[int, int]) -> None:
         """Build the extractor for one image size (project extractor when installed)."""
@@ -281,6 +340,21 @@ class FrontEnd:
         if self._shape != shape:
             self._make_extractors(shape)
         t0 = time.perf_counter()
+        last = self._last
+        if self.freeze.update(frame.left, frame.right) and last is not None:
+            # a repeated pair has the previous pair's features: no extraction, tracking holds
+            out = Frame(
+                timestamp=float(frame.timestamp),
+                index=int(frame.index),
+                xy=last.xy.copy(),
+                octave=last.octave.copy(),
+                angle=last.angle.copy(),
+                descriptors=last.descriptors.copy(),
+                u_right=last.u_right.copy(),
+                depth=last.depth.copy(),
+                frozen=True,
+            )
+            return out, {"extract": (time.perf_counter() - t0) * 1e3, "stereo": 0.0}
         fl: Any = None
         fr: Any = None
         if self.backend == "vslam":
@@ -338,4 +412,5 @@ class FrontEnd:
             u_right=u_right,
             depth=depth,
         )
+        self._last = out
         return out, {"extract": (t1 - t0) * 1e3, "stereo": (t2 - t1) * 1e3}

@@ -10,6 +10,12 @@ lock for one frame. When tracking is lost the frame is relocalised against candi
 keyframes from the place index (brute-force descriptor votes without a vocabulary), by
 descriptor matches + EPnP RANSAC + refinement; when that keeps failing a new map is started
 from the last good pose.
+
+A frozen camera (a stereo pair repeating the previous one, ``Frame.frozen``) is held: no pose
+is published for it, it feeds neither the motion model nor the keyframes, and the first fresh
+pair after it is re-tracked without a prediction (EPnP RANSAC against the reference keyframe
+and place-index candidates, then the local map with the wide relocalisation window); when that
+fails the frame is lost rather than given a confident wrong pose.
 """
 
 from __future__ import annotations
@@ -100,6 +106,8 @@ class TrackResult:
     map_ms: float = 0.0
     #: The frame's pose relative to ``ref_kf`` when it was tracked (identity for a keyframe).
     T_c_ref: F64 | None = field(default=None, repr=False)
+    #: A frozen-camera frame: not tracked, the pose held (no pose published for it).
+    held: bool = False
 
 
 class Tracker:
@@ -169,6 +177,12 @@ class Tracker:
         self.new_map_frames: list[int] = []
         self.n_inliers = 0
         self.n_matched_inliers = 0
+        #: Frames whose stereo pair repeated the previous one (held, not tracked).
+        self.frozen_frames = 0
+        #: Fresh frames after a freeze re-tracked without a prediction.
+        self.freeze_retracks = 0
+        self._held_in_row = 0
+        self._retrack_after_freeze = False
         self._last_ref: KeyFrame | None = None
         self._map_corrected = False
         #: Per frame: ms waited for the map lock (local mapping's structural updates).
@@ -223,8 +237,27 @@ class Tracker:
     def _track(self, frame: Frame) -> TrackResult:
         self.n_frames += 1
         fid = self.n_frames
+        if frame.frozen:
+            return self._hold(frame)
+        if self._held_in_row:
+            log.info("frame %d: camera live again after %d frozen frames",
+                     frame.index, self._held_in_row)
+            self._held_in_row = 0
         if self.state is TrackState.NOT_INITIALIZED:
             return self._initialize(frame, fid)
+        if self.state is TrackState.OK and self._retrack_after_freeze:
+            self._retrack_after_freeze = False
+            if frame.n >= MIN_TRACK_FEATURES and self._retrack(frame, fid):
+                self.freeze_retracks += 1
+                log.info("frame %d: re-tracked after the freeze", frame.index)
+                return self._after_success(frame, fid, relocalized=True)
+            # the same candidates just failed: lost, relocalisation retried from the next frame
+            log.warning("frame %d: not re-tracked after the freeze: lost", frame.index)
+            self.state = TrackState.LOST
+            self.velocity = None
+            self.lost_frames += 1
+            self.lost_in_row += 1
+            return TrackResult(None, TrackState.LOST)
         if self.state is TrackState.OK:
             ok = frame.n >= MIN_TRACK_FEATURES and self._track_frame(frame, fid)
             if ok:
@@ -244,6 +277,45 @@ class Tracker:
         if self.lost_in_row >= self.settings.max_lost_frames:
             self._start_new_map()
         return TrackResult(None, TrackState.LOST)
+
+    # ================================================================ frozen camera
+    def _hold(self, frame: Frame) -> TrackResult:
+        """A frozen-camera frame: publish nothing and keep the state as it was.
+
+        The camera may be moving while its images repeat, so the last pose is not this frame's
+        pose; the velocity is dropped (the held time breaks the constant-velocity assumption)
+        and the next fresh frame is re-tracked without a prediction.
+        """
+        if self._held_in_row == 0:
+            log.warning(
+                "frame %d: stereo pair repeats the previous one (frozen camera): holding",
+                frame.index,
+            )
+        self._held_in_row += 1
+        self.frozen_frames += 1
+        if self.state is TrackState.OK:
+            self.velocity = None
+            self._retrack_after_freeze = True
+        frame.T_cw = None
+        return TrackResult(None, self.state, held=True)
+
+    def _retrack(self, frame: Frame, fid: int) -> bool:
+        """Prediction-free re-tracking after a freeze: EPnP RANSAC against the reference
+        keyframe first, then the place-index candidates, refined on the local map."""
+        mp = self.map
+        tried: set[int] = set()
+        if self.ref_kf is not None:
+            ref = self.ref_kf.resolve()[0]
+            if ref.id in mp.keyframes:
+                tried.add(ref.id)
+                if self._relocalize_kf(frame, ref, fid):
+                    return True
+        for kid in self._reloc_candidates(frame):
+            if kid not in tried and self._relocalize_kf(frame, mp.keyframes[kid], fid):
+                return True
+        frame.clear_matches()
+        frame.T_cw = None
+        return False
 
     # ================================================================ initialisation
     def _initialize(self, frame: Frame, fid: int) -> TrackResult:
@@ -781,6 +853,7 @@ class Tracker:
             flags=cv2.SOLVEPNP_EPNP,
         )
         if not ok or inliers is None or len(inliers) < 10:
+            log.debug("relocalisation on keyframe %d: %d matches, PnP failed", kf.id, qi.size)
             return False
         T = np.eye(4)
         T[:3, :3] = cv2.Rodrigues(rvec)[0]
@@ -790,6 +863,8 @@ class Tracker:
         frame.point_xyz[qi[inl]] = obj[inl]
         n_map = self._pose_from_matches(frame, T)
         self._drop_outliers(frame)
+        log.debug("relocalisation on keyframe %d: %d matches, %d PnP inliers, %d after refinement",
+                  kf.id, qi.size, len(inliers), n_map)
         if n_map < 10:
             return False
         if n_map < 50:
@@ -803,6 +878,8 @@ class Tracker:
                 self._search_local_points(frame, pts, fid)
             n_map = self._pose_from_matches(frame, frame.T_cw)  # type: ignore[arg-type]
             self._drop_outliers(frame)
+            log.debug("relocalisation on keyframe %d: %d inliers after the wide search",
+                      kf.id, n_map)
             if n_map < 50:
                 return False
         self.last_frame = None
