@@ -13,13 +13,16 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from tuning.tables import CellSummary
+from vslam.errors import SettingsError
 
 __all__ = [
+    "PLANES",
     "STATE_SHADES",
     "barrier_plot",
     "error_over_time",
     "pareto_front",
     "pareto_plot",
+    "plane_axes",
     "trajectory_topview",
     "wheel_tracking_plot",
 ]
@@ -82,20 +85,46 @@ def pareto_plot(cells: Sequence[CellSummary], path: Path, accuracy: str = "auto"
     return path
 
 
+#: Names of the top-view planes ``--plane`` accepts, as position-column pairs.
+PLANES: dict[str, tuple[int, int]] = {"xy": (0, 1), "xz": (0, 2), "yz": (1, 2)}
+
+
+def plane_axes(positions: np.ndarray, plane: str = "auto") -> tuple[int, int]:
+    """The two position columns a top view shows: ``plane`` by name, or for ``auto`` the two of
+    largest extent in ``positions`` (so KITTI's camera frame, y down, shows x–z), in x, y, z order.
+    """
+    if plane != "auto":
+        if plane not in PLANES:
+            raise SettingsError(f"--plane: expected auto, xy, xz or yz, got {plane!r}")
+        return PLANES[plane]
+    pos = np.asarray(positions, dtype=float)
+    if pos.ndim != 2 or pos.shape[1] < 3 or not len(pos):
+        return (0, 1)
+    pos = pos[np.isfinite(pos).all(axis=1)]
+    if not len(pos):
+        return (0, 1)
+    extent = np.ptp(pos[:, :3], axis=0)
+    a, b = sorted(int(i) for i in np.argsort(-extent, kind="stable")[:2])
+    return (a, b)
+
+
 def trajectory_topview(
-    trajectories: Sequence[tuple[str, np.ndarray]], path: Path, title: str = ""
+    trajectories: Sequence[tuple[str, np.ndarray]], path: Path, title: str = "",
+    axes: tuple[int, int] = (0, 1),
 ) -> Path:
-    """Top view (x–y) of several (N,2+) position arrays, equal axes."""
+    """Top view of several (N,2+) position arrays on the columns ``axes`` (default x–y),
+    equal axes; pick ``axes`` with :func:`plane_axes`."""
+    i, j = axes
     fig, ax = plt.subplots(figsize=(6.4, 5.0), dpi=120)
     styles = ["k-", "C1.", "C0-", "C3o"]
     for (label, xy), style in zip(trajectories, styles * 3, strict=False):
         xy = np.asarray(xy)
         if len(xy):
             ms = 2 if "." in style else 3
-            ax.plot(xy[:, 0], xy[:, 1], style, ms=ms, lw=1.2, label=f"{label} ({len(xy)})")
+            ax.plot(xy[:, i], xy[:, j], style, ms=ms, lw=1.2, label=f"{label} ({len(xy)})")
     ax.set_aspect("equal", adjustable="datalim")
-    ax.set_xlabel("x (m)")
-    ax.set_ylabel("y (m)")
+    ax.set_xlabel(f"{'xyz'[i]} (m)")
+    ax.set_ylabel(f"{'xyz'[j]} (m)")
     ax.set_title(title or "Trajectories (top view)")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)

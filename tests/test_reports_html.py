@@ -66,7 +66,9 @@ def test_report_holds_tables_and_figures(tmp_path: Path, capsys) -> None:
     assert main(["report", str(tmp_path), "--out", str(out)]) == 0
     html = (out / "index.html").read_text()
     assert 'id="sweep-table-1"' in html and "APE KF (mm)" in html
-    assert "20.0" in html and 'class="best"' in html  # 2000 features: best APE KF (20.0 mm)
+    # 2000 features has the lowest APE KF (20.0 mm) but one repetition per cell: a tie, not bold
+    assert 'class="lead" title="tie (1 repetition: no spread)">20.0<' in html
+    assert "tie (1 repetition: no spread)" in html
     assert 'id="closed-loop-table"' in html and "stopped: barrier" in html
     assert 'id="actuation-table"' in html and "rsdnn" in html
     pngs = {p.name for p in (out / "figures").glob("*.png")}
