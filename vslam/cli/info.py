@@ -1,25 +1,97 @@
-"""``vslam info URI``: print what a stereo sequence holds (frames, rate, camera, ground truth)."""
+"""``vslam info URI``: print what a stereo sequence holds (frames, rate, camera, ground truth).
+
+For a bag it also lists every topic with its type and message count (as ``rosbag info``) and
+says which topics were picked for left, right and ground truth; when the bag cannot be opened
+as a stereo sequence (no obvious stereo pair, say) the topic list is still printed before the
+error line, since that is what the user needs to pick ``left=``/``right=``.
+"""
 
 from __future__ import annotations
 
 import argparse
+import logging
+from pathlib import Path
 from typing import Any
 
 from vslam.cli.common import emit_json
+from vslam.errors import VslamError
 
-__all__ = ["register", "run_info"]
+__all__ = ["bag_lines", "register", "run_info"]
+
+log = logging.getLogger(__name__)
+
+
+def bag_lines(topics: list[tuple[str, str, int]], left: str | None = None,
+              right: str | None = None, gt: str | None = None) -> list[str]:
+    """``rosbag info``-like topic lines (name, messages, type, role) and the picked topics."""
+    if not topics:
+        return ["topics      none"]
+    roles = {t: r for t, r in ((left, "left"), (right, "right"), (gt, "ground truth")) if t}
+    wt = max(len(t) for t, _, _ in topics)
+    wn = max(len(str(n)) for _, _, n in topics)
+    out = []
+    for k, (topic, msgtype, count) in enumerate(topics):
+        role = f"  <- {roles[topic]}" if topic in roles else ""
+        out.append(f"{'topics' if k == 0 else '':<12}{topic:<{wt}}  {count:>{wn}} msgs  "
+                   f"{msgtype}{role}")
+    if left or right:
+        out.append(f"picked      left {left}, right {right}, ground truth "
+                   f"{gt or 'none (gt=TOPIC to choose one)'}")
+    return out
+
+
+def _bag_path(uri: str) -> Path | None:
+    """The bag file/folder of a sequence URI, or None when the URI is not a bag."""
+    from vslam.io.sequences import parse_uri
+
+    try:
+        spec = parse_uri(uri)
+        return Path(spec.path()) if spec.scheme == "bag" else None
+    except (VslamError, ValueError, OSError):
+        return None
+
+
+def _print_bag_topics_then_raise(uri: str, err: VslamError) -> None:
+    """After a failed open: list the bag's topics (if it opens as a bag at all), re-raise."""
+    from vslam.io.bag_poses import bag_topic_table
+
+    path = _bag_path(uri)
+    if path is not None:
+        try:
+            topics = bag_topic_table(path)
+        except VslamError:
+            topics = None
+        if topics is not None:
+            print("\n".join(bag_lines(topics)), flush=True)
+    raise err
 
 
 def run_info(args: argparse.Namespace) -> int:
     """Open the sequence, print its summary (and JSON if asked); 0 on success."""
     from vslam.io.sequences import describe_sequence, open_sequence
 
-    with open_sequence(args.uri) as seq:
+    try:
+        seq_cm = open_sequence(args.uri)
+    except VslamError as err:
+        if args.json != "-":
+            _print_bag_topics_then_raise(args.uri, err)
+        raise
+    with seq_cm as seq:
         info = describe_sequence(seq)
+        topics: list[tuple[str, str, int]] | None = getattr(seq, "topics", None)
+        picks = (getattr(seq, "left_topic", None), getattr(seq, "right_topic", None),
+                 getattr(seq, "gt_topic", None))
+    lines = info.lines()
+    payload = info.as_dict()
+    if topics is not None:
+        lines += bag_lines(topics, *picks)
+        payload = {**payload,
+                   "topics": [{"topic": t, "type": m, "messages": n} for t, m, n in topics],
+                   "left_topic": picks[0], "right_topic": picks[1], "gt_topic": picks[2]}
     if args.json != "-":
-        print("\n".join(info.lines()))
+        print("\n".join(lines))
     if args.json:
-        emit_json(args.json, info.as_dict())
+        emit_json(args.json, payload)
     return 0
 
 
@@ -28,7 +100,8 @@ def register(subparsers: Any) -> None:
     p = subparsers.add_parser(
         "info",
         help="show frames, rate, resolution, baseline, duration and ground truth of a sequence",
-        description="Print what a stereo sequence holds so it can be checked before a sweep. "
+        description="Print what a stereo sequence holds so it can be checked before a sweep "
+        "(for a bag also its topics, types, message counts and the picked topics). "
         "URI: euroc:PATH, kitti:PATH#SEQ, bag:PATH?left=T&right=T&gt=T&calib=FILE&tol=S, "
         "synthetic:NAME?key=value, or a bare path (auto-detected).",
     )

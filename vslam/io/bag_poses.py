@@ -32,10 +32,12 @@ __all__ = [
     "BAG_SUFFIXES",
     "POSE_MSGTYPES",
     "bag_open_problem",
+    "bag_topic_table",
     "bag_topics",
     "is_bag_path",
     "open_reader",
     "read_bag_trajectory",
+    "topic_table",
     "write_bag_trajectory",
 ]
 
@@ -109,6 +111,23 @@ def bag_topics(path: str | os.PathLike[str]) -> dict[str, str]:
     """Topic → message type of every connection in the bag."""
     with _Open(Path(path)) as reader:
         return {c.topic: c.msgtype for c in reader.connections}
+
+
+def topic_table(reader: Any) -> list[tuple[str, str, int]]:
+    """(topic, message type, message count) of every topic of an opened reader, by topic name
+    (counts from the bag's index, summed over connections, as ``rosbag info`` lists them)."""
+    counts: dict[str, int] = {}
+    types: dict[str, str] = {}
+    for c in reader.connections:
+        types.setdefault(c.topic, c.msgtype)
+        counts[c.topic] = counts.get(c.topic, 0) + int(getattr(c, "msgcount", 0) or 0)
+    return [(t, types[t], counts[t]) for t in sorted(types)]
+
+
+def bag_topic_table(path: str | os.PathLike[str]) -> list[tuple[str, str, int]]:
+    """:func:`topic_table` of the bag at ``path`` (InputFileError / FormatError if unreadable)."""
+    with _Open(Path(path)) as reader:
+        return topic_table(reader)
 
 
 def _topics_line(reader: Any) -> str:

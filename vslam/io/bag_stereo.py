@@ -198,8 +198,13 @@ class BagStereoSequence(BaseSequence):
         gt_orientation: str | None, calib: str | Path | None, tol: float,
         left_info: str | None, right_info: str | None,
     ) -> None:
+        from vslam.io.bag_poses import topic_table
+
         reader = self._reader
         where = str(self.path)
+        #: (topic, type, messages) of every topic, for ``vslam info``
+        self.topics: list[tuple[str, str, int]] = topic_table(reader)
+        self.gt_topic: str | None = None
         types: dict[str, str] = {}
         for c in reader.connections:
             types.setdefault(c.topic, c.msgtype)
@@ -346,7 +351,9 @@ class BagStereoSequence(BaseSequence):
                 return None
             gt = cands[0]
             log.info("%s: using %s as ground truth", self.path, gt)
-        return read_ground_truth(self.path, gt, gt_orientation)
+        traj = read_ground_truth(self.path, gt, gt_orientation)
+        self.gt_topic = gt
+        return traj
 
     @classmethod
     def from_spec(cls, spec: SequenceSpec) -> BagStereoSequence:
