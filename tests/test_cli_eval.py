@@ -11,7 +11,7 @@ from scipy.spatial.transform import Rotation
 
 from vslam.cli.main import main
 from vslam.io.bag_poses import write_bag_trajectory
-from vslam.io.trajectories import write_trajectory
+from vslam.io.trajectories import read_trajectory, write_trajectory
 from vslam.metrics import JSON_KEYS
 from vslam.trajectory import Trajectory
 
@@ -183,3 +183,133 @@ def test_help_renders(sub: str, capsys: pytest.CaptureFixture[str]) -> None:
         main(["eval", sub, "--help"])
     assert ex.value.code == 0
     assert "--t-max-diff" in capsys.readouterr().out
+
+
+# ---------------------------------------------------------------- stamps: refuse, pair, warn
+def test_kitti_with_times_and_kitti_vs_kitti_still_pair(tmp_path: Path,
+                                                        capsys: pytest.CaptureFixture[str]
+                                                        ) -> None:
+    """The stamp-less refusal leaves ``kitti:FILE#TIMES``, ``<stem>_times.txt`` and two KITTI
+    files (index pairing, as evo) working: the same poses give rmse 0 over every pose."""
+    t = _traj(n=40)
+    write_trajectory(t, tmp_path / "est.tum")
+    write_trajectory(t.with_timestamps(np.arange(40.0)), tmp_path / "gt.kitti")  # no times
+    np.savetxt(tmp_path / "times.txt", t.timestamps, fmt="%.9f")
+    runs = {
+        "explicit_times": [f"kitti:{tmp_path / 'gt.kitti'}#{tmp_path / 'times.txt'}",
+                           str(tmp_path / "est.tum")],
+        "kitti_vs_kitti": [str(tmp_path / "gt.kitti"), str(tmp_path / "gt.kitti")],
+    }
+    for name, uris in runs.items():
+        assert main(["eval", "ape", *uris, "--align", "se3", "--json", "-"]) == 0, name
+        got = json.loads(capsys.readouterr().out)
+        assert got["pairs"] == 40 and got["rmse"] == pytest.approx(0.0, abs=1e-9), name
+        assert "warnings" not in got, name
+    write_trajectory(t, tmp_path / "auto.kitti")  # stamps not 0..N-1: auto_times.txt written
+    assert (tmp_path / "auto_times.txt").is_file()
+    assert main(["eval", "rpe", str(tmp_path / "auto.kitti"), str(tmp_path / "est.tum"),
+                 "--json", "-"]) == 0
+    got = json.loads(capsys.readouterr().out)
+    assert got["pairs"] == 39 and got["rmse"] == pytest.approx(0.0, abs=1e-9)
+
+
+@pytest.mark.shared
+def test_shared_kitti_clip_with_its_times_file(shared_data: Path, tmp_path: Path,
+                                               capsys: pytest.CaptureFixture[str]) -> None:
+    """The issue's case: poses/90.txt against a stamped trajectory is refused, and with
+    ``#times.txt`` it pairs all 51 poses with the clip's own ground truth written as TUM."""
+    clip = shared_data / "kitti_clip"
+    gt = read_trajectory(f"kitti:{clip / 'poses' / '90.txt'}#{clip / 'sequences/90/times.txt'}")
+    assert len(gt) == 51 and gt.timestamps[1] == pytest.approx(0.1)
+    moved = gt.transform(Rotation.from_euler("z", 0.3).as_matrix(), [5.0, -2.0, 1.0])
+    write_trajectory(moved, tmp_path / "est.tum")
+    assert main(["eval", "ape", str(clip / "poses" / "90.txt"), str(tmp_path / "est.tum")]) == 2
+    assert "#TIMES" in _err(capsys)
+    assert main(["eval", "ape", f"kitti:{clip / 'poses' / '90.txt'}#"
+                 f"{clip / 'sequences' / '90' / 'times.txt'}", str(tmp_path / "est.tum"),
+                 "--align", "se3", "--json", "-"]) == 0
+    got = json.loads(capsys.readouterr().out)
+    assert got["pairs"] == 51 and got["rmse"] == pytest.approx(0.0, abs=1e-6)
+
+
+def test_under_half_paired_warns_in_log_and_json(tmp_path: Path,
+                                                 capsys: pytest.CaptureFixture[str]) -> None:
+    """EST's last 30 of 50 stamps fall past REF's end: 20 pairs (40 %) warn, on stderr without
+    -v and in the JSON; a clean pairing (all 50) has neither."""
+    ref = _traj(n=50)
+    est = ref.with_timestamps(ref.timestamps + 3.0)  # only the first 20 of est overlap ref
+    write_trajectory(ref, tmp_path / "r.tum")
+    write_trajectory(est, tmp_path / "e.tum")
+    assert main(["eval", "ape", str(tmp_path / "r.tum"), str(tmp_path / "e.tum"),
+                 "--json", "-"]) == 0
+    cap = capsys.readouterr()
+    got = json.loads(cap.out)
+    assert got["pairs"] == 20
+    assert list(got)[:len(JSON_KEYS)] == list(JSON_KEYS) and list(got)[-1] == "warnings"
+    assert "only 20 of 50 poses" in got["warnings"][0]
+    assert "WARNING" in cap.err and "only 20 of 50 poses" in cap.err
+    assert main(["eval", "ape", str(tmp_path / "r.tum"), str(tmp_path / "r.tum"),
+                 "--json", "-"]) == 0
+    cap = capsys.readouterr()
+    assert "warnings" not in json.loads(cap.out) and "only" not in cap.err
+    assert main(["-q", "eval", "ape", str(tmp_path / "r.tum"), str(tmp_path / "e.tum")]) == 0
+    assert "only 20 of 50" not in capsys.readouterr().err  # -q: errors only
+
+
+@pytest.mark.shared
+def test_under_half_warning_on_evo_bag_case(shared_data: Path,
+                                            capsys: pytest.CaptureFixture[str]) -> None:
+    """evo's own bag case pairs 2550 of ORB-SLAM's 8362 poses: same numbers, plus a warning."""
+    bag = shared_data / "trajectories" / "ROS_example.bag"
+    assert main(["eval", "ape", f"bag:{bag}#groundtruth", f"bag:{bag}#ORB-SLAM", "--align",
+                 "sim3", "--json", "-"]) == 0
+    got = json.loads(capsys.readouterr().out)
+    assert got["pairs"] == 2550 and got["rmse"] == pytest.approx(5.404707, abs=1e-6)
+    assert got["warnings"] == [
+        f"only 2550 of 8362 poses of {bag}#ORB-SLAM are paired (30 %): the metric covers under "
+        "half of the shorter trajectory; check the stamps, --t-max-diff and --t-offset"]
+
+
+# ---------------------------------------------------------------- the CLI frame
+def test_version_verbosity_and_defaults_in_help(capsys: pytest.CaptureFixture[str]) -> None:
+    """--version prints the installed version; -v/-q parse before and after the subcommand;
+    every subcommand's --help shows defaults."""
+    from importlib.metadata import version
+
+    from vslam.cli.main import build_parser
+
+    with pytest.raises(SystemExit) as ex:
+        main(["--version"])
+    assert ex.value.code == 0
+    assert capsys.readouterr().out.strip() == f"vslam {version('vslam-workbench')}"
+    parser = build_parser()
+    for argv in (["-v", "eval", "ape", "a", "b"], ["eval", "ape", "a", "b", "-v"],
+                 ["eval", "ape", "-q", "a", "b"], ["-q", "info", "x"], ["run", "x", "--out", "o",
+                                                                         "-q"]):
+        parser.parse_args(argv)  # no SystemExit
+    # defaults the subcommand modules do not spell out themselves, added by main's formatter
+    shown = {"run": "(default: auto)", "synth": "(default: euroc)", "sweep": "(default: 1)",
+             "report": "(default: auto)", "demo": "(default: 2)"}
+    for cmd, text in shown.items():
+        with pytest.raises(SystemExit):
+            main([cmd, "--help"])
+        assert text in " ".join(capsys.readouterr().out.split()), cmd
+
+
+def test_output_files_respect_umask(pair: tuple[Path, Path], tmp_path: Path) -> None:
+    """--json files are created 0666 & ~umask (0644 under umask 022), not mkstemp's 0600."""
+    import os
+    import stat
+
+    old = os.umask(0o022)
+    try:
+        assert main(["eval", "ape", str(pair[0]), str(pair[1]), "--json",
+                     str(tmp_path / "o.json")]) == 0
+        os.umask(0o027)
+        assert main(["eval", "ape", str(pair[0]), str(pair[1]), "--json",
+                     str(tmp_path / "p.json")]) == 0
+    finally:
+        os.umask(old)
+    assert stat.S_IMODE((tmp_path / "o.json").stat().st_mode) == 0o644
+    assert stat.S_IMODE((tmp_path / "p.json").stat().st_mode) == 0o640
+    assert not list(tmp_path.glob(".*.tmp"))  # no temp file left behind

@@ -89,3 +89,63 @@ def test_bad_inputs_exit_2_with_one_line(tmp_path: Path,
                    "Stereo.b: 0.1\n")
     msg = _run_err(["info", f"bag:{enc}?calib={cal}"], capsys)
     assert "/cam0/image_raw: unsupported image encoding 'yuv422'" in msg
+
+
+def _stereo_bag(path: Path, n: int, gt: str | None) -> Path:
+    """A ROS 1 bag with n mono8 stereo pairs (+ CameraInfo) and, if named, 2n ground-truth
+    poses on topic ``gt``."""
+    from vslam.camera import StereoCamera
+
+    cam = StereoCamera(200.0, 200.0, 40.0, 30.0, 0.25, 80, 60)
+    img = np.random.default_rng(2).integers(0, 256, (60, 80), dtype=np.uint8)
+    with BagStereoWriter(path, "rosbag1") as bag:
+        for i in range(n):
+            ns = 10**9 + i * 50_000_000
+            bag.image("/stereo/left/image_raw", ns, img)
+            bag.image("/stereo/right/image_raw", ns, img)
+            bag.camera_info("/stereo/left/camera_info", ns, cam, right=False)
+            bag.camera_info("/stereo/right/camera_info", ns, cam, right=True)
+        for k in range(2 * n if gt else 0):
+            bag.pose(gt or "", 10**9 + k * 25_000_000, np.array([0.1 * k, 0.0, 0.0]),
+                     np.array([0.0, 0.0, 0.0, 1.0]))
+    return path
+
+
+def test_info_of_bag_lists_topics_counts_and_picks(tmp_path: Path,
+                                                   capsys: pytest.CaptureFixture[str]) -> None:
+    """Every topic with its type and message count, and which topics were picked for left,
+    right and ground truth (text and JSON)."""
+    bag = _stereo_bag(tmp_path / "s.bag", 6, "/ground_truth/pose")
+    assert main(["info", f"bag:{bag}", "--json", str(tmp_path / "i.json")]) == 0
+    text = capsys.readouterr().out
+    rows = text.splitlines()
+    assert any("/stereo/left/image_raw" in r and " 6 msgs" in r and "sensor_msgs/msg/Image" in r
+               and r.endswith("<- left") for r in rows)
+    assert any("/stereo/right/image_raw" in r and r.endswith("<- right") for r in rows)
+    assert any("/ground_truth/pose" in r and "12 msgs" in r and "geometry_msgs/msg/PoseStamped"
+               in r and r.endswith("<- ground truth") for r in rows)
+    assert ("picked      left /stereo/left/image_raw, right /stereo/right/image_raw, ground truth "
+            "/ground_truth/pose") in text
+    info = json.loads((tmp_path / "i.json").read_text())
+    assert info["frames"] == 6 and info["gt_poses"] == 12
+    assert info["left_topic"] == "/stereo/left/image_raw"
+    assert info["gt_topic"] == "/ground_truth/pose"
+    assert {t["topic"]: t["messages"] for t in info["topics"]} == {
+        "/ground_truth/pose": 12, "/stereo/left/camera_info": 6, "/stereo/left/image_raw": 6,
+        "/stereo/right/camera_info": 6, "/stereo/right/image_raw": 6}
+
+
+def test_info_of_bag_without_stereo_pair_lists_topics_before_the_error(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """A bag of poses only: its topics are printed, then the one error line, exit 2."""
+    from vslam.io.bag_poses import write_bag_trajectory
+    from vslam.trajectory import Trajectory
+
+    n = 7
+    write_bag_trajectory(Trajectory(np.arange(n) * 0.1, np.zeros((n, 3)),
+                                    np.tile([0, 0, 0, 1.0], (n, 1))), tmp_path / "p.bag", "/odom")
+    code = main(["info", f"bag:{tmp_path / 'p.bag'}"])
+    cap = capsys.readouterr()
+    assert code == 2
+    assert cap.out.split() == ["topics", "/odom", "7", "msgs", "geometry_msgs/msg/PoseStamped"]
+    assert cap.err.strip().startswith("vslam: error: ") and "left=TOPIC" in cap.err
