@@ -37,19 +37,24 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     p.add_argument("--reference", choices=("auto", "ins", "truth"), default="auto",
                    help="score against the INS channel or exact truth (auto: INS when the "
                    "sequence has one, as the paper scored against its INS-RTK)")
+    p.add_argument("--strict", action="store_true",
+                   help="refuse what would otherwise only warn: settings-file keys that are "
+                   "unknown or unused, and frames the reader has to skip (missing, empty, "
+                   "truncated or undecodable images; the outputs up to that frame are kept)")
     p.add_argument("--quiet", action="store_true", help="no progress bar or summary")
     p.set_defaults(func=run_command)
 
 
 def run_command(args: argparse.Namespace) -> int:
-    """Load settings, apply overrides, run, print a one-line summary."""
+    """Load settings, apply overrides, run, print a one-line JSON summary: the only thing on
+    stdout (logs and the progress bar go to stderr), so ``vslam run … | jq`` works."""
     from vslam.errors import SettingsError
     from vslam.slam.run import run_slam
     from vslam.slam.settings import Settings, apply_overrides, load_settings
 
     if args.max_frames is not None and args.max_frames < 1:
         raise SettingsError(f"--max-frames must be >= 1, got {args.max_frames}")
-    settings = load_settings(args.settings) if args.settings else Settings()
+    settings = load_settings(args.settings, strict=args.strict) if args.settings else Settings()
     overrides = list(args.overrides)
     if args.no_loop_closure:
         overrides.append("System.LoopClosing=0")
@@ -57,7 +62,7 @@ def run_command(args: argparse.Namespace) -> int:
     res = run_slam(
         args.uri, settings, args.out, max_frames=args.max_frames, rerun_path=args.rerun,
         progress=not args.quiet, seed=args.seed, local_ba=not args.no_local_ba,
-        reference=args.reference,
+        reference=args.reference, strict=args.strict,
     )
     if not args.quiet:
         s = res.summary

@@ -32,7 +32,7 @@ from numpy.typing import NDArray
 from vslam.camera import StereoFrame
 from vslam.errors import CalibrationError, FormatError, InputFileError, SequenceError
 from vslam.io.calibration import StereoRig, normalise_distortion_model, rectify
-from vslam.io.sequences import BaseSequence, SequenceSpec, ns_to_seconds, read_gray_image
+from vslam.io.sequences import BaseSequence, SequenceSpec, decode_gray_image, ns_to_seconds
 from vslam.trajectory import Trajectory
 
 __all__ = [
@@ -193,8 +193,9 @@ class EurocSequence(BaseSequence):
     """An ASL/EuRoC stereo recording, rectified on the fly with maps computed once.
 
     Left frames without a right partner within ``tol`` (or whose files are missing) are
-    dropped at open time and counted (``skipped_frames``, ``unpaired_right``); images that
-    fail to decode are dropped while iterating.
+    dropped at open time and counted (``skipped_frames``, ``unpaired_right``, one warning);
+    images that are empty, truncated or fail to decode are dropped while iterating, each with a
+    warning at that frame and a record in ``skipped``.
     """
 
     OPTIONS: ClassVar[frozenset[str]] = frozenset({"gt", "gt_frame", "alpha", "tol"})
@@ -229,14 +230,13 @@ class EurocSequence(BaseSequence):
         self._right = [files1[j] for j in rj_keep]
         self._index = li_keep
         self._ns = ts0[li_keep]
-        n_missing_left = int((~has0).sum())
         paired = np.zeros(ts0.size, bool)
         paired[li] = True
-        n_no_right = int((~paired & has0).sum())
-        for _ in range(n_missing_left):
-            self._skip("missing left image")
-        for _ in range(n_no_right):
-            self._skip("right frame missing")
+        for i in np.flatnonzero(~has0):
+            self._skip("missing left image", index=int(i), file=files0[i])
+        for i in np.flatnonzero(~paired & has0):
+            self._skip("right frame missing", f"no cam1 image within {tol} s", index=int(i),
+                       file=files0[i])
         self.unpaired_right = int(ts1.size - rj_keep.size)
         if self.skipped_frames or self.unpaired_right:
             (log.warning if self.skipped_frames else log.info)(
@@ -303,16 +303,23 @@ class EurocSequence(BaseSequence):
         size = (self.rig.height, self.rig.width)
         stamps = ns_to_seconds(self._ns)
         for lf, rf, idx, t in zip(self._left, self._right, self._index, stamps, strict=True):
-            left = read_gray_image(lf)
-            right = read_gray_image(rf) if left is not None else None
-            if left is None or right is None:
-                self._skip("unreadable image", f"{lf.name}")
+            pair = []
+            for path in (lf, rf):
+                img, why = decode_gray_image(path)
+                if img is None:
+                    self._skip("unreadable image", why, index=int(idx), file=path, warn=True)
+                    break
+                if img.shape != size:
+                    self._skip("wrong image size", f"{img.shape[1]}x{img.shape[0]}, expected "
+                               f"{size[1]}x{size[0]} (sensor.yaml)", index=int(idx), file=path,
+                               warn=True)
+                    break
+                pair.append(img)
+            if len(pair) != 2:
                 continue
-            if left.shape != size or right.shape != size:
-                self._skip("wrong image size", f"{lf.name}: {left.shape}/{right.shape}")
-                continue
-            left, right = self.rectification.apply(left, right)
+            left, right = self.rectification.apply(pair[0], pair[1])
             if left.shape != (h, w):
-                self._skip("wrong image size", lf.name)
+                self._skip("wrong image size", "after rectification", index=int(idx), file=lf,
+                           warn=True)
                 continue
             yield StereoFrame(float(t), left, right, int(idx))

@@ -19,7 +19,7 @@ from numpy.typing import NDArray
 
 from vslam.camera import StereoCamera, StereoFrame
 from vslam.errors import CalibrationError, FormatError, InputFileError, SequenceError
-from vslam.io.sequences import BaseSequence, SequenceSpec, read_gray_image
+from vslam.io.sequences import BaseSequence, SequenceSpec, decode_gray_image
 from vslam.trajectory import Trajectory
 
 __all__ = ["KittiSequence", "read_kitti_calib", "read_kitti_poses", "read_kitti_times"]
@@ -88,18 +88,25 @@ def read_kitti_poses(path: Path, timestamps: NDArray[np.float64], name: str = ""
     return Trajectory.from_matrices(timestamps, rows.reshape(-1, 3, 4), name=name)
 
 
-def _image_size(path: Path) -> tuple[int, int]:
-    img = read_gray_image(path)
-    if img is None:
-        raise SequenceError(f"{path}: cannot read the first image to learn the image size")
-    return int(img.shape[1]), int(img.shape[0])
+def _image_size(paths: list[Path]) -> tuple[int, int]:
+    """Width and height of the first decodable of the first left images (KITTI's calib.txt
+    has no size); a damaged first image is skipped later like any other."""
+    first_why = ""
+    for path in paths[:10]:
+        img, why = decode_gray_image(path)
+        if img is not None:
+            return int(img.shape[1]), int(img.shape[0])
+        first_why = first_why or why
+    raise SequenceError(f"{paths[0]}: {first_why}; expected a readable image (it gives the "
+                        "image size)")
 
 
 class KittiSequence(BaseSequence):
     """A KITTI odometry sequence; images are already rectified, so frames are read as-is.
 
     Pairs whose left or right file is missing are dropped at open time (counted in
-    ``skipped_frames``); files that fail to decode are dropped while iterating.
+    ``skipped_frames``, one warning); files that are empty, truncated or fail to decode are
+    dropped while iterating, each with a warning at that frame and a record in ``skipped``.
     """
 
     OPTIONS: ClassVar[frozenset[str]] = frozenset({"gt"})
@@ -134,8 +141,7 @@ class KittiSequence(BaseSequence):
         keep = has_left & has_right
         if not keep.any():
             raise SequenceError(f"{seq_dir}: no stereo pair found in image_0/ and image_1/")
-        first = names[int(np.argmax(keep))]
-        width, height = _image_size(left_dir / first)
+        width, height = _image_size([left_dir / names[i] for i in np.flatnonzero(keep)])
         camera = StereoCamera(
             fx=fx, fy=float(p0[1, 1]), cx=float(p0[0, 2]),
             cy=float(p0[1, 2]), baseline=baseline, width=width, height=height,
@@ -150,10 +156,10 @@ class KittiSequence(BaseSequence):
         self._names = [n for n, k in zip(names, keep, strict=True) if k]
         self._index = np.flatnonzero(keep)
         self._times = times[keep]
-        for why, mask in (("missing left image", ~has_left), ("missing right image",
-                                                               has_left & ~has_right)):
-            for _ in range(int(mask.sum())):
-                self._skip(why)
+        for why, mask, folder in (("missing left image", ~has_left, left_dir),
+                                  ("missing right image", has_left & ~has_right, right_dir)):
+            for i in np.flatnonzero(mask):
+                self._skip(why, index=int(i), file=folder / names[i])
         if self.skipped_frames:
             log.warning(
                 "%s: %d of %d frames have a missing image file and are skipped (%s)",
@@ -201,12 +207,18 @@ class KittiSequence(BaseSequence):
     def _frames(self) -> Iterator[StereoFrame]:
         w, h = self.camera.width, self.camera.height
         for name, idx, t in zip(self._names, self._index, self._times, strict=True):
-            left = read_gray_image(self._left_dir / name)
-            right = read_gray_image(self._right_dir / name) if left is not None else None
-            if left is None or right is None:
-                self._skip("unreadable image", f"{name}")
-                continue
-            if left.shape != (h, w) or right.shape != (h, w):
-                self._skip("wrong image size", f"{name}: {left.shape}/{right.shape}")
-                continue
-            yield StereoFrame(float(t), left, right, int(idx))
+            pair = []
+            for folder in (self._left_dir, self._right_dir):
+                img, why = decode_gray_image(folder / name)
+                if img is None:
+                    self._skip("unreadable image", why, index=int(idx), file=folder / name,
+                               warn=True)
+                    break
+                if img.shape != (h, w):
+                    self._skip("wrong image size",
+                               f"{img.shape[1]}x{img.shape[0]}, expected {w}x{h}",
+                               index=int(idx), file=folder / name, warn=True)
+                    break
+                pair.append(img)
+            if len(pair) == 2:
+                yield StereoFrame(float(t), pair[0], pair[1], int(idx))

@@ -17,7 +17,9 @@ subclasses (the synthetic world may too). Constructor: ``BaseSequence(uri, camer
 ground_truth=None)``. A subclass overrides ``__len__`` and ``_frames()`` (a generator of
 ``StereoFrame``; ``__iter__`` wraps it), optionally ``timestamps()`` (frame stamps without
 reading images; the default iterates) and ``close()``. It counts frames it had to drop in
-``skipped_frames`` (call ``self._skip(reason)`` for each).
+``skipped_frames`` (call ``self._skip(reason, index=..., file=..., warn=True)`` for each; the
+records land in ``skipped``, which ``run_slam`` copies into ``run.json`` and which
+``--strict`` turns into an error).
 """
 
 from __future__ import annotations
@@ -45,6 +47,8 @@ __all__ = [
     "SequenceInfo",
     "SequenceOpener",
     "SequenceSpec",
+    "SkippedFrame",
+    "decode_gray_image",
     "describe_sequence",
     "detect_scheme",
     "ns_to_seconds",
@@ -60,6 +64,25 @@ log = logging.getLogger(__name__)
 
 #: File suffixes read as ROS bags when a bare path is given.
 BAG_SUFFIXES = (".bag", ".db3", ".mcap")
+
+
+@dataclass(frozen=True, slots=True)
+class SkippedFrame:
+    """One frame a source dropped: its index in the recording (None when unknown), why, and the
+    file at fault (empty when there is none), so a run can say exactly what it left out."""
+
+    index: int | None
+    reason: str
+    file: str = ""
+
+    def as_dict(self) -> dict[str, object]:
+        """JSON-ready record for ``run.json``."""
+        return {"index": self.index, "reason": self.reason, "file": self.file}
+
+    def describe(self) -> str:
+        """``FILE: reason (frame N)`` for one-line messages."""
+        where = f"frame {self.index}" if self.index is not None else "frame"
+        return f"{self.file or where}: {self.reason}" + (f" ({where})" if self.file else "")
 
 
 class BaseSequence:
@@ -78,6 +101,7 @@ class BaseSequence:
         self._ground_truth = ground_truth
         self.skipped_frames = 0
         self.skip_reasons: Counter[str] = Counter()
+        self.skipped: list[SkippedFrame] = []
 
     @property
     def ground_truth(self) -> Trajectory | None:
@@ -103,11 +127,20 @@ class BaseSequence:
         """Frame stamps (s). Default: iterate the frames; file readers override this cheaply."""
         return np.array([f.timestamp for f in self], dtype=np.float64)
 
-    def _skip(self, reason: str, detail: str = "") -> None:
-        """Count one dropped frame under ``reason`` (logged at debug level with ``detail``)."""
+    def _skip(self, reason: str, detail: str = "", *, index: int | None = None,
+              file: str | Path = "", warn: bool = False) -> None:
+        """Count and record one dropped frame under ``reason``.
+
+        ``warn=True`` (frames dropped while iterating) logs a warning at that frame, so the
+        user learns of it when it happens; open-time drops are summarised by the reader once.
+        """
         self.skipped_frames += 1
         self.skip_reasons[reason] += 1
-        if detail:
+        rec = SkippedFrame(index, f"{reason}: {detail}" if detail else reason, str(file))
+        self.skipped.append(rec)
+        if warn:
+            log.warning("%s: frame skipped: %s", self.uri, rec.describe())
+        elif detail:
             log.debug("%s: skipping frame: %s (%s)", self.uri, reason, detail)
 
     def close(self) -> None:
@@ -138,19 +171,47 @@ def seconds_to_ns(seconds: NDArray[np.float64] | list[float]) -> NDArray[np.int6
     return whole.astype(np.int64) * 1_000_000_000 + frac_ns
 
 
-def read_gray_image(path: Path) -> NDArray[np.uint8] | None:
-    """Read an image file as uint8 grayscale; None if missing or undecodable (caller counts it).
+#: How a complete file of each format ends (a truncated one does not): PNG's IEND chunk with
+#: its CRC, JPEG's end-of-image marker. Checked before decoding because a truncated JPEG
+#: decodes to a partly grey image with no error, and libpng prints to the terminal.
+_PNG_END = b"IEND\xaeB`\x82"
+_JPEG_END = b"\xff\xd9"
+
+
+def decode_gray_image(path: Path) -> tuple[NDArray[np.uint8] | None, str]:
+    """Read an image file as uint8 grayscale: ``(image, "")``, or ``(None, why)`` when the
+    file is missing, empty, truncated or undecodable (the caller counts and reports it).
 
     Colour images are converted with ``cv2.COLOR_BGR2GRAY``; 16-bit images are scaled by 1/256.
     """
     import cv2
 
-    if not path.is_file():
-        return None
-    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    try:
+        data = np.fromfile(path, dtype=np.uint8)
+    except FileNotFoundError:
+        return None, "file missing"
+    except OSError as err:
+        return None, f"cannot be read ({err.strerror or err})"
+    n = int(data.size)
+    if n == 0:
+        return None, "empty file (0 bytes), expected an image"
+    raw = data[:8].tobytes()
+    if raw.startswith(b"\x89PNG") and _PNG_END not in data[-64:].tobytes():
+        return None, f"truncated PNG ({n} bytes, no IEND chunk at the end)"
+    if raw.startswith(b"\xff\xd8") and _JPEG_END not in data[-1024:].tobytes():
+        return None, f"truncated JPEG ({n} bytes, no end-of-image marker)"
+    img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
     if img is None or img.size == 0:
-        return None
-    return to_gray_u8(img)
+        return None, f"cannot be decoded as an image ({n} bytes; corrupted?)"
+    return to_gray_u8(img), ""
+
+
+def read_gray_image(path: Path) -> NDArray[np.uint8] | None:
+    """Read an image file as uint8 grayscale; None if missing or undecodable (caller counts it).
+
+    :func:`decode_gray_image` also says why.
+    """
+    return decode_gray_image(path)[0]
 
 
 def to_gray_u8(img: NDArray[np.generic]) -> NDArray[np.uint8]:

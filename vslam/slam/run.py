@@ -9,6 +9,7 @@ process RSS so the peak is measured, not guessed.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import os
 import threading
@@ -21,14 +22,15 @@ from typing import Any
 import numpy as np
 
 from vslam.camera import StereoCamera
-from vslam.errors import SettingsError, VslamError
-from vslam.fileio import write_json_atomic
+from vslam.errors import SequenceError, SettingsError, VslamError
+from vslam.fileio import OutputPathError, write_json_atomic
+from vslam.io.sequences import SkippedFrame
 from vslam.sequence import StereoSequence
 from vslam.slam.settings import Settings, settings_hash
 from vslam.slam.system import Pose, Slam
 from vslam.trajectory import Trajectory
 
-__all__ = ["ResourceMonitor", "RunResult", "run_slam"]
+__all__ = ["ResourceMonitor", "RunResult", "camera_mismatch", "run_slam"]
 
 log = logging.getLogger(__name__)
 
@@ -217,6 +219,7 @@ def run_slam(
     seed: int | None = None,
     local_ba: bool = True,
     reference: str = "auto",
+    strict: bool = False,
 ) -> RunResult:
     """Track a whole sequence (or its first ``max_frames``) and write the run's outputs.
 
@@ -224,11 +227,15 @@ def run_slam(
     INS channel, as the paper scored ORB-SLAM3 against its INS-RTK), ``"truth"`` (exact ground
     truth) or ``"auto"`` (INS when the sequence has one, else ground truth). With an INS the
     exact-truth figures are also reported under ``*_truth`` keys.
+
+    Frames the sequence drops (missing, empty, truncated or undecodable images) and frames the
+    SLAM refuses are counted in ``run.json`` (``skipped_frames``, ``skipped``: index, file,
+    reason). ``strict=True`` makes the first such frame an error: the outputs up to it are
+    written (``completed: false``), then :class:`SequenceError` names the file.
     """
     from vslam.io import write_trajectory
 
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    out = _output_folder(Path(out_dir))
     if seed is not None:
         import cv2
 
@@ -242,27 +249,43 @@ def run_slam(
         seq_cm = nullcontext(uri_or_sequence)
     with seq_cm as seq:
         camera = seq.camera
-        if settings.camera is not None and settings.camera != camera:
-            log.warning("settings camera %s differs from the sequence's %s; using the sequence's",
-                        settings.camera, camera)
+        mismatch = camera_mismatch(settings.camera, camera)
+        if mismatch:
+            log.warning("%s: the settings file's camera differs from the sequence's (%s); "
+                        "using the sequence's", settings.source or "settings", mismatch)
         n_total = len(seq)
         n_run = n_total if max_frames is None else min(n_total, int(max_frames))
+        skips = _SkipWatch(seq)
+        stopped = skips.first_new() if strict else None  # dropped when the sequence opened
         slam = Slam(settings, camera, local_ba=local_ba)
         rr_log = _RerunLog(Path(rerun_path), camera) if rerun_path else None
         bar = _progress(progress)
+        last_index: int | None = None
         with ResourceMonitor() as mon, bar:
             task = bar.add_task("tracking", total=n_run, fps="") if bar else None
             t_start = time.perf_counter()
-            for i, frame in enumerate(seq):
+            for i, frame in enumerate(() if stopped else seq):
                 if i >= n_run:
                     break
+                skips.take()  # frames the reader dropped before this one are in the run
+                if strict and (stopped := skips.first_new()) is not None:
+                    break
                 pose = slam.track(frame)
+                last_index = int(frame.index)
+                if strict and (stopped := skips.slam_skip(slam)) is not None:
+                    break
                 if rr_log is not None:
                     rr_log.log(i, slam, frame.left, pose)
                 if bar is not None and task is not None:
                     fps = (i + 1) / max(time.perf_counter() - t_start, 1e-9)
                     bar.update(task, advance=1, fps=f"{fps:5.1f} fps")
-        slam.close(global_ba_wait=300.0)  # as ORB-SLAM3, let a running global BA finish
+            else:
+                skips.take()  # the sequence ran out: drops after its last frame count too
+                skips.exhausted = True
+                if strict and stopped is None:
+                    stopped = skips.first_new()
+        # as ORB-SLAM3, let a running global BA finish (not when the run stops on an error)
+        slam.close(global_ba_wait=0.0 if stopped else 300.0)
         if rr_log is not None:
             rr_log.close()
         gt = seq.ground_truth
@@ -290,15 +313,22 @@ def run_slam(
     tm = slam.timings
     lc = slam.loop_closer
     n_frames = slam.frames_seen
+    skipped = skips.records(slam, last_index)
+    used = dataclasses.replace(settings, camera=camera)
+    error = (f"{stopped.describe()}: --strict stops the run at a skipped frame (outputs up to "
+             f"it written to {out})") if stopped is not None else None
     summary: dict[str, Any] = {
         "sequence": uri,
+        "completed": error is None,
+        "error": error,
         "frames": n_frames,
         "tracked_frames": len(online),
         "lost_frames": slam.lost_frames,
         "relocalizations": slam.relocalizations,
         "maps": slam.n_maps,
         "new_map_frames": list(slam.tracker.new_map_frames),
-        "skipped_frames": slam.skipped_frames,
+        "skipped_frames": len(skipped),
+        "skipped": [r.as_dict() for r in skipped],
         "frozen_frames": slam.tracker.frozen_frames,  # held: repeated stereo pairs, not tracked
         "keyframes": slam.n_keyframes,
         "keyframes_created": slam.n_keyframes_created,
@@ -326,23 +356,122 @@ def run_slam(
         "frontend": slam.front.backend,
         "local_ba": local_ba,
         "loop_closure": lc is not None,
-        "settings": settings.to_dict(),
-        "settings_hash": settings_hash(settings),
+        "camera": dataclasses.asdict(camera),
+        # the settings as run: the camera is the sequence's (the one actually used)
+        "settings": used.to_dict(),
+        "settings_hash": settings_hash(used),
+        "settings_file": settings.source or None,
+        "settings_file_camera": (dataclasses.asdict(settings.camera)
+                                 if settings.camera is not None else None),
+        "strict": strict,
         "wall_s": round(mon.wall, 3),
     }
     write_json_atomic(out / "run.json", summary)
+    if error is not None:
+        raise SequenceError(error)
     return RunResult(out, summary, online, kfs, final)
 
 
+def _output_folder(out: Path) -> Path:
+    """Create the output folder; an existing file or an uncreatable path is one-line error."""
+    if out.exists() and not out.is_dir():
+        raise OutputPathError(f"{out}: exists and is not a folder; --out expects a folder "
+                              "(new or existing) for frames.tum, run.json, ...")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise OutputPathError(f"{out}: cannot create the output folder "
+                              f"({err.strerror or err})") from err
+    return out
+
+
+#: Relative baseline and pixel tolerance under which two rectified cameras are the same one
+#: (a settings file's T_c1_c2 and intrinsics are rounded copies of the sequence's calibration).
+CAMERA_PX_TOL = 0.05
+CAMERA_BASELINE_RTOL = 1e-3
+
+
+def camera_mismatch(file_camera: StereoCamera | None, camera: StereoCamera) -> str:
+    """What differs between a settings file's (rectified) camera and the sequence's, or ""
+    when they agree within :data:`CAMERA_PX_TOL` px and :data:`CAMERA_BASELINE_RTOL`."""
+    if file_camera is None:
+        return ""
+    diffs = [f"{k} {getattr(file_camera, k):.6g} vs {getattr(camera, k):.6g}"
+             for k in ("fx", "fy", "cx", "cy")
+             if abs(getattr(file_camera, k) - getattr(camera, k)) > CAMERA_PX_TOL]
+    if abs(file_camera.baseline - camera.baseline) > CAMERA_BASELINE_RTOL * camera.baseline:
+        diffs.append(f"baseline {file_camera.baseline:.6g} vs {camera.baseline:.6g} m")
+    if (file_camera.width, file_camera.height) != (camera.width, camera.height):
+        diffs.append(f"size {file_camera.width}x{file_camera.height} vs "
+                     f"{camera.width}x{camera.height}")
+    return ", ".join(diffs)
+
+
+class _SkipWatch:
+    """Follows the frames a sequence drops (its ``skipped`` records, or just its
+    ``skipped_frames`` count) and the frames the SLAM refuses, for run.json and --strict."""
+
+    def __init__(self, seq: Any) -> None:
+        self._seq = seq
+        self._n_open = len(self._all())  # dropped when the sequence opened (any frame index)
+        self._taken = self._n_open  # records known to lie inside the run (or open-time ones)
+        self._checked = 0  # records already looked at by first_new
+        self._slam_seen = 0
+        self.exhausted = False  # the sequence ran out (no max_frames cut)
+
+    def _all(self) -> list[SkippedFrame]:
+        recs = getattr(self._seq, "skipped", None)
+        if isinstance(recs, list):
+            return recs
+        n = int(getattr(self._seq, "skipped_frames", 0) or 0)
+        return [SkippedFrame(None, "dropped by the sequence reader")] * n
+
+    def take(self) -> None:
+        """Every record so far belongs to the run (they lie before the frame now tracked)."""
+        self._taken = len(self._all())
+
+    def first_new(self) -> SkippedFrame | None:
+        """The first record not looked at before, if any."""
+        recs = self._all()
+        new = recs[self._checked:]
+        self._checked = len(recs)
+        return new[0] if new else None
+
+    def slam_skip(self, slam: Slam) -> SkippedFrame | None:
+        """A record for a frame the SLAM just refused (timestamp not increasing), if any."""
+        if slam.skipped_frames == self._slam_seen:
+            return None
+        self._slam_seen = slam.skipped_frames
+        idx = slam.skipped_indices[-1] if slam.skipped_indices else None
+        return SkippedFrame(idx, "timestamp not after the previous frame's")
+
+    def records(self, slam: Slam, last_index: int | None) -> list[SkippedFrame]:
+        """The run's skipped frames by frame index: the reader's (open-time drops past the
+        last frame run are left out when ``max_frames`` cut the run short) and the SLAM's."""
+        recs = self._all()
+        opened = recs[: self._n_open]
+        if last_index is not None and not self.exhausted:
+            opened = [r for r in opened if r.index is None or r.index <= last_index]
+        slam_recs = [SkippedFrame(i, "timestamp not after the previous frame's")
+                     for i in slam.skipped_indices]
+        out = opened + recs[self._n_open: self._taken] + slam_recs
+        return sorted(out, key=lambda r: -1 if r.index is None else r.index)
+
+
 def _progress(enabled: bool) -> Any:
-    """A rich progress bar with a live fps column, or a no-op context when disabled."""
-    if not enabled:
+    """A rich progress bar with a live fps column on stderr, or a no-op context when disabled
+    or when stderr is not a terminal (stdout stays for results: ``vslam run … | jq``)."""
+    import sys
+
+    if not enabled or not bool(getattr(sys.stderr, "isatty", lambda: False)()):
         return _NoBar()
+    from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
     return Progress(
         TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
         TextColumn("{task.fields[fps]}"), TimeElapsedColumn(), transient=False,
+        console=Console(stderr=True),
     )
 
 

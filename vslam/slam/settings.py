@@ -1,7 +1,8 @@
 """SLAM settings under their ORB-SLAM3 names: typed, frozen, validated, loadable from YAML.
 
 ``load_settings(path)`` reads an ORB-SLAM3 stereo settings file as is (OpenCV ``%YAML:1.0``,
-legacy ``Camera.*``/``Camera.bf``/``ThDepth`` or v1 ``Camera1.*``/``Stereo.*``);
+legacy ``Camera.*``/``Camera.bf``/``ThDepth`` or v1 ``Camera1.*``/``Stereo.*``; the camera
+through :mod:`vslam.io.calibration`), warning once about keys it does not read;
 ``apply_overrides(settings, ["ORBextractor.nFeatures=2000"])`` changes keys by name, rejecting
 unknown keys (listing the valid ones) and out-of-range values with :class:`SettingsError`.
 """
@@ -19,7 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from vslam.camera import StereoCamera
-from vslam.errors import CalibrationError, InputFileError, SettingsError
+from vslam.errors import InputFileError, SettingsError
 
 __all__ = [
     "KEYS",
@@ -226,102 +227,147 @@ def settings_hash(settings: Settings) -> str:
 
 
 # ----------------------------------------------------------------------------- file loading
-def _read_node(fs: Any, name: str) -> Any:
-    """A scalar/string/matrix node of an open cv2.FileStorage, or None when absent."""
+#: Settings-file keys the camera is read from (by :mod:`vslam.io.calibration`, the one
+#: ORB-SLAM3 calibration parser): legacy ``Camera.*``/``LEFT.*``/``RIGHT.*`` and v1 ``Camera1.*``,
+#: ``Camera2.*``, ``Stereo.*``.
+CAMERA_KEYS: frozenset[str] = frozenset({
+    "File.version", "Camera.type", "Camera.width", "Camera.height", "Stereo.b", "Stereo.T_c1_c2",
+    *(f"Camera.{k}" for k in ("fx", "fy", "cx", "cy", "bf", "k1", "k2", "p1", "p2", "k3")),
+    *(f"Camera{i}.{k}" for i in (1, 2)
+      for k in ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3", "k4")),
+    *(f"{side}.{m}" for side in ("LEFT", "RIGHT") for m in ("K", "D", "R", "P", "width", "height")),
+})
+#: Keys whose presence means the file describes a camera.
+_CAMERA_MARKERS = ("Camera.fx", "Camera1.fx", "LEFT.K")
+#: ORB-SLAM3 keys with no effect on the poses (viewer layout; colour order, which only matters
+#: for colour images; the float copy of LEFT.R): ignored, logged at info level.
+INERT_PREFIXES = ("Viewer.",)
+INERT_KEYS: frozenset[str] = frozenset({"Camera.RGB", "LEFT.Rf", "RIGHT.Rf"})
+#: ORB-SLAM3 keys for what this stereo workbench does not do (IMU fusion, atlas files, image
+#: resizing, RGB-D, far-point culling): listed in the unused-keys warning, refused by strict.
+UNUSED_PREFIXES = ("IMU.",)
+UNUSED_KEYS: frozenset[str] = frozenset({
+    "Tbc", "DepthMapFactor", "Camera.newWidth", "Camera.newHeight",
+    "Camera.imageScale", "Camera.bFishEye", "System.LoadAtlasFromFile",
+    "System.SaveAtlasToFile", "System.thFarPoints", "Stereo.T_b_c1",
+    *(f"Camera.{k}" for k in ("lappingBegin", "lappingEnd")),
+    *(f"Camera{i}.{k}" for i in (1, 2) for k in ("overlappingBegin", "overlappingEnd")),
+})
+
+
+def _read_scalar(fs: Any, name: str, where: str) -> Any:
+    """A number or string node of an open cv2.FileStorage (a matrix or list is an error)."""
     node = fs.getNode(name)
-    if node is None or node.empty() or node.isNone():
-        return None
     if node.isString():
         return node.string()
     if node.isInt() or node.isReal():
         return node.real()
-    mat = node.mat()
-    if mat is not None:
-        return mat
-    return None
+    raise SettingsError(f"{where}: {name} must be a number, got a {node.type()} node "
+                        "(list, matrix or mapping)")
 
 
-def _camera_from_storage(fs: Any, path: Path) -> StereoCamera | None:
-    """Rectified stereo camera from legacy ``Camera.*`` + ``Camera.bf`` or v1 ``Camera1.*``."""
-    import numpy as np
-
-    width = _read_node(fs, "Camera.width")
-    height = _read_node(fs, "Camera.height")
-    if _read_node(fs, "Camera1.fx") is not None:
-        names = ("Camera1.fx", "Camera1.fy", "Camera1.cx", "Camera1.cy")
-        fx, fy, cx, cy = (_read_node(fs, n) for n in names)
-        baseline = _read_node(fs, "Stereo.b")
-        if baseline is None:
-            t = _read_node(fs, "Stereo.T_c1_c2")
-            if t is not None:
-                baseline = float(np.linalg.norm(np.asarray(t, dtype=float)[:3, 3]))
-    elif _read_node(fs, "Camera.fx") is not None:
-        names = ("Camera.fx", "Camera.fy", "Camera.cx", "Camera.cy")
-        fx, fy, cx, cy = (_read_node(fs, n) for n in names)
-        bf = _read_node(fs, "Camera.bf")
-        baseline = None if bf is None or fx is None else float(bf) / float(fx)
-    else:
-        return None
-    values = {"fx": fx, "fy": fy, "cx": cx, "cy": cy, "baseline": baseline}
-    missing = [k for k, v in values.items() if v is None or isinstance(v, str)]
-    if missing:
-        raise SettingsError(f"{path}: camera entries missing or not numbers: {', '.join(missing)}")
-    if width is None or height is None:
-        log.warning("%s: no Camera.width/Camera.height; image size taken from the sequence", path)
-        width, height = 1, 1
-    try:
-        return StereoCamera(
-            float(fx), float(fy), float(cx), float(cy), float(baseline), int(width), int(height)
-        )
-    except CalibrationError as err:
-        raise SettingsError(f"{path}: invalid camera: {err}") from err
+def _is_inert(name: str) -> bool:
+    return name in INERT_KEYS or name.startswith(INERT_PREFIXES)
 
 
-def load_settings(path: str | Path) -> Settings:
+def _is_unused(name: str) -> bool:
+    return name in UNUSED_KEYS or name.startswith(UNUSED_PREFIXES)
+
+
+def _is_read(name: str) -> bool:
+    return name in KEYS or name in ALIASES or name in CAMERA_KEYS
+
+
+def _unread_report(unknown: list[str], unused: list[str]) -> str:
+    """``unknown: a (did you mean b?), c; not used here: d, e`` for warnings and errors."""
+    import difflib
+
+    known = sorted({*KEYS, *ALIASES, *CAMERA_KEYS, *UNUSED_KEYS})
+    parts = []
+    if unknown:
+        named = []
+        for name in unknown:
+            close = difflib.get_close_matches(name, known, n=1, cutoff=0.8)
+            named.append(f"{name} (did you mean {close[0]}?)" if close else name)
+        parts.append(f"not ORB-SLAM3 settings keys: {', '.join(named)}")
+    if unused:
+        parts.append("ORB-SLAM3 keys this stereo workbench does not implement (IMU, atlas, "
+                     f"resizing): {', '.join(unused)}")
+    return "; ".join(parts)
+
+
+def load_settings(path: str | Path, *, strict: bool = False) -> Settings:
     """Read an ORB-SLAM3 stereo settings file (OpenCV ``%YAML:1.0``) into :class:`Settings`.
 
-    Keys this workbench does not use (viewer, IMU, atlas) are ignored; the keys of
-    :data:`KEYS` (and ``ThDepth``) are read and validated; the camera is read when present.
+    The keys of :data:`KEYS` (and ``ThDepth``) are read and validated; the camera is read by
+    :mod:`vslam.io.calibration` and, when the file gives a raw rig (v1 ``Camera1.*`` PinHole or
+    KannalaBrandt8, legacy ``LEFT.*``), rectified as the sequence readers rectify (alpha 0) so
+    it can be compared with the sequence's. Keys the file holds but no run reads (unknown
+    names, typos, IMU/atlas keys) are listed in one warning; ``strict`` refuses them. Viewer
+    keys and ``Camera.RGB`` change nothing and pass. A malformed entry of an unused or inert key
+    (the IMU ``Tbc`` matrix of ORB-SLAM3's legacy Stereo-Inertial ``EuRoC.yaml``) is left out
+    and named in the warning; a file with no key a run reads is refused.
     """
-    import cv2
+    from vslam.io.calibration import open_opencv_yaml
 
     p = Path(path)
     if not p.is_file():
         raise InputFileError(f"settings file not found: {p}")
-    head = p.read_bytes()[:64]
-    if b"YAML" not in head and b":" not in head:
-        raise SettingsError(f"{p}: not an OpenCV YAML settings file")
+    fs, dropped = open_opencv_yaml(
+        p, droppable=lambda k: not strict and (_is_unused(k) or _is_inert(k)))
     try:
-        fs = cv2.FileStorage(str(p), cv2.FILE_STORAGE_READ)
-    except cv2.error as err:
-        raise SettingsError(f"{p}: cannot parse as OpenCV YAML: {str(err).strip()[:200]}") from None
-    if not fs.isOpened():
-        raise SettingsError(f"{p}: cannot parse as OpenCV YAML")
-    try:
+        names = [str(k) for k in fs.root().keys()]  # noqa: SIM118 - FileNode
         changes: dict[str, Any] = {}
-        for name in (*KEYS, *ALIASES):
-            raw = _read_node(fs, name)
-            if raw is None:
+        for name in names:
+            canon = _canonical(name)
+            if canon is None:
                 continue
-            key = KEYS[_canonical(name) or name]
-            val = _convert(key, raw, str(p))
+            key = KEYS[canon]
+            val = _convert(key, _read_scalar(fs, name, str(p)), str(p))
             _check_range(key, val, str(p))
             changes[key.field] = val
-        camera = _read_camera(fs, p)
+        camera = _read_camera(fs, p, names)
     finally:
         fs.release()
+    present = [*names, *dropped]
+    unknown = sorted(n for n in present
+                     if not (_is_read(n) or _is_inert(n) or _is_unused(n)))
+    unused = sorted(n for n in present if _is_unused(n))
+    inert = sorted(n for n in present if _is_inert(n))
+    if not changes and camera is None and not any(n in CAMERA_KEYS for n in names):
+        found = ", ".join(present[:8]) + (", ..." if len(present) > 8 else "")
+        raise SettingsError(
+            f"{p}: none of the keys a stereo run reads (ORBextractor.nFeatures/scaleFactor/"
+            f"nLevels/iniThFAST/minThFAST, Stereo.ThDepth or ThDepth, Camera.fps, Camera.fx or "
+            f"Camera1.fx camera entries); found {found or 'no keys'}; expected an ORB-SLAM3 "
+            "stereo settings file"
+        )
+    if unknown or unused or dropped:
+        report = _unread_report(unknown, unused)
+        if dropped:
+            report += f"{'; ' if report else ''}malformed, left out: {', '.join(dropped)}"
+        if strict:
+            raise SettingsError(f"{p}: --strict refuses keys no run reads: {report}")
+        log.warning("%s: %d key(s) ignored (defaults and the sequence's calibration apply "
+                    "instead): %s", p, len({*unknown, *unused, *dropped}), report)
+    if inert:
+        log.info("%s: keys without effect on the poses ignored: %s", p, ", ".join(inert))
     return Settings(camera=camera, source=str(p), **changes)
 
 
-def _read_camera(fs: Any, path: Path) -> StereoCamera | None:
-    """Camera via the shared calibration reader when it exists, else parsed here."""
-    try:
-        from vslam.io.calibration import read_orbslam3_calibration  # type: ignore[attr-defined]
-    except ImportError:
-        return _camera_from_storage(fs, path)
-    try:
-        cam = read_orbslam3_calibration(path)
-    except Exception as err:  # fall back to our own parser, but say why
-        log.debug("read_orbslam3_calibration(%s) failed (%s); parsing here", path, err)
-        return _camera_from_storage(fs, path)
-    return cam if isinstance(cam, StereoCamera) else _camera_from_storage(fs, path)
+def _read_camera(fs: Any, path: Path, names: list[str]) -> StereoCamera | None:
+    """The file's rectified stereo camera, or None when it describes none (or gives no image
+    size, which a raw rig needs and the comparison with the sequence would miss; warned)."""
+    from vslam.io.calibration import StereoRig, orbslam3_calibration_from_storage, rectify
+
+    if not any(n in names for n in _CAMERA_MARKERS):
+        return None
+    if not (("Camera.width" in names and "Camera.height" in names)
+            or ("LEFT.width" in names and "LEFT.height" in names)):
+        log.warning("%s: camera entries without Camera.width/Camera.height: the file's camera "
+                    "is not compared with the sequence's (whose calibration is used)", path)
+        return None
+    cal = orbslam3_calibration_from_storage(fs, path)
+    if isinstance(cal, StereoRig):
+        return rectify(cal, alpha=0.0)[0]
+    return cal

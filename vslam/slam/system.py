@@ -140,6 +140,7 @@ class Slam:
             "backpressure": self.tracker.backpressure_ms,
         }
         self.skipped_frames = 0
+        self.skipped_indices: list[int] = []  # frame.index of each frame skipped above
         self.frames_seen = 0
         self._last_stamp = -np.inf
         self.last_frame: Frame | None = None
@@ -157,6 +158,7 @@ class Slam:
                 self._last_stamp,
             )
             self.skipped_frames += 1
+            self.skipped_indices.append(int(frame.index))
             return None
         if (frame.left.shape[1], frame.left.shape[0]) != (self.camera.width, self.camera.height):
             log.debug("frame %d: image size differs from the camera's", frame.index)
