@@ -25,7 +25,24 @@ def test_hash_ignores_order_and_int_float_spelling() -> None:
     b = {"Stereo.ThDepth": 40.0, "ORBextractor.nFeatures": 2000}
     assert settings_hash(a) == settings_hash(b)
     assert settings_hash(a) != settings_hash({**a, "Stereo.ThDepth": 50})
-    assert len(settings_hash(a)) == 12
+    assert len(settings_hash(a)) == 16
+
+
+def test_hash_is_the_slams_one_function() -> None:
+    """Issue 18: one settings hash. A cell hashes like the SLAM settings it produces, so an
+    alias, or a key set to its ORB-SLAM3 default, is the same cell; an unknown key is refused."""
+    from vslam.slam.settings import Settings
+    from vslam.slam.settings import settings_hash as slam_hash
+
+    assert settings_hash({}) == slam_hash(Settings())
+    assert settings_hash({"ORBextractor.nFeatures": 2000}) == slam_hash(
+        Settings(n_features=2000))
+    assert settings_hash({"ThDepth": 50}) == settings_hash({"Stereo.ThDepth": 50})
+    base = {"ORBextractor.nFeatures": 2000}
+    assert settings_hash({**base, "ORBextractor.minThFAST": 7}) == settings_hash(base)
+    assert settings_hash({**base, "ORBextractor.minThFAST": 8}) != settings_hash(base)
+    with pytest.raises(SettingsError, match="unknown settings key 'nope'"):
+        settings_hash({"nope": 1})
 
 
 def test_grid_file_with_fixed_and_search_space(tmp_path: Path) -> None:

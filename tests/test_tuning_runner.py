@@ -6,7 +6,13 @@ seconds; the real SLAM sweep is exercised end to end in ``test_cli_sweep.py``.
 
 from __future__ import annotations
 
+import hashlib
+import json
+import os
+import re
 import signal
+import socket
+import sqlite3
 import subprocess
 import sys
 import textwrap
@@ -16,8 +22,15 @@ from pathlib import Path
 import pytest
 
 from tuning.grid import Grid, settings_hash
-from tuning.runner import LocalExecutor, RayExecutor, RunCommand, make_jobs, run_jobs
-from tuning.store import ResultsStore, RunKey
+from tuning.runner import (
+    LocalExecutor,
+    RayExecutor,
+    RunCommand,
+    make_jobs,
+    run_jobs,
+    variant_of,
+)
+from tuning.store import ClaimResult, Owner, ResultsStore, RunKey
 from tuning.sweep import SweepConfig, run_sweep
 
 FAKE = str(Path(__file__).with_name("tuning_fake_run.py"))
@@ -28,11 +41,13 @@ GRID = Grid((("ORBextractor.nFeatures", (1000, 2000)), ("ORBextractor.iniThFAST"
 FAKE_CMD = RunCommand((sys.executable, FAKE))
 
 
-def _check_rows(db: Path, sequences: list[str], repeat: int) -> None:
+def _check_rows(db: Path, sequences: list[str], repeat: int,
+                extra_args: tuple[str, ...] = ()) -> None:
+    variant = variant_of(None, extra_args)[0]
     with ResultsStore(db) as store:
-        rows = store.rows()
-    expected = {RunKey(settings_hash(c), s, r) for c in GRID.cells() for s in sequences
-                for r in range(repeat)}
+        rows = [r for r in store.rows() if r.key.variant == variant]
+    expected = {RunKey(settings_hash(c), s, r, variant) for c in GRID.cells()
+                for s in sequences for r in range(repeat)}
     assert {r.key for r in rows} == expected
     assert len(rows) == len(expected)  # primary key: never duplicated
     for r in rows:
@@ -79,7 +94,8 @@ def test_resume_after_kill_loses_and_duplicates_nothing(tmp_path: Path) -> None:
         grid = Grid({GRID.axes!r})
         cfg = SweepConfig(("synthetic:a", "synthetic:b"), grid, repeat=2, db=Path({str(db)!r}),
                           out=Path({str(out)!r}), extra_args=("--sleep", "0.4"))
-        run_sweep(cfg, LocalExecutor(1, RunCommand((sys.executable, {FAKE!r}))), validate=None)
+        run_sweep(cfg, LocalExecutor(1, RunCommand((sys.executable, {FAKE!r}))), validate=None,
+                  check_sequence=None)
     """)
     proc = subprocess.Popen([sys.executable, "-c", script])
     deadline = time.time() + 60
@@ -96,9 +112,14 @@ def test_resume_after_kill_loses_and_duplicates_nothing(tmp_path: Path) -> None:
         assert 4 <= len(ok_before) < 16, "the kill should land mid-sweep"
     cfg = SweepConfig(("synthetic:a", "synthetic:b"), GRID, repeat=2, db=db, out=out,
                       extra_args=("--sleep", "0.01"))
-    result = run_sweep(cfg, LocalExecutor(2, FAKE_CMD), validate=None)
+    result = run_sweep(cfg, LocalExecutor(2, FAKE_CMD), validate=None, check_sequence=None)
+    assert result.skipped == 0 and result.ran == 16  # --sleep is another run argument
+    _check_rows(db, ["synthetic:a", "synthetic:b"], 2, ("--sleep", "0.01"))
+    cfg = SweepConfig(("synthetic:a", "synthetic:b"), GRID, repeat=2, db=db, out=out,
+                      extra_args=("--sleep", "0.4"))
+    result = run_sweep(cfg, LocalExecutor(2, FAKE_CMD), validate=None, check_sequence=None)
     assert result.skipped == len(ok_before) and result.ran == 16 - len(ok_before)
-    _check_rows(db, ["synthetic:a", "synthetic:b"], 2)
+    _check_rows(db, ["synthetic:a", "synthetic:b"], 2, ("--sleep", "0.4"))
     assert (out / "summary.json").exists()
 
 
@@ -124,3 +145,223 @@ def test_ray_missing_is_a_clear_error(tmp_path: Path, monkeypatch: pytest.Monkey
     jobs = make_jobs(["synthetic:a"], GRID.cells()[:1], 1, tmp_path / "runs")
     with pytest.raises(SweepError, match=r"needs Ray: pip install"):
         list(RayExecutor(argv_builder=FAKE_CMD).run(jobs))
+
+
+def test_every_result_changing_argument_is_in_the_key(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Issue 13: another --max-frames (or extra args, or package version) must run anew and
+    store its own rows, never report the old results as 'skipped'."""
+    import vslam
+
+    db, out = tmp_path / "r.sqlite", tmp_path / "out"
+
+    def sweep(max_frames: int | None, extra: tuple[str, ...] = ()) -> tuple[int, int]:
+        cfg = SweepConfig(("synthetic:a",), GRID, db=db, out=out, max_frames=max_frames,
+                          extra_args=extra)
+        res = run_sweep(cfg, LocalExecutor(2, FAKE_CMD), validate=None, check_sequence=None)
+        return res.ran, res.skipped
+
+    assert sweep(None) == (4, 0)
+    assert sweep(None) == (0, 4)
+    assert sweep(12) == (4, 0)
+    assert sweep(12) == (0, 4)
+    assert sweep(12, ("--sleep", "0")) == (4, 0)
+    monkeypatch.setattr(vslam, "__version__", "999.0")
+    assert sweep(12) == (4, 0)
+    with ResultsStore(db) as store:
+        rows = store.rows()
+    assert len(rows) == 16 and len({r.key for r in rows}) == 16
+    assert len({r.out_dir for r in rows}) == 16  # no two keys share an output folder
+    by_frames = {r.metrics["max_frames"] for r in rows}
+    assert by_frames == {None, 12}
+    # the summary of the max-frames-12 sweep holds only rows run with --max-frames 12
+    summary = json.loads((out / "summary.json").read_text())
+    for cell in summary["cells"]:
+        for run_dir in cell["run_dirs"]:
+            assert json.loads((Path(run_dir) / "run.json").read_text())["max_frames"] == 12
+
+
+def _old_settings_hash(settings: dict[str, object]) -> str:
+    """The schema-1 key function (sha1 of the canonical cell), reproduced as the truth."""
+    canon = {k: (float(v) if isinstance(v, int) and not isinstance(v, bool) else v)
+             for k, v in sorted(settings.items())}
+    blob = json.dumps(canon, sort_keys=True, separators=(",", ":"))
+    return hashlib.sha1(blob.encode()).hexdigest()[:12]
+
+
+_OLD_SCHEMA = """
+CREATE TABLE runs (
+    settings_hash TEXT NOT NULL, sequence TEXT NOT NULL, repetition INTEGER NOT NULL,
+    settings_json TEXT NOT NULL, seed INTEGER NOT NULL,
+    status TEXT NOT NULL CHECK (status IN ('running', 'ok', 'failed')),
+    error TEXT, metrics_json TEXT, started_at REAL, finished_at REAL, wall_s REAL,
+    out_dir TEXT, PRIMARY KEY (settings_hash, sequence, repetition));
+"""
+
+
+def test_database_of_the_old_schema_still_resumes(tmp_path: Path) -> None:
+    """A schema-1 database (old sha1 keys, no variant) is migrated: its finished rows whose
+    frame count proves the configuration are reused, the rest (unprovable frame count, stale
+    'running') are run again; the tables hold the old figures for the reused rows."""
+    db, out = tmp_path / "old.sqlite", tmp_path / "out"
+    cells = GRID.cells()
+    con = sqlite3.connect(db)
+    con.executescript(_OLD_SCHEMA)
+    legacy_ape = {}
+    for i, cell in enumerate(cells):
+        status = "running" if i == 3 else "ok"
+        frames = 25 if i == 2 else 30  # cell 2 was run with --max-frames 25
+        ape = 0.5 + i  # far from the fake run's figures: reuse is visible
+        legacy_ape[i] = ape
+        con.execute("INSERT INTO runs VALUES (?,?,?,?,?,?,?,?,?,?,?,?)",
+                    (_old_settings_hash(cell), "synthetic:a", 0, json.dumps(cell), 7, status,
+                     None, json.dumps({"frames": frames, "ape_kf_rmse": ape})
+                     if status == "ok" else None, 1.0, 2.0, 1.0, str(tmp_path / f"old{i}")))
+    con.commit()
+    con.close()
+    assert _old_settings_hash(cells[0]) != settings_hash(cells[0])  # the key really changed
+
+    cfg = SweepConfig(("synthetic:a",), GRID, db=db, out=out)
+    res = run_sweep(cfg, LocalExecutor(2, FAKE_CMD), validate=None,
+                    check_sequence=lambda uri: 30)
+    assert (res.ran, res.skipped) == (2, 2)  # cells 0, 1 reused; 2 (25 frames), 3 (running)
+    with ResultsStore(db) as store:
+        rows = store.rows()
+        assert int(store._conn.execute("PRAGMA user_version").fetchone()[0]) == 2
+    variant = variant_of(None, ())[0]
+    current = {r.key.settings_hash: r for r in rows if r.key.variant == variant}
+    assert set(current) == {settings_hash(c) for c in cells}
+    for i, cell in enumerate(cells):
+        row = current[settings_hash(cell)]
+        assert row.status == "ok"
+        if i < 2:
+            assert row.metrics["ape_kf_rmse"] == legacy_ape[i] and row.seed == 7
+        else:
+            assert row.metrics["ape_kf_rmse"] == pytest.approx(
+                figures({k: str(v) for k, v in cell.items()}, row.seed)["ape_kf_rmse"])
+    # the 25-frame legacy row is kept (unproven, not deleted) and proves itself for 25 frames
+    legacy = [r for r in rows if r.key.variant == "legacy"]
+    assert {(r.status, r.metrics.get("frames")) for r in legacy} == {("ok", 25),
+                                                                     ("interrupted", None)}
+    cfg25 = SweepConfig(("synthetic:a",), GRID, db=db, out=out, max_frames=25)
+    res = run_sweep(cfg25, LocalExecutor(2, FAKE_CMD), validate=None,
+                    check_sequence=lambda uri: 30)
+    assert (res.ran, res.skipped) == (3, 1)
+
+
+def test_database_of_a_newer_schema_is_refused(tmp_path: Path) -> None:
+    from vslam.errors import SweepError
+
+    db = tmp_path / "new.sqlite"
+    con = sqlite3.connect(db)
+    con.execute("PRAGMA user_version=9")
+    con.close()
+    with pytest.raises(SweepError, match=r"new\.sqlite: results schema 9 is newer"):
+        ResultsStore(db)
+
+
+def test_claims_respect_live_leases_and_take_over_dead_ones(tmp_path: Path) -> None:
+    """A run leased by a live process is busy; by a dead pid on this host, or with a heartbeat
+    older than the lease timeout, it is taken over."""
+    live = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    try:
+        with ResultsStore(tmp_path / "r.sqlite", lease_timeout_s=30.0) as store:
+            host = socket.gethostname()
+            keys = [RunKey(f"h{i}", "s", 0, "v") for i in range(3)]
+            for key, pid in zip(keys, (live.pid, dead.pid, live.pid), strict=True):
+                other = Owner(host, pid)
+                got = store.claim(key, settings={}, seed=1, out_dir="o", owner=other)
+                assert got == ClaimResult.CLAIMED
+            store._conn.execute("UPDATE runs SET heartbeat_at=heartbeat_at-60 WHERE "
+                                "settings_hash='h2'")
+            me = Owner.here()
+            got = [store.claim(k, settings={}, seed=1, out_dir="o", owner=me) for k in keys]
+            assert got == [ClaimResult.BUSY, ClaimResult.CLAIMED, ClaimResult.CLAIMED]
+            owners = {r.key.settings_hash: r.owner for r in store.rows()}
+            assert owners == {"h0": f"{host}:{live.pid}", "h1": f"{host}:{os.getpid()}",
+                              "h2": f"{host}:{os.getpid()}"}
+            assert store.release(me) == 2
+            assert [r.status for r in store.rows()] == ["running", "interrupted",
+                                                        "interrupted"]
+            assert store.claim(keys[1], settings={}, seed=1, out_dir="o",
+                               owner=me) == ClaimResult.CLAIMED
+    finally:
+        live.kill()
+        live.wait()
+
+
+def _cli_sweep(tmp_path: Path, db: Path, out: Path, count: Path, sleep: float,
+               workers: int = 2) -> subprocess.Popen[str]:
+    grid = tmp_path / "g.yaml"
+    grid.write_text("ORBextractor.nFeatures: [1000, 2000]\nORBextractor.iniThFAST: [12, 20]\n")
+    launcher = f"{sys.executable} {FAKE} --count-dir {count}"
+    return subprocess.Popen(
+        [sys.executable, "-m", "vslam.cli", "sweep", CLI_SEQ, "--grid", str(grid),
+         "--repeat", "3", "--workers", str(workers), "--db", str(db), "--out", str(out),
+         "--launcher", launcher, "--no-plot"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        env={**os.environ, "TUNING_FAKE_SLEEP": str(sleep)})
+
+
+CLI_SEQ = "synthetic:lemniscate?laps=0.05&speed=1&rate=10&width=480&height=320"
+
+
+def _counts(stderr: str) -> tuple[int, int, int]:
+    m = re.search(r"ran (\d+), skipped (\d+) finished, (\d+) running elsewhere", stderr)
+    assert m, stderr
+    return int(m[1]), int(m[2]), int(m[3])
+
+
+def test_two_sweeps_on_one_db_execute_every_run_exactly_once(tmp_path: Path) -> None:
+    db, count = tmp_path / "r.sqlite", tmp_path / "count"
+    count.mkdir()
+    procs = [_cli_sweep(tmp_path, db, tmp_path / "out", count, 0.3) for _ in range(2)]
+    results = [p.communicate(timeout=120) for p in procs]
+    assert [p.returncode for p in procs] == [0, 0], results
+    starts = [f.read_text() for f in count.glob("*.start")]
+    assert len(starts) == 12 and len(set(starts)) == 12  # 4 cells x 3 reps, each once
+    ran = [_counts(err)[0] for _, err in results]
+    assert sum(ran) == 12
+    with ResultsStore(db) as store:
+        rows = store.rows()
+    assert len(rows) == 12 and len({r.key for r in rows}) == 12
+    assert {r.status for r in rows} == {"ok"}
+    assert {r.out_dir for r in rows} == set(starts)
+
+
+def test_interrupted_sweep_leaves_nothing_running_and_rerun_completes(tmp_path: Path) -> None:
+    db, out, count = tmp_path / "r.sqlite", tmp_path / "out", tmp_path / "count"
+    count.mkdir()
+    proc = _cli_sweep(tmp_path, db, out, count, 1.5)
+    deadline = time.time() + 60
+    ok = 0
+    while time.time() < deadline and ok < 2:
+        time.sleep(0.1)
+        if db.exists():
+            with ResultsStore(db) as s:
+                ok = len(s.rows("ok"))
+    time.sleep(0.5)  # the next two runs are in flight
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=30)
+    assert proc.returncode == 130 and "Traceback" not in err, err
+    with ResultsStore(db) as s:
+        status = [r.status for r in s.rows()]
+        done_before = {r.key for r in s.rows("ok")}
+    assert "running" not in status and status.count("interrupted") >= 1, status
+    assert 2 <= len(done_before) < 12
+    time.sleep(2.0)  # an orphaned run would finish within its 1.5 s sleep
+    starts = {f.stem for f in count.glob("*.start")}
+    ends = {f.stem for f in count.glob("*.end")}
+    assert len(starts - ends) == status.count("interrupted")  # stopped, not left running
+    rerun = _cli_sweep(tmp_path, db, out, count, 0.0)
+    _, err = rerun.communicate(timeout=120)
+    assert rerun.returncode == 0, err
+    ran, skipped, elsewhere = _counts(err)
+    assert (ran, skipped, elsewhere) == (12 - len(done_before), len(done_before), 0)
+    with ResultsStore(db) as s:
+        rows = s.rows()
+    assert len(rows) == 12 and {r.status for r in rows} == {"ok"}
+    assert done_before <= {r.key for r in rows}

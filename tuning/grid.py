@@ -2,9 +2,7 @@
 
 from __future__ import annotations
 
-import hashlib
 import itertools
-import json
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -26,11 +24,18 @@ Value = int | float | str | bool
 
 
 def settings_hash(settings: Mapping[str, Value]) -> str:
-    """Stable 12-hex-digit hash of a settings mapping (key order, int/float spelling ignored)."""
-    canon = {k: (float(v) if isinstance(v, int) and not isinstance(v, bool) else v)
-             for k, v in sorted(settings.items())}
-    blob = json.dumps(canon, sort_keys=True, separators=(",", ":"))
-    return hashlib.sha1(blob.encode()).hexdigest()[:12]
+    """The SLAM's own settings hash (``vslam.slam.settings.settings_hash``) of a cell.
+
+    One function for the whole workbench: the cell is applied to the default settings, so key
+    order, int/float spelling, aliases and keys set to their default all hash alike, and a
+    sweep row's hash equals the ``settings_hash`` its run writes to ``run.json``. Raises
+    :class:`SettingsError` for a cell the SLAM would refuse.
+    """
+    from vslam.slam.settings import Settings, apply_overrides
+    from vslam.slam.settings import settings_hash as slam_settings_hash
+
+    return slam_settings_hash(apply_overrides(Settings(), [f"{k}={v}" for k, v in
+                                                            settings.items()]))
 
 
 @dataclass(frozen=True)

@@ -15,6 +15,7 @@ from pathlib import Path
 from tuning.grid import SearchSpace, Value
 from tuning.runner import Executor, JobOutcome, make_jobs, run_jobs
 from tuning.store import ResultsStore
+from tuning.sweep import check_counts, validate_sequences
 from tuning.tables import COLUMNS, CellSummary, summarize
 from vslam.errors import SettingsError
 
@@ -45,15 +46,19 @@ def run_search(
     seed: int = 0,
     validate: Callable[[Mapping[str, Value]], None] | None = None,
     on_outcome: Callable[[JobOutcome], None] | None = None,
+    timeout_s: float | None = None,
+    launcher: tuple[str, ...] | None = None,
+    check_sequence: Callable[[str], int | None] | None = None,
 ) -> SearchResult:
-    """Run ``trials`` TPE trials minimising ``objective`` (a summary column key)."""
+    """Run ``trials`` TPE trials minimising ``objective`` (a summary column key); counts and
+    (with ``check_sequence``) sequences are refused before the first trial."""
     import optuna
 
     if objective not in {c.summary_key for c in COLUMNS}:
         valid = ", ".join(c.summary_key for c in COLUMNS)
         raise SettingsError(f"--objective {objective!r} is not one of: {valid}")
-    if trials < 1:
-        raise SettingsError(f"--trials must be >= 1, got {trials}")
+    check_counts(repeat=repeat, max_frames=max_frames, timeout_s=timeout_s, trials=trials)
+    frames = validate_sequences(sequences, check_sequence)
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     study = optuna.create_study(direction="minimize",
                                 sampler=optuna.samplers.TPESampler(seed=seed))
@@ -67,11 +72,13 @@ def run_search(
                              else trial.suggest_float(key, low, high))
             if validate is not None:
                 validate(cell)
-            jobs = make_jobs(sequences, [cell], repeat, out / "runs", max_frames)
+            jobs = make_jobs(sequences, [cell], repeat, out / "runs", max_frames, timeout_s,
+                             launcher=launcher, frame_counts=frames)
             run_jobs(jobs, store, executor, on_outcome=on_outcome)
             keys = {j.key for j in jobs}
             keys_seen.extend(keys)
-            summary = summarize([r for r in store.rows() if r.key in keys])
+            summary = summarize([r for r in store.rows()
+                                 if r.key in keys and r.status in ("ok", "failed")])
             values = [c.get(objective) for c in summary]
             value = sum(values) / len(values) if values else math.nan
             if math.isfinite(value):
@@ -79,7 +86,8 @@ def run_search(
             else:
                 study.tell(trial, state=optuna.trial.TrialState.FAIL)
         wanted = set(keys_seen)
-        cells = summarize([r for r in store.rows() if r.key in wanted])
+        cells = summarize([r for r in store.rows()
+                           if r.key in wanted and r.status in ("ok", "failed")])
     finite = [c for c in cells if math.isfinite(c.get(objective))]
     best = min(finite, key=lambda c: c.get(objective)) if finite else None
     return SearchResult(cells, best, objective)

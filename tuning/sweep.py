@@ -1,15 +1,17 @@
-"""One sweep end to end: validate the grid, run what the store lacks, write tables and summary."""
+"""One sweep end to end: validate every argument, run what the store lacks, write tables and
+summary. Nothing is run or stored until the grid, the counts and every sequence check out."""
 
 from __future__ import annotations
 
 import logging
+import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from tuning.grid import Grid, Value
-from tuning.runner import Executor, JobOutcome, make_jobs, run_jobs
+from tuning.runner import Executor, JobOutcome, make_jobs, run_jobs_counted
 from tuning.store import ResultsStore
 from tuning.tables import (
     CellSummary,
@@ -20,10 +22,19 @@ from tuning.tables import (
     summary_json,
     tables_by_depth,
 )
-from vslam.errors import SettingsError
+from vslam.errors import SequenceError, SettingsError
 from vslam.fileio import write_json_atomic
 
-__all__ = ["SweepConfig", "SweepResult", "run_sweep", "validate_cell", "write_tables"]
+__all__ = [
+    "SweepConfig",
+    "SweepResult",
+    "check_counts",
+    "run_sweep",
+    "sequence_frames",
+    "validate_cell",
+    "validate_sequences",
+    "write_tables",
+]
 
 log = logging.getLogger(__name__)
 
@@ -38,9 +49,67 @@ def validate_cell(cell: Mapping[str, Value]) -> None:
         raise SettingsError(f"grid: {err}") from err
 
 
+def sequence_frames(uri: str) -> int:
+    """Open ``uri`` as a run would and return its frame count; the sequence's own error
+    (one line naming the URI) when it cannot be opened."""
+    from vslam.io.sequences import open_sequence
+
+    seq = open_sequence(uri)
+    try:
+        return len(seq)
+    finally:
+        close = getattr(seq, "close", None)
+        if close is not None:
+            close()
+
+
+def validate_sequences(sequences: Sequence[str],
+                       check: Callable[[str], int | None] | None = sequence_frames,
+                       ) -> dict[str, int]:
+    """Refuse an empty or repeated sequence list and (with ``check``) any sequence that does
+    not open; returns the frame counts ``check`` found."""
+    if not sequences:
+        raise SequenceError("sweep: expected at least one sequence URI")
+    seen: set[str] = set()
+    for uri in sequences:
+        if uri in seen:
+            raise SequenceError(f"{uri}: listed twice (each sequence once)")
+        seen.add(uri)
+    counts: dict[str, int] = {}
+    if check is not None:
+        for uri in sequences:
+            n = check(uri)
+            if n is not None:
+                counts[uri] = int(n)
+    return counts
+
+
+def check_counts(*, repeat: int = 1, max_frames: int | None = None,
+                 timeout_s: float | None = None, workers: int | None = None,
+                 trials: int | None = None) -> None:
+    """Refuse counts that would start runs doomed to fail or silently do nothing."""
+    def positive_int(flag: str, value: object) -> None:
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise SettingsError(f"{flag}: expected an integer >= 1, got {value!r}")
+
+    positive_int("--repeat", repeat)
+    if max_frames is not None:
+        positive_int("--max-frames", max_frames)
+    if workers is not None:
+        positive_int("--workers", workers)
+    if trials is not None:
+        positive_int("--trials", trials)
+    if timeout_s is not None and not (isinstance(timeout_s, (int, float))
+                                      and math.isfinite(timeout_s) and timeout_s > 0):
+        raise SettingsError(f"--timeout: expected a finite number of seconds > 0, "
+                            f"got {timeout_s!r}")
+
+
 @dataclass(frozen=True)
 class SweepConfig:
-    """What to sweep, how often, and where results go."""
+    """What to sweep, how often, and where results go. ``launcher`` (None: this Python's
+    ``vslam``) is the command prefix that starts each run; like ``max_frames`` and
+    ``extra_args`` it is part of every run key."""
 
     sequences: tuple[str, ...]
     grid: Grid
@@ -51,17 +120,20 @@ class SweepConfig:
     timeout_s: float | None = 3600.0
     retry_failed: bool = False
     extra_args: tuple[str, ...] = field(default=())
+    launcher: tuple[str, ...] | None = None
 
 
 @dataclass(frozen=True)
 class SweepResult:
-    """Counts and per-cell summaries after a sweep."""
+    """Counts and per-cell summaries after a sweep; ``elsewhere`` counts runs another live
+    sweep on the same store was running (left to it, not in the tables yet)."""
 
     ran: int
     skipped: int
     failed: int
     cells: list[CellSummary]
     files: list[Path]
+    elsewhere: int = 0
 
 
 def write_tables(cells: Sequence[CellSummary], out: Path) -> list[Path]:
@@ -89,26 +161,32 @@ def run_sweep(
     executor: Executor,
     validate: Callable[[Mapping[str, Value]], None] | None = validate_cell,
     on_outcome: Callable[[JobOutcome], None] | None = None,
+    check_sequence: Callable[[str], int | None] | None = sequence_frames,
 ) -> SweepResult:
-    """Validate every cell first, run the pending ones, then aggregate everything in the store."""
-    if config.repeat < 1:
-        raise SettingsError(f"--repeat must be >= 1, got {config.repeat}")
+    """Validate every argument, cell and sequence first, claim and run the pending runs, then
+    aggregate the finished rows of this sweep's keys."""
+    check_counts(repeat=config.repeat, max_frames=config.max_frames,
+                 timeout_s=config.timeout_s)
     if validate is not None:
         config.grid.validate(validate)
+    frames = validate_sequences(config.sequences, check_sequence)
     jobs = make_jobs(config.sequences, config.grid.cells(), config.repeat,
                      config.out / "runs", config.max_frames, config.timeout_s,
-                     config.extra_args)
+                     config.extra_args, config.launcher, frames)
     with ResultsStore(config.db) as store:
-        ran, skipped = run_jobs(jobs, store, executor, config.retry_failed, on_outcome)
+        counts = run_jobs_counted(jobs, store, executor, config.retry_failed, on_outcome)
         wanted = {j.key for j in jobs}
-        rows = [r for r in store.rows() if r.key in wanted]
+        rows = [r for r in store.rows() if r.key in wanted and r.status in ("ok", "failed")]
     cells = summarize(rows)
     files = write_tables(cells, config.out)
     failed = sum(r.status == "failed" for r in rows)
-    return SweepResult(ran, skipped, failed, cells, files)
+    if counts.elsewhere:
+        log.warning("%d run(s) are running in another sweep on %s; rerun later to include "
+                    "them", counts.elsewhere, config.db)
+    return SweepResult(counts.ran, counts.skipped, failed, cells, files, counts.elsewhere)
 
 
 def as_dict(result: SweepResult) -> dict[str, Any]:
     """Small JSON-able summary of a sweep result for logs."""
     return {"ran": result.ran, "skipped": result.skipped, "failed": result.failed,
-            "cells": len(result.cells)}
+            "elsewhere": result.elsewhere, "cells": len(result.cells)}

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import logging
 import os
+import shlex
 from pathlib import Path
 
 from vslam.errors import SettingsError
@@ -40,6 +41,9 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.add_argument("--trials", type=int, default=20, help="optuna trials (with --search optuna)")
     p.add_argument("--objective", default="ape_odom_mm", help="optuna objective column")
     p.add_argument("--no-plot", action="store_true", help="skip the Pareto plot")
+    p.add_argument("--launcher", default=None, metavar="CMD",
+                   help="command prefix that starts each run, e.g. 'docker run IMG vslam' "
+                   "(default: this Python's vslam); part of every run key")
     p.set_defaults(func=run)
 
 
@@ -51,6 +55,19 @@ def _executor(args: argparse.Namespace):
     return LocalExecutor(workers=args.workers)
 
 
+def _launcher(text: str | None) -> tuple[str, ...] | None:
+    """``--launcher`` split like a shell would (None: the default launcher)."""
+    if text is None:
+        return None
+    try:
+        parts = tuple(shlex.split(text))
+    except ValueError as err:
+        raise SettingsError(f"--launcher: expected a shell-quoted command ({err})") from err
+    if not parts:
+        raise SettingsError("--launcher: expected a command, got an empty string")
+    return parts
+
+
 def run(args: argparse.Namespace) -> int:
     """Run the sweep (or search) and print the tables."""
     from rich.console import Console
@@ -58,10 +75,21 @@ def run(args: argparse.Namespace) -> int:
 
     from tuning.grid import Grid, SearchSpace, load_grid
     from tuning.search import run_search
-    from tuning.sweep import SweepConfig, run_sweep, validate_cell, write_tables
+    from tuning.sweep import (
+        SweepConfig,
+        check_counts,
+        run_sweep,
+        sequence_frames,
+        validate_cell,
+        write_tables,
+    )
     from tuning.tables import rich_table, tables_by_depth
 
     console = Console(stderr=True)
+    check_counts(repeat=args.repeat, max_frames=args.max_frames, timeout_s=args.timeout,
+                 workers=args.workers if args.executor == "local" else None,
+                 trials=args.trials if args.search == "optuna" else None)
+    launcher = _launcher(args.launcher)
     spec = load_grid(args.grid)
     db = args.db or args.out / "results.sqlite"
     executor = _executor(args)
@@ -86,16 +114,19 @@ def run(args: argparse.Namespace) -> int:
         if isinstance(spec, SearchSpace):
             res = run_search(spec, sequences, args.trials, executor, db, args.out,
                              args.objective, args.repeat, args.max_frames,
-                             validate=validate_cell, on_outcome=tick)
+                             validate=validate_cell, on_outcome=tick, timeout_s=args.timeout,
+                             launcher=launcher, check_sequence=sequence_frames)
             cells = res.cells
             write_tables(cells, args.out)
         else:
             cfg = SweepConfig(sequences, spec, args.repeat, db, args.out, args.max_frames,
-                              args.timeout, args.retry_failed)
-            result = run_sweep(cfg, executor, validate=None, on_outcome=tick)
+                              args.timeout, args.retry_failed, launcher=launcher)
+            result = run_sweep(cfg, executor, validate=None, on_outcome=tick,
+                               check_sequence=sequence_frames)
             cells = result.cells
             console.print(f"ran {result.ran}, skipped {result.skipped} finished, "
-                          f"{result.failed} failed (store: {db})")
+                          f"{result.elsewhere} running elsewhere, {result.failed} failed "
+                          f"(store: {db})")
     out_console = Console()
     if not out_console.is_terminal:  # pipes and logs: do not squeeze the tables to 80 columns
         out_console = Console(width=160)
