@@ -316,6 +316,7 @@ def _run_figures(ident: _RunIdentity, fig_dir: Path, tag: str, plane: str,
         series.append(("SLAM online", est.positions))
         if kfs is not None:
             series.append(("SLAM keyframes", kfs.positions))
+        ref_traj = est
         caption_ref = "no reference: SLAM poses as published, not aligned"
         figs.append(skip(title_ape, f"no reference trajectory in {run_dir} ({ident.words()})"))
     else:
@@ -335,6 +336,7 @@ def _run_figures(ident: _RunIdentity, fig_dir: Path, tag: str, plane: str,
             return [skip(title_traj, f"{why} ({ident.words()})"),
                     skip(title_ape, f"{why} ({ident.words()})")]
         series.append((ref_kind, ref.positions))
+        ref_traj = ref
         if ins_path.exists() and ins_path != ref_path:
             series.append(("INS", crop(_read_tum(ins_path)).positions))
         aligned = res.aligned_estimate if res.aligned_estimate is not None else est
@@ -353,15 +355,28 @@ def _run_figures(ident: _RunIdentity, fig_dir: Path, tag: str, plane: str,
             figs.append({"title": title_ape, "src": f"figures/{p.name}",
                          "caption": f"Run: {ident.words()}. Reference: {ref_kind} "
                                     f"({ref_path.name}), SE(3)-aligned."})
-    axes = plots.plane_axes(series[0][1], plane)
+    axes = plots.plane_axes(series[0][1], plane, down=_camera_down(ref_traj))
     view = f"{'xyz'[axes[0]]}–{'xyz'[axes[1]]}"
     how = "the two axes of largest extent" if plane == "auto" else f"--plane {plane}"
+    if axes != plots.plane_axes(series[0][1], plane):
+        how = ("the path's long axis and the horizontal one: the two smaller extents are "
+               "close, so the cameras' image-down axis marks the vertical")
     p = plots.trajectory_topview(series, fig_dir / f"traj_{tag}.png",
                                  f"Top view ({view}) — {tag}", axes)
     figs.insert(0, {"title": title_traj, "src": f"figures/{p.name}",
                     "caption": f"Run: {ident.words()}. Reference: {caption_ref}. "
                                f"Top view {view} ({how})."})
     return figs
+
+
+def _camera_down(traj: Any) -> np.ndarray | None:
+    """World direction of the cameras' image-down (y) axis, averaged; None without poses."""
+    if traj is None or not len(traj):
+        return None
+    from scipy.spatial.transform import Rotation
+
+    d = Rotation.from_quat(traj.quaternions).apply([0.0, 1.0, 0.0]).mean(axis=0)
+    return d if np.linalg.norm(d) > 1e-6 else None
 
 
 # --- closed loop ----------------------------------------------------------------------------

@@ -89,9 +89,14 @@ def pareto_plot(cells: Sequence[CellSummary], path: Path, accuracy: str = "auto"
 PLANES: dict[str, tuple[int, int]] = {"xy": (0, 1), "xz": (0, 2), "yz": (1, 2)}
 
 
-def plane_axes(positions: np.ndarray, plane: str = "auto") -> tuple[int, int]:
-    """The two position columns a top view shows: ``plane`` by name, or for ``auto`` the two of
-    largest extent in ``positions`` (so KITTI's camera frame, y down, shows x–z), in x, y, z order.
+def plane_axes(positions: np.ndarray, plane: str = "auto",
+               down: np.ndarray | None = None) -> tuple[int, int]:
+    """The two position columns a top view shows, in x, y, z order.
+
+    ``plane`` by name, or for ``auto`` the two of largest extent (KITTI's camera frame, y down,
+    gives x–z). When the data cannot decide (a nearly straight drive: the two smaller extents
+    within a factor of 2) and ``down`` (the world direction of the cameras' y axis, image down)
+    is given, the axis most aligned with it is the one left out: a top view looks along gravity.
     """
     if plane != "auto":
         if plane not in PLANES:
@@ -104,7 +109,12 @@ def plane_axes(positions: np.ndarray, plane: str = "auto") -> tuple[int, int]:
     if not len(pos):
         return (0, 1)
     extent = np.ptp(pos[:, :3], axis=0)
-    a, b = sorted(int(i) for i in np.argsort(-extent, kind="stable")[:2])
+    order = np.argsort(-extent, kind="stable")
+    drop = int(order[2])
+    if down is not None and np.all(np.isfinite(down)) and extent[order[1]] < 2 * extent[order[2]]:
+        candidates = order[1:]  # the two small axes; the larger one is the path's length
+        drop = int(candidates[np.argmax(np.abs(np.asarray(down, dtype=float)[candidates]))])
+    a, b = (k for k in range(3) if k != drop)
     return (a, b)
 
 

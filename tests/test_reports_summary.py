@@ -264,6 +264,14 @@ def test_plane_axes_picks_the_two_largest_extents() -> None:
     assert plane_axes(kitti[:, [2, 0, 1]]) == (0, 1)  # forward x, lateral y
     assert plane_axes(kitti[:, [1, 2, 0]]) == (1, 2)
     assert plane_axes(kitti, "xy") == (0, 1)
+    # nearly straight (KITTI clip: extents 0.98, 1.19, 59.8 m): extents alone pick y–z, the
+    # cameras' down axis (world y) says y is vertical, so the top view is x–z
+    straight = np.column_stack([np.linspace(0, 0.98, 50), np.linspace(0, 1.19, 50) ** 2 / 1.19,
+                                np.linspace(0, 59.8, 50)])
+    assert plane_axes(straight) == (1, 2)
+    assert plane_axes(straight, down=np.array([0.01, 0.99, 0.05])) == (0, 2)
+    # a clear case is decided by the extents, whatever the down axis says
+    assert plane_axes(kitti, down=np.array([1.0, 0.0, 0.0])) == (0, 2)
     with pytest.raises(SettingsError, match="--plane"):
         plane_axes(kitti, "top")
 
@@ -281,3 +289,20 @@ def test_kitti_frame_top_view_is_x_z_unless_plane_given(tmp_path: Path, capsys) 
     assert main(["report", str(run), "--out", str(out), "--plane", "top"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert err[-1] == "vslam: error: --plane: expected auto, xy, xz or yz, got 'top'"
+
+
+@pytest.mark.shared
+def test_real_kitti_clip_top_view_is_x_z(tmp_path: Path, shared_data: Path) -> None:
+    from vslam.io import read_trajectory
+
+    clip = shared_data / "kitti_clip"
+    times = clip / "sequences" / "90" / "times.txt"
+    gt = read_trajectory(f"kitti:{clip / 'poses' / '90.txt'}#{times}")
+    run = tmp_path / "kitti_run"
+    run.mkdir()
+    write_trajectory(gt, run / "ground_truth.tum", "tum")
+    write_trajectory(gt, run / "frames.tum", "tum")
+    (run / "run.json").write_text(json.dumps({"frames": len(gt), "reference": "truth"}))
+    html = build_report([run], tmp_path / "report").index.read_text()
+    assert "Top view x–z (the path&#39;s long axis and the horizontal one" in html
+    assert "Reference: exact truth (ground_truth.tum), SE(3)-aligned." in html
