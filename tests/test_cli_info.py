@@ -149,3 +149,18 @@ def test_info_of_bag_without_stereo_pair_lists_topics_before_the_error(
     assert code == 2
     assert cap.out.split() == ["topics", "/odom", "7", "msgs", "geometry_msgs/msg/PoseStamped"]
     assert cap.err.strip().startswith("vslam: error: ") and "left=TOPIC" in cap.err
+
+
+def test_closed_stdout_exits_quietly() -> None:
+    """``vslam info … | head``: the reader goes away; no traceback, no message, exit 141
+    (128 + SIGPIPE, what a shell reports for a Unix tool killed by the broken pipe)."""
+    import subprocess
+    import sys
+
+    proc = subprocess.Popen([sys.executable, "-m", "vslam.cli", "info", "synthetic:straight"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    assert proc.stdout is not None and proc.stderr is not None
+    proc.stdout.close()
+    err = proc.stderr.read().decode()
+    assert proc.wait(timeout=120) == 141
+    assert err == ""
