@@ -32,7 +32,7 @@ from numpy.typing import NDArray
 
 from vslam.camera import StereoCamera
 from vslam.slam.frame import Frame, Pyramid
-from vslam.slam.geometry import invert, orthonormalize, transform
+from vslam.slam.geometry import invert, orthonormalize, se3_exp, se3_log, transform
 from vslam.slam.local_mapping import KeyframeDatabase, LocalMapper, LocalMappingOptions
 from vslam.slam.map import KeyFrame, Map
 from vslam.slam.matching import (
@@ -183,6 +183,8 @@ class Tracker:
         self.freeze_retracks = 0
         self._held_in_row = 0
         self._retrack_after_freeze = False
+        self._held_velocity: F64 | None = None  # the velocity when the freeze began
+        self._velocity_dt = 0.0  # seconds the velocity spans
         self._last_ref: KeyFrame | None = None
         self._map_corrected = False
         #: Per frame: ms waited for the map lock (local mapping's structural updates).
@@ -294,14 +296,50 @@ class Tracker:
         self._held_in_row += 1
         self.frozen_frames += 1
         if self.state is TrackState.OK:
+            if not self._retrack_after_freeze:
+                self._held_velocity = self.velocity
             self.velocity = None
             self._retrack_after_freeze = True
         frame.T_cw = None
         return TrackResult(None, self.state, held=True)
 
     def _retrack(self, frame: Frame, fid: int) -> bool:
-        """Prediction-free re-tracking after a freeze: EPnP RANSAC against the reference
-        keyframe first, then the place-index candidates, refined on the local map."""
+        """Re-tracking after a freeze, held to relocalisation's bar (>= 50 inliers).
+
+        First prediction-free: EPnP RANSAC against the reference keyframe, then the place-index
+        candidates, refined on the local map. Then, as a hypothesis to verify and not a
+        prediction to trust, the pre-freeze velocity extrapolated over the held time (the
+        vehicle may have kept moving, or stopped) with the wide projection search.
+        """
+        if self._retrack_prior_free(frame, fid):
+            return True
+        return self._retrack_extrapolated(frame, fid)
+
+    def _retrack_extrapolated(self, frame: Frame, fid: int) -> bool:
+        """Constant velocity over the held time; accepted only on relocalisation's inliers."""
+        last, vel, dt = self.last_frame, self._held_velocity, self._velocity_dt
+        if last is None or vel is None or dt <= 0 or self.ref_kf is None:
+            return False
+        if self.ref_kf.bad:
+            self.ref_kf = self.ref_kf.resolve()[0]
+        steps = (frame.timestamp - last.timestamp) / dt
+        if not np.isfinite(steps) or steps <= 0:
+            return False
+        last.T_cw = self._last_frame_pose()
+        self._update_last_frame(last)
+        self.velocity = orthonormalize(se3_exp(steps * se3_log(vel)))
+        self.last_reloc_frame = fid  # wide local-map window, >= 50 inliers to accept
+        ok = self._track_motion_model(frame, last) and self._track_local_map(frame, fid)
+        log.debug("frame %d: extrapolated over %.1f frames: %s (%d inliers)",
+                  frame.index, steps, "accepted" if ok else "rejected", self.n_matched_inliers)
+        self.velocity = None
+        if not ok:
+            frame.clear_matches()
+            frame.T_cw = None
+        return ok
+
+    def _retrack_prior_free(self, frame: Frame, fid: int) -> bool:
+        """EPnP RANSAC against the reference keyframe, then the place-index candidates."""
         mp = self.map
         tried: set[int] = set()
         if self.ref_kf is not None:
@@ -689,6 +727,7 @@ class Tracker:
         assert frame.T_cw is not None
         if self.last_frame is not None and self.last_frame.T_cw is not None and not relocalized:
             self.velocity = orthonormalize(frame.T_cw @ invert(self.last_frame.T_cw))
+            self._velocity_dt = frame.timestamp - self.last_frame.timestamp
         else:
             self.velocity = None
         self.lost_in_row = 0
