@@ -415,11 +415,16 @@ def _closed_loop_section(files: Sequence[Path], fig_dir: Path, missing: list[str
                          f"{_num(run.get('wheel_rmse')):.4f}", nm,
                          "–" if ape_v is None else f"{ape_v:.3f}"])
             what = "completed" if ok else f"stopped by {run.get('stopped_by')}"
+            text = f"{what}; max E {max_e:.3f} m against O = {barrier:g} m"
+            e_true = _num(run.get("max_E_true"))
+            if math.isfinite(e_true) and src != "truth":
+                text += f" (true pose: max E {e_true:.3f} m)"
+            if run.get("fault"):
+                text += f"; injected fault: {run['fault']}"
             outcomes.append({"name": f"{run.get('terrain')} / {run.get('config')} "
                                      f"(pose source {src})",
-                             "ok": ok, "text": f"{what}; max E {max_e:.3f} m against "
-                                               f"O = {barrier:g} m",
-                             "warnings": [str(w) for w in run.get("warnings") or []]})
+                             "ok": ok, "text": text, "warnings": _closed_loop_warnings(
+                                 run, barrier, e_true)})
             npz = f.parent / f"{run.get('terrain')}_{run.get('config')}.npz"
             if npz.exists():
                 try:
@@ -468,6 +473,19 @@ def _closed_loop_section(files: Sequence[Path], fig_dir: Path, missing: list[str
                 except _FIGURE_ERRORS as err:
                     figs.append(skip(f"Wheel-speed tracking ({name})", f"{err!r}"))
     return ({"headers": headers, "rows": rows} if rows else None), figs, outcomes
+
+
+def _closed_loop_warnings(run: dict[str, Any], barrier: float, e_true: float) -> list[str]:
+    """What a reader must know about one closed-loop run: its own warnings, rejected poses,
+    and a true error past the barrier that the supervisor's pose did not show."""
+    out = [str(w) for w in run.get("warnings") or []]
+    rejected = run.get("poses_rejected")
+    if isinstance(rejected, int) and rejected > 0:
+        out.append(f"{rejected} poses rejected by the pose monitor")
+    if math.isfinite(e_true) and e_true >= barrier > _num(run.get("max_E"), -math.inf):
+        out.append(f"the true pose crossed the barrier (max E {e_true:.3f} m ≥ O = "
+                   f"{barrier:g} m) while the supervisor's pose did not")
+    return out
 
 
 def _num(v: Any, default: float = math.nan) -> float:

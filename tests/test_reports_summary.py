@@ -3,6 +3,7 @@ captions that name run and reference, figures skipped with a note, and the top-v
 
 from __future__ import annotations
 
+import html as html_lib
 import json
 import re
 from html.parser import HTMLParser
@@ -65,7 +66,7 @@ def _section(html: str, element_id: str) -> str:
     """Plain text of the element with this id (up to its closing tag of the same name)."""
     m = re.search(rf'<(\w+)[^>]*id="{element_id}"[^>]*>(.*?)</\1>', html, re.S)
     assert m, f"no #{element_id} in the page"
-    return re.sub(r"<[^>]+>", "", m.group(2))
+    return html_lib.unescape(re.sub(r"<[^>]+>", "", m.group(2)))
 
 
 def _line(n: int, seed: int, frame: str = "xy", noise: float = 0.0) -> Trajectory:
@@ -131,7 +132,8 @@ def _closed_loop(root: Path) -> None:
                      "stopped_by": None if ok else "barrier", "max_E": 0.41 if not ok else 0.12,
                      "rms_E": 0.1, "min_margin": -0.01 if not ok else 0.28,
                      "time_capped_s": 1.0, "wheel_rmse": 0.01, "nmpc_ms_p50": 0.2,
-                     "nmpc_ms_p99": 0.5, "pose_source": "slam"})
+                     "nmpc_ms_p99": 0.5, "pose_source": "slam",
+                     "max_E_true": 0.45 if ok else 0.43, "poses_rejected": 0 if ok else 7})
         np.savez(cl / f"soft-soil_{config}.npz", t=t, E=0.01 * t, state=(t > 8).astype(int),
                  pose=np.column_stack([t, np.sin(t), t * 0]),
                  ref=np.column_stack([t, t * 0, t * 0]),
@@ -200,7 +202,8 @@ def test_summary_lists_closed_loop_outcomes_and_run_warnings(tmp_path: Path) -> 
     html = build_report([tmp_path], tmp_path / "report").index.read_text()
     cl = _section(html, "summary-closed-loop")
     assert "soft-soil / no-nmpc (pose source slam): stopped by barrier; max E 0.410 m" in cl
-    assert "soft-soil / full (pose source slam): completed; max E 0.120 m against O = 0.4 m" in cl
+    assert ("soft-soil / full (pose source slam): completed; max E 0.120 m against O = 0.4 m "
+            "(true pose: max E 0.450 m)") in cl
     warn = _section(html, "summary-warnings")
     who = "nFeatures 2000 · iniThFAST 20 · ThDepth 40 (synthetic:lemniscate), repetition 1"
     assert f"{who}: evaluation paired 10 of 60 poses" in warn
@@ -208,6 +211,10 @@ def test_summary_lists_closed_loop_outcomes_and_run_warnings(tmp_path: Path) -> 
     assert f"{who}: 1 relocalisations" in warn and f"{who}: tracking restarted: 2 maps" in warn
     assert "failed repetition: vslam run exited 1: boom" in warn
     assert "repetition 0:" not in warn  # the clean repetitions add nothing
+    assert "closed loop soft-soil / no-nmpc (pose source slam): 7 poses rejected" in warn
+    assert ("closed loop soft-soil / full (pose source slam): the true pose crossed the barrier "
+            "(max E 0.450 m ≥ O = 0.4 m) while the supervisor's pose did not") in warn
+    assert "no-nmpc (pose source slam): the true pose" not in warn  # 0.41 seen by the supervisor
     # the summary comes before every table and figure
     assert html.index('id="summary"') < html.index("<table") < html.index("<img")
 
