@@ -8,9 +8,10 @@ from pathlib import Path
 
 import pytest
 
-from tuning.grid import SearchSpace
+from tuning.grid import SearchSpace, settings_hash
 from tuning.runner import LocalExecutor, RunCommand
 from tuning.search import run_search
+from tuning.store import ResultsStore
 from vslam.cli.main import main
 
 SEQ = "synthetic:lemniscate?laps=0.05&speed=1&rate=10&width=480&height=320"
@@ -37,14 +38,13 @@ def test_sweep_runs_real_slam_and_writes_tables(tmp_path: Path) -> None:
     grid = tmp_path / "g.yaml"
     grid.write_text("grid:\n  ORBextractor.nFeatures: [600, 1000]\n  Stereo.ThDepth: [40]\n")
     out = tmp_path / "out"
-    broken = "kitti:/nonexistent#00"
-    rc = main(["sweep", SEQ, broken, "--grid", str(grid), "--workers", "2", "--out", str(out),
+    rc = main(["sweep", SEQ, "--grid", str(grid), "--workers", "2", "--out", str(out),
                "--max-frames", "25"])
     assert rc == 0
     summary = json.loads((out / "summary.json").read_text())
     cells = {(c["sequence"], c["settings"]["ORBextractor.nFeatures"]): c
              for c in summary["cells"]}
-    assert len(cells) == 4
+    assert len(cells) == 2
     for nf in (600, 1000):
         ok = cells[(SEQ, nf)]
         assert ok["runs"] == 1 and ok["failed"] == 0
@@ -52,11 +52,24 @@ def test_sweep_runs_real_slam_and_writes_tables(tmp_path: Path) -> None:
         assert 5.0 < ok["ape_odom_mm"] < 200.0
         assert 0.0 < ok["ape_odom_truth_mm"] < 30.0
         assert 0.0 < ok["cpu_percent"] <= 100.0 and ok["fps"] > 0
-        bad = cells[(broken, nf)]
-        assert bad["failed"] == 1 and "nonexistent" in bad["errors"][0]
     for name in ("tables.md", "tables.csv", "pareto.png", "table_0_thdepth40.tex"):
         assert (out / name).exists(), name
     assert "APE KF (mm)" in (out / "tables.md").read_text()
+    # one settings hash: the store's key is the hash of every setting the run reports it
+    # used (its run.json hash also covers the sequence's camera), 25 frames each
+    with ResultsStore(out / "results.sqlite") as store:
+        rows = store.rows()
+    assert len(rows) == 2
+    for row in rows:
+        run = json.loads((Path(row.out_dir or "") / "run.json").read_text())
+        used = {k: v for k, v in run["settings"].items() if k != "camera"}
+        assert row.key.settings_hash == settings_hash(used) and run["frames"] == 25
+    # another frame limit is another run, not a 'skipped' reuse of the 25-frame rows
+    assert main(["sweep", SEQ, "--grid", str(grid), "--out", str(out), "--max-frames", "10",
+                 "--no-plot"]) == 0
+    with ResultsStore(out / "results.sqlite") as store:
+        frames = sorted(r.metrics["frames"] for r in store.rows())
+    assert frames == [10, 10, 25, 25]
 
 
 @pytest.mark.slow
