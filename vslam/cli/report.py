@@ -23,8 +23,9 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         "note.",
     )
     p.add_argument("dirs", nargs="+", type=Path, metavar="DIR")
-    p.add_argument("--out", type=Path, default=Path("report"))
-    p.add_argument("--title", default="vslam-workbench report")
+    p.add_argument("--out", type=Path, default=Path("report"),
+                   help="report folder: index.html and figures/*.png")
+    p.add_argument("--title", default="vslam-workbench report", help="page title")
     p.add_argument("--plane", default="auto", metavar="auto|xy|xz|yz",
                    help="trajectory top view: the two axes of largest extent (auto; KITTI's "
                    "camera frame gives x–z) or the named plane")
