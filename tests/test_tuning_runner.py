@@ -332,7 +332,12 @@ def test_two_sweeps_on_one_db_execute_every_run_exactly_once(tmp_path: Path) -> 
     assert {r.out_dir for r in rows} == set(starts)
 
 
-def test_interrupted_sweep_leaves_nothing_running_and_rerun_completes(tmp_path: Path) -> None:
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_interrupted_sweep_leaves_nothing_running_and_rerun_completes(
+    tmp_path: Path, signum: int
+) -> None:
+    """Ctrl-C or SIGTERM mid-sweep: finished rows stay, in-flight runs are stopped and stored
+    'interrupted' (never 'running'), and a rerun does exactly the rest."""
     db, out, count = tmp_path / "r.sqlite", tmp_path / "out", tmp_path / "count"
     count.mkdir()
     proc = _cli_sweep(tmp_path, db, out, count, 1.5)
@@ -344,7 +349,7 @@ def test_interrupted_sweep_leaves_nothing_running_and_rerun_completes(tmp_path: 
             with ResultsStore(db) as s:
                 ok = len(s.rows("ok"))
     time.sleep(0.5)  # the next two runs are in flight
-    proc.send_signal(signal.SIGINT)
+    proc.send_signal(signum)
     _, err = proc.communicate(timeout=30)
     assert proc.returncode == 130 and "Traceback" not in err, err
     with ResultsStore(db) as s:
@@ -365,3 +370,35 @@ def test_interrupted_sweep_leaves_nothing_running_and_rerun_completes(tmp_path: 
         rows = s.rows()
     assert len(rows) == 12 and {r.status for r in rows} == {"ok"}
     assert done_before <= {r.key for r in rows}
+
+
+def test_a_running_sweep_keeps_its_leases_fresh(tmp_path: Path) -> None:
+    """While a run is in flight its heartbeat advances, so a long run is never taken over."""
+    from collections.abc import Iterable, Iterator
+
+    from tuning.runner import JobOutcome, RunJob, run_jobs_counted
+
+    db = tmp_path / "r.sqlite"
+    beats: list[float] = []
+
+    def heartbeat() -> float:
+        con = sqlite3.connect(db)
+        try:
+            return float(con.execute("SELECT heartbeat_at FROM runs").fetchone()[0])
+        finally:
+            con.close()
+
+    class SlowExecutor:
+        def run(self, jobs: Iterable[RunJob]) -> Iterator[JobOutcome]:
+            for job in jobs:
+                beats.append(heartbeat())
+                time.sleep(0.8)
+                beats.append(heartbeat())
+                yield JobOutcome(job, True, {"ape_kf_rmse": 0.1}, None, 0.8)
+
+    jobs = make_jobs(["synthetic:a"], GRID.cells()[:1], 1, tmp_path / "runs")
+    with ResultsStore(db) as store:
+        counts = run_jobs_counted(jobs, store, SlowExecutor(), heartbeat_s=0.1)
+        assert [r.status for r in store.rows()] == ["ok"]
+    assert (counts.ran, counts.skipped, counts.elsewhere) == (1, 0, 0)
+    assert beats[1] - beats[0] > 0.4
