@@ -49,7 +49,8 @@ class SampledPoseSource:
     """Captures the true pose on a ``rate_hz`` grid, adds (optional) INS noise (the synthetic
     world's :class:`~vslam.io.synthetic.ins.InsNoise`, x/y/heading channels, stepped online),
     and delivers each capture ``delay_s`` later. ``dropout_after_s`` stops deliveries (sensor
-    loss)."""
+    loss). ``noise_sigma`` ((σ_xy, σ_yaw)) and ``noise_tau`` declare that noise to the pose
+    monitor (zero for exact truth)."""
 
     def __init__(
         self,
@@ -74,8 +75,12 @@ class SampledPoseSource:
         self._queue: deque[tuple[float, FloatArray]] = deque()
         self._rng = np.random.default_rng(seed)
         self._err = np.zeros(3)
+        self.noise_sigma: tuple[float, float] = (0.0, 0.0)
+        self.noise_tau = 0.0
         if noise is not None:
             self._sig = noise.sigmas()[[0, 1, 5]]  # x, y, heading
+            self.noise_sigma = (float(self._sig[0]), float(self._sig[2]))
+            self.noise_tau = float(noise.tau)
             tau = noise.tau
             self._phi = math.exp(-self._period / tau) if tau > 0.0 else 0.0
             self._err = self._rng.normal(0.0, 1.0, 3) * self._sig
@@ -110,7 +115,8 @@ class SampledPoseSource:
 class CallbackPoseSource(SampledPoseSource):
     """The SLAM slot: ``fn(stamp, true_pose) -> pose (3,) | None`` is asked at each capture
     time (e.g. render stereo at the true pose and track it); a None means the tracker lost
-    the pose and nothing is delivered for that capture."""
+    the pose and nothing is delivered for that capture. ``noise_sigma`` (σ_xy m, σ_yaw rad,
+    white) is what the pose monitor expects of ``fn``; the default is conservative."""
 
     def __init__(
         self,
@@ -118,9 +124,11 @@ class CallbackPoseSource(SampledPoseSource):
         rate_hz: float = 20.0,
         delay_s: float = 0.05,
         name: str = "slam",
+        noise_sigma: tuple[float, float] = (0.05, 0.02),
     ) -> None:
         super().__init__(rate_hz=rate_hz, delay_s=delay_s, name=name)
         self._fn = fn
+        self.noise_sigma = noise_sigma
 
     def measure(self, t: float, true_pose: FloatArray) -> tuple[FloatArray, float] | None:
         """See :class:`PoseSource`."""

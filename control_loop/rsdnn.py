@@ -158,17 +158,22 @@ class RSDNN(LowLevelController):
         self._decay = np.ones(2)
         self._gain = np.zeros(2)
         self.integral: FloatArray = np.zeros(2)
+        self._L2_held = 0.0
 
     def reset(self) -> None:
         """χ̂ back to χ̂₀ (and the optional integral to 0)."""
         self.chi_hat = np.asarray(self.gains.chi0, dtype=np.float64).copy()
         self.integral = np.zeros(2)
+        self._L2_held = 0.0
 
     def command(
         self, theta_dot_ref: ArrayLike, theta_dot_meas: ArrayLike, E: float, dt: float
     ) -> FloatArray:
         """One control step; updates χ̂ (exact exponential integration over ``dt``, so χ̂
-        stays positive) after computing u with the current χ̂."""
+        stays positive) after computing u with the current χ̂. An E that is not finite or
+        is at/over the barrier (the supervisor is braking) is not trusted: the barrier term
+        keeps its last value and neither χ̂ nor the integral integrate (otherwise log² at
+        the clip would multiply the gain by ~40 and drive the wheels hard while braking)."""
         ref = as_finite_vector(theta_dot_ref, 2, "theta_dot_ref")
         meas = as_finite_vector(theta_dot_meas, 2, "theta_dot_meas")
         dt = check_dt(dt)
@@ -179,16 +184,26 @@ class RSDNN(LowLevelController):
             return np.minimum(np.maximum(u_ff, -u_max), u_max)
         e = meas - ref
         u = u_ff - 0.5 * self._eps * e
+        e_pose = float(E)
+        trusted = math.isfinite(e_pose) and e_pose < self.gains.barrier_O
         if self.adaptive:
-            L2 = barrier_log2(float(E), self.gains.barrier_O, self.gains.e_clip)
+            if trusted:
+                L2 = barrier_log2(e_pose, self.gains.barrier_O, self.gains.e_clip)
+                self._L2_held = L2
+            else:
+                L2 = self._L2_held
             u = u - self._gam * e * L2 * self.chi_hat
-            if dt != self._dt_cached:
-                self._decay = np.exp(-self._del * dt)
-                self._gain = (1.0 - self._decay) / self._del
-                self._dt_cached = dt
-            self.chi_hat = self.chi_hat * self._decay + (self._gam * L2) * (e * e) * self._gain
+            if trusted:
+                if dt != self._dt_cached:
+                    self._decay = np.exp(-self._del * dt)
+                    self._gain = (1.0 - self._decay) / self._del
+                    self._dt_cached = dt
+                self.chi_hat = (self.chi_hat * self._decay
+                                + (self._gam * L2) * (e * e) * self._gain)
         ki = self.gains.ki
-        if ki > 0.0:
+        if ki > 0.0 and not trusted:
+            u = u - ki * self.integral
+        elif ki > 0.0:
             u = u - ki * self.integral
             # conditional integration: hold the integral while the output is saturated
             # in the direction the error would push it further

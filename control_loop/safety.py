@@ -1,11 +1,15 @@
 """Safety supervisor: an explicit state machine over the pose error E(t) = ‖x_msr − xʳ‖ and
 the barrier O (0.4 m) that sits between every controller and the actuators.
 
-RUN → CAP (wheel-speed limit scaled down as E nears O) → BRAKE (deterministic linear ramp of
-both wheels to zero within the θ̈ bound, keeping their ratio, when E ≥ O, the pose is stale
-or non-finite, a sensor drops out, or the command is non-finite) → SAFE_STOP (zero command,
-latched until :meth:`SafetySupervisor.reset`). An E-stop goes straight to SAFE_STOP. The
-output is always finite; every transition is kept as a :class:`Transition` (time, reason)."""
+RUN → CAP (wheel-speed limit scaled down as E nears O, or ramped down within the θ̈ bound
+while the pose monitor suspects the pose) → BRAKE (a deterministic speed envelope falling
+linearly to zero within the θ̈ bound, when E ≥ O, the pose is stale, stamped in the future
+or non-finite, the pose monitor confirms a fault, a sensor drops out, or the command is
+non-finite; inside the envelope each wheel follows the controller's command, rate-limited
+by θ̈, so the robot stops on its path — or, when the command is not finite, keeps the ratio
+of the last safe command) → SAFE_STOP (zero command, latched until
+:meth:`SafetySupervisor.reset`). An E-stop goes straight to SAFE_STOP. The output is always
+finite; every transition is kept as a :class:`Transition` (time, reason)."""
 
 from __future__ import annotations
 
@@ -38,8 +42,10 @@ class SafetyParams:
     """Supervisor thresholds. CAP starts at ``cap_start``·O and leaves below
     (``cap_start`` − ``cap_hysteresis``)·O; in CAP the faster wheel is limited to
     θ̇_max·(1 − (1 − ``cap_min_scale``)·(E − E_cap)/(O − E_cap)), scaling both wheels alike.
-    A pose older than ``pose_timeout_s`` (5 pose periods at 20 Hz) counts as stale. Braking
-    decelerates at ``theta_ddot_max`` (the NMPC's |θ̈| bound, rad/s²)."""
+    A pose older than ``pose_timeout_s`` (5 pose periods at 20 Hz) counts as stale, one
+    stamped more than ``clock_tolerance_s`` after the loop's clock as invalid (a negative
+    age must not pass as fresh). Braking decelerates at ``theta_ddot_max`` (the NMPC's |θ̈|
+    bound, rad/s²)."""
 
     barrier: float = 0.4
     cap_start: float = 0.8
@@ -48,9 +54,11 @@ class SafetyParams:
     theta_dot_max: float = 0.8
     theta_ddot_max: float = 0.2
     pose_timeout_s: float = 0.25
+    clock_tolerance_s: float = 0.02
 
     def __post_init__(self) -> None:
-        for name in ("barrier", "theta_dot_max", "theta_ddot_max", "pose_timeout_s"):
+        for name in ("barrier", "theta_dot_max", "theta_ddot_max", "pose_timeout_s",
+                     "clock_tolerance_s"):
             val = float(getattr(self, name))
             if not (math.isfinite(val) and val > 0.0):
                 raise ControlError(f"SafetyParams.{name}: expected a finite value > 0, got {val}")
@@ -90,6 +98,10 @@ class SafetySupervisor:
         self._brake_from = (0.0, 0.0)
         self._brake_t0 = 0.0
         self._brake_T = 0.0
+        self._brake_top = 0.0
+        self._t_last: float | None = None
+        self._env = self.params.theta_dot_max  # speed envelope while the pose is suspect
+        self._suspect = False
         p = self.params
         self._e_cap = p.cap_start * p.barrier
         self._e_uncap = (p.cap_start - p.cap_hysteresis) * p.barrier
@@ -107,7 +119,8 @@ class SafetySupervisor:
         left = left if math.isfinite(left) else 0.0
         self._brake_from = (right, left)
         self._brake_t0 = t
-        self._brake_T = max(abs(right), abs(left)) / self.params.theta_ddot_max
+        self._brake_top = max(abs(right), abs(left))
+        self._brake_T = self._brake_top / self.params.theta_ddot_max
         self.stop_reason = reason
         self._go(t, SupervisorState.BRAKE, reason)
 
@@ -124,6 +137,8 @@ class SafetySupervisor:
             self._go(t, SupervisorState.RUN, reason)
         self.stop_reason = None
         self._last = (0.0, 0.0)
+        self._env = self.params.theta_dot_max
+        self._suspect = False
 
     @property
     def latched(self) -> bool:
@@ -138,13 +153,17 @@ class SafetySupervisor:
         pose_age_s: float,
         t: float,
         sensors_ok: bool = True,
+        pose_fault: str | None = None,
+        pose_suspect: str | None = None,
     ) -> FloatArray:
         """Safe wheel command (2,) for controller command ``cmd`` (2,), pose error ``E`` (m),
-        age of the pose behind E (s), time ``t`` (s); never NaN/Inf."""
+        age of the pose behind E (s), time ``t`` (s); never NaN/Inf. ``pose_fault`` /
+        ``pose_suspect``: the pose monitor's confirmed fault / current suspicion (reasons)."""
         c = np.asarray(cmd, dtype=np.float64).reshape(-1)
         if c.shape[0] != 2:
             raise ControlError(f"supervisor cmd: expected 2 wheel speeds, got {c.shape[0]}")
-        right, left = self.filter_floats(float(c[0]), float(c[1]), E, pose_age_s, t, sensors_ok)
+        right, left = self.filter_floats(float(c[0]), float(c[1]), E, pose_age_s, t, sensors_ok,
+                                         pose_fault, pose_suspect)
         return np.array([right, left])
 
     def filter_floats(
@@ -155,45 +174,108 @@ class SafetySupervisor:
         pose_age_s: float,
         t: float,
         sensors_ok: bool = True,
+        pose_fault: str | None = None,
+        pose_suspect: str | None = None,
     ) -> tuple[float, float]:
         """``filter`` on plain floats (the 1 kHz loop's path)."""
-        p = self.params
         err = E
         st = self.state
+        dt = 0.0 if self._t_last is None else max(t - self._t_last, 0.0)
+        self._t_last = t
         if st == SupervisorState.SAFE_STOP:
             self._last = (0.0, 0.0)
             return 0.0, 0.0
         if st != SupervisorState.BRAKE:
-            reason = None
-            if not sensors_ok:
-                reason = "sensor dropout"
-            elif not math.isfinite(err):
-                reason = "non-finite pose error"
-            elif not (pose_age_s <= p.pose_timeout_s):  # also catches NaN ages
-                reason = f"stale pose ({pose_age_s:.3f} s > {p.pose_timeout_s:.3f} s)"
-            elif err >= p.barrier:
-                reason = f"barrier crossed (E = {err:.3f} m >= O = {p.barrier:.3f} m)"
-            elif not (math.isfinite(right) and math.isfinite(left)):
-                reason = "non-finite command"
+            reason = self._brake_reason(right, left, err, pose_age_s, sensors_ok, pose_fault)
             if reason is not None:
                 self._start_brake(t, reason)
                 st = self.state
-            elif st == SupervisorState.RUN and err >= self._e_cap:
-                self._go(t, SupervisorState.CAP, f"E = {err:.3f} m near barrier")
-                st = self.state
-            elif st == SupervisorState.CAP and err < self._e_uncap:
-                self._go(t, SupervisorState.RUN, f"E = {err:.3f} m back below cap")
-                st = self.state
+            else:
+                st = self._update_cap(t, err, pose_suspect, dt)
         if st == SupervisorState.BRAKE:
-            frac = 0.0 if self._brake_T <= 0.0 else 1.0 - (t - self._brake_t0) / self._brake_T
-            if frac <= 0.0:
-                why = f"stopped after braking ({self.stop_reason})"
-                self._go(t, SupervisorState.SAFE_STOP, why)
-                self._last = (0.0, 0.0)
-                return 0.0, 0.0
+            return self._brake_output(t, right, left, dt)
+        return self._run_output(right, left, err, st)
+
+    def _brake_reason(self, right: float, left: float, err: float, age: float,
+                      sensors_ok: bool, pose_fault: str | None) -> str | None:
+        """Why braking must start now, or None."""
+        p = self.params
+        if not sensors_ok:
+            return "sensor dropout"
+        if pose_fault is not None:
+            return f"pose fault: {pose_fault}"
+        if not math.isfinite(err):
+            return "non-finite pose error"
+        if not (age <= p.pose_timeout_s):  # also catches NaN ages
+            return f"stale pose ({age:.3f} s > {p.pose_timeout_s:.3f} s)"
+        if age < -p.clock_tolerance_s:
+            return f"pose stamped in the future ({-age:.3g} s ahead of the clock)"
+        if err >= p.barrier:
+            return f"barrier crossed (E = {err:.3f} m >= O = {p.barrier:.3f} m)"
+        if not (math.isfinite(right) and math.isfinite(left)):
+            return "non-finite command"
+        return None
+
+    def _update_cap(self, t: float, err: float, suspect: str | None, dt: float
+                    ) -> SupervisorState:
+        """RUN ↔ CAP on E (with hysteresis) and on the pose monitor's suspicion; the
+        suspicion envelope falls within the θ̈ bound from the speed at its start."""
+        p = self.params
+        st = self.state
+        if suspect is not None:
+            if not self._suspect:
+                self._suspect = True
+                self._env = max(self._last)
+            else:
+                self._env = max(self._env - p.theta_ddot_max * dt, 0.0)
+            if st == SupervisorState.RUN:
+                self._go(t, SupervisorState.CAP, f"pose suspect: {suspect}")
+            return self.state
+        if self._suspect:
+            self._suspect = False
+        if self._env < p.theta_dot_max:
+            self._env = min(self._env + p.theta_ddot_max * dt, p.theta_dot_max)
+        if st == SupervisorState.RUN and err >= self._e_cap:
+            self._go(t, SupervisorState.CAP, f"E = {err:.3f} m near barrier")
+        elif st == SupervisorState.CAP and err < self._e_uncap:
+            self._go(t, SupervisorState.RUN, f"E = {err:.3f} m back below cap")
+        return self.state
+
+    def _brake_output(self, t: float, right: float, left: float, dt: float
+                      ) -> tuple[float, float]:
+        """Inside the falling envelope: the command (each wheel rate-limited by θ̈), or the
+        last safe command's ratio when the command is not finite; SAFE_STOP at zero."""
+        p = self.params
+        frac = 0.0 if self._brake_T <= 0.0 else 1.0 - (t - self._brake_t0) / self._brake_T
+        if frac <= 0.0:
+            self._go(t, SupervisorState.SAFE_STOP, f"stopped after braking ({self.stop_reason})")
+            self._last = (0.0, 0.0)
+            return 0.0, 0.0
+        if not (math.isfinite(right) and math.isfinite(left)):
             out = (self._brake_from[0] * frac, self._brake_from[1] * frac)
             self._last = out
             return out
+        env = self._brake_top * frac
+        r = right if right > 0.0 else 0.0
+        lft = left if left > 0.0 else 0.0
+        top = r if r > lft else lft
+        if top > env:
+            r *= env / top
+            lft *= env / top
+        step = p.theta_ddot_max * dt
+        lr, ll = self._last
+        r = min(max(r, lr - step), lr + step, env)
+        lft = min(max(lft, ll - step), ll + step, env)
+        r = r if r > 0.0 else 0.0
+        lft = lft if lft > 0.0 else 0.0
+        self._last = (r, lft)
+        return r, lft
+
+    def _run_output(self, right: float, left: float, err: float, st: SupervisorState
+                    ) -> tuple[float, float]:
+        """RUN/CAP: clip to [0, limit] keeping the ratio; the limit falls as E nears O and
+        is at most the suspicion envelope."""
+        p = self.params
         lo_r = 0.0 if right < 0.0 else right
         lo_l = 0.0 if left < 0.0 else left
         limit = p.theta_dot_max
@@ -202,6 +284,8 @@ class SafetySupervisor:
             x = (err - self._e_cap) / span if span > 0.0 else 1.0
             x = 0.0 if x < 0.0 else (1.0 if x > 1.0 else x)
             limit = p.theta_dot_max * (1.0 - (1.0 - p.cap_min_scale) * x)
+        if self._env < limit:
+            limit = self._env
         top = lo_r if lo_r > lo_l else lo_l
         if top > limit:
             s = limit / top

@@ -11,10 +11,12 @@ from dataclasses import dataclass, field
 from typing import Any, Literal
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from control_loop.actuator import DrivePair, DriveParams
 from control_loop.nmpc import NmpcParams, make_solver
 from control_loop.plant import FloatArray
+from control_loop.pose_monitor import PoseGateParams
 from control_loop.pose_source import PoseSource, make_pose_source
 from control_loop.reference import LemniscateParams, lemniscate_path
 from control_loop.robot import RobotParams, SkidSteerRobot
@@ -61,6 +63,10 @@ JSON_KEYS: tuple[str, ...] = (
     "wheel_rmse",
     "nmpc_ms_p50",
     "nmpc_ms_p99",
+    "max_E_true",
+    "fault",
+    "detected_at_s",
+    "poses_rejected",
 )
 
 
@@ -70,7 +76,14 @@ class ScenarioResult:
     the supervisor sees) on every 1 ms step; ``min_margin`` = O − max_E; ``wheel_rmse``
     (rad/s) is the low level's tracking of the supervisor's wheel command while not
     stopped. Time series are decimated (100 Hz). ``lyapunov_worst_margin`` is the minimum of
-    −μV̄ + ℓ − V̄̇ along the run (RSDNN configurations; None otherwise)."""
+    −μV̄ + ℓ − V̄̇ along the run (RSDNN configurations; None otherwise). ``max_E_true`` is
+    the true pose's error (what the barrier must hold); ``fault`` the injected fault (if
+    any), ``detected_at_s`` when the pose monitor first rejected a pose or the supervisor
+    began braking, whichever came first (None: never), ``gate_max_d2`` the largest d² of an
+    accepted pose (how near the gate came to a false alarm). ``max_path_dev_true`` is the
+    true pose's largest distance to the reference *path* (nearest point) over the whole run,
+    braking included: once braking starts the time-indexed reference runs away from a robot
+    that is stopping, so only the distance to the path says whether it left its corridor."""
 
     terrain: str
     config: str
@@ -93,6 +106,12 @@ class ScenarioResult:
     lyapunov_violation_fraction: float | None = None
     lyapunov_mu: float | None = None
     lyapunov_ell: float | None = None
+    fault: str | None = None
+    detected_at_s: float | None = None
+    poses_rejected: int = 0
+    gate_max_d2: float = 0.0
+    brake_s: float | None = None
+    max_path_dev_true: float = math.nan
     transitions: tuple[tuple[float, str, str, str], ...] = ()
     t: FloatArray = field(default_factory=lambda: np.zeros(0), repr=False)
     pose: FloatArray = field(default_factory=lambda: np.zeros((0, 3)), repr=False)
@@ -139,8 +158,11 @@ def run_scenario(
     path_params: LemniscateParams | None = None,
     check_lyapunov: bool = True,
     progress: Callable[[float, float], None] | None = None,
+    pose_gate: PoseGateParams | None = None,
 ) -> ScenarioResult:
-    """Run one configuration on one terrain (see module docstring) and summarise it."""
+    """Run one configuration on one terrain (see module docstring) and summarise it. Every
+    pose passes the pose monitor (``pose_gate``; default: the terrain's slip allowances,
+    :meth:`PoseGateParams.for_terrain`, the conservative ones for a user's terrain)."""
     if config not in CONFIGS:
         raise ControlError(f"scenario config: expected one of {', '.join(CONFIGS)}, got {config!r}")
     if not (math.isfinite(laps) and laps > 0):
@@ -208,7 +230,14 @@ def run_scenario(
         lyapunov_bound=bound,
         cost_weights=(np_.q_x, np_.r),
         progress=progress,
+        pose_gate=pose_gate if pose_gate is not None else PoseGateParams.for_terrain(
+            terrain_name if isinstance(terrain, str) else "unknown"),
     )
+    fault = getattr(ps, "fault", None)
+    dev = cKDTree(ref.table[:, :2]).query(log.pose[:, :2])[0] if log.pose.size else np.zeros(0)
+    marks = [x for x in (log.first_rejection_s, log.brake_s) if x is not None]
+    if fault is not None:
+        marks = [x for x in marks if x >= fault.t - 1e-9]
     return ScenarioResult(
         terrain=terrain_name,
         config=config,
@@ -231,6 +260,12 @@ def run_scenario(
         lyapunov_violation_fraction=log.lyapunov_violation_fraction,
         lyapunov_mu=None if consts is None else consts.mu,
         lyapunov_ell=None if consts is None else consts.ell,
+        fault=None if fault is None else str(fault),
+        detected_at_s=min(marks) if marks else None,
+        poses_rejected=log.poses_rejected,
+        gate_max_d2=log.gate_max_d2,
+        brake_s=log.brake_s,
+        max_path_dev_true=float(dev.max()) if dev.size else 0.0,
         transitions=tuple(
             (tr.t, tr.source.name, tr.target.name, tr.reason) for tr in sup.transitions
         ),

@@ -9,7 +9,6 @@ from __future__ import annotations
 import gc
 import math
 import time
-from collections import deque
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -19,6 +18,7 @@ import numpy as np
 
 from control_loop.nmpc import NmpcSolver
 from control_loop.plant import FloatArray
+from control_loop.pose_monitor import PoseGateParams, PoseMonitor, source_noise
 from control_loop.pose_source import PoseSource
 from control_loop.reference import ReferencePath
 from control_loop.safety import SafetySupervisor, SupervisorState
@@ -152,6 +152,12 @@ class LoopLog:
     wall_time_s: float
     lyapunov_worst_margin: float | None
     lyapunov_violation_fraction: float | None
+    poses_accepted: int = 0
+    poses_rejected: int = 0
+    first_rejection_s: float | None = None
+    pose_fault_s: float | None = None
+    gate_max_d2: float = 0.0
+    brake_s: float | None = None
 
 
 def run_closed_loop(
@@ -170,12 +176,15 @@ def run_closed_loop(
         (0.2, 0.2),
     ),
     progress: Callable[[float, float], None] | None = None,
+    pose_gate: PoseGateParams | None = None,
 ) -> LoopLog:
     """Run the loop from the robot's current pose until the reference ends (+ settle time)
     or the supervisor latches a stop. ``nmpc`` None means configuration (1): the wheel
     references are the path's analytic inverse kinematics. ``lyapunov(e_R, e_L)`` gives
     V̄ for the low level's current adaptive state; with ``lyapunov_bound`` = (μ, ℓ) the loop
-    checks V̄̇ ≤ −μV̄ + ℓ (finite differences over the log interval, while running)."""
+    checks V̄̇ ≤ −μV̄ + ℓ (finite differences over the log interval, while running).
+    Every delivered pose passes the :class:`~control_loop.pose_monitor.PoseMonitor`
+    (``pose_gate``; default: the conservative soft-soil allowances) before E is formed."""
     p = params if params is not None else SchedulerParams()
     dt = p.dt
     t_end = reference.duration + p.settle_s
@@ -206,14 +215,19 @@ def run_closed_loop(
     rR, rL = cost_weights[1]
     r_wheel = getattr(getattr(robot, "params", None), "wheel_radius", 0.5)
     c_half = getattr(getattr(robot, "params", None), "half_track", 0.9)
-    kv = 0.5 * r_wheel
-    kw = 0.5 * r_wheel / c_half
 
     pose0 = np.asarray(robot.pose, dtype=np.float64)
-    ex, ey, ea = float(pose0[0]), float(pose0[1]), float(pose0[2])  # estimate used by NMPC
-    stamp = 0.0
-    history: deque[tuple[float, float, float]] = deque()  # (t, θ̇_R, θ̇_L) for replay
-    hist_keep = getattr(pose_source, "delay_s", 0.0) + 0.5
+    monitor = PoseMonitor(
+        pose_gate if pose_gate is not None else PoseGateParams(),
+        source_noise(pose_source),
+        pose0,
+        dt,
+        n_steps,
+        r_wheel,
+        c_half,
+        predict=p.predict_pose,
+    )
+    brake_t: float | None = None
 
     cmd_r, cmd_l = 0.0, 0.0
     safe_r, safe_l = 0.0, 0.0
@@ -260,29 +274,14 @@ def run_closed_loop(
             if not sensors_ok:
                 wr, wl = 0.0, 0.0
 
-            # Pose measurement (held, or propagated by wheel odometry from its stamp).
+            # Pose measurement: gated against time and the wheels, held or propagated.
+            monitor.step(k, wr, wl)
             m = pose_source.measure(t, pose)
             if m is not None:
-                mp, stamp = m
-                ex, ey, ea = float(mp[0]), float(mp[1]), float(mp[2])
-                if p.predict_pose:  # replay the wheel speeds logged since the capture
-                    for th, hr, hl in history:
-                        if th >= stamp - 1e-12:
-                            v = kv * (hr + hl)
-                            ex += dt * v * math.cos(ea)
-                            ey += dt * v * math.sin(ea)
-                            ea += dt * kw * (hr - hl)
-            elif p.predict_pose and history:
-                _, hr, hl = history[-1]
-                v = kv * (hr + hl)
-                ex += dt * v * math.cos(ea)
-                ey += dt * v * math.sin(ea)
-                ea += dt * kw * (hr - hl)
-            if p.predict_pose:
-                history.append((t, wr, wl))
-                while history[0][0] < t - hist_keep:
-                    history.popleft()
-            age = t - stamp
+                monitor.deliver(t, m[0], m[1])
+            monitor.check_silence(t)
+            ex, ey, ea = monitor.ex, monitor.ey, monitor.ea
+            age = t - monitor.stamp
 
             xr, yr, ar, tr_r, tr_l = reference.point(t)
             dxe, dye = ex - xr, ey - yr
@@ -313,7 +312,9 @@ def run_closed_loop(
 
             # Supervisor + low level.
             if k % k_ll == 0:
-                safe_r, safe_l = supervisor.filter_floats(cmd_r, cmd_l, err, age, t, sensors_ok)
+                safe_r, safe_l = supervisor.filter_floats(
+                    cmd_r, cmd_l, err, age, t, sensors_ok, monitor.fault, monitor.suspect
+                )
                 if supervisor.state == STOP or (safe_r <= zero_cmd and safe_l <= zero_cmd):
                     rpm = np.zeros(2)
                 else:
@@ -331,6 +332,8 @@ def run_closed_loop(
                 capped_steps += 1
             if stop_t is None and state == STOP:
                 stop_t = t
+            if brake_t is None and state >= BRAKE:
+                brake_t = t
 
             # Metrics on every step while driving (frozen once braking starts: the reference
             # runs on while the robot stops, which says nothing about tracking).
@@ -424,4 +427,10 @@ def run_closed_loop(
         wall_time_s=wall,
         lyapunov_worst_margin=None if n_checked == 0 else worst,
         lyapunov_violation_fraction=None if n_checked == 0 else n_viol / n_checked,
+        poses_accepted=monitor.n_accepted,
+        poses_rejected=monitor.n_rejected,
+        first_rejection_s=monitor.first_rejection_t,
+        pose_fault_s=monitor.fault_t,
+        gate_max_d2=monitor.max_d2,
+        brake_s=brake_t,
     )

@@ -220,7 +220,14 @@ class SlamPoseSource:
     ready, else None. ``start_pose`` is the robot's surveyed start pose (x, y, yaw); None takes
     the true pose at the first capture (an exact survey). Own ``slam`` and ``world``: call
     :meth:`close` (or use as a context manager) to stop their threads.
+
+    ``noise_sigma`` / ``noise_tau`` are what the pose monitor is told to expect: 3 cm and
+    0.01 rad, white (stereo SLAM's error between poses a few seconds apart here is ~1 cm;
+    white noise is the conservative reading of a slowly drifting error).
     """
+
+    noise_sigma: tuple[float, float] = (0.03, 0.01)
+    noise_tau: float = 0.0
 
     def __init__(
         self,

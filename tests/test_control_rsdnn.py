@@ -138,3 +138,26 @@ def test_integral_holds_while_the_output_saturates(sdnn) -> None:  # type: ignor
     assert np.all(c.integral == 0.0)
     with pytest.raises(ControlError, match="ki"):
         RsdnnGains(ki=-1.0)
+
+
+@pytest.mark.parametrize("bad_e", [math.nan, math.inf, 0.4, 0.9])
+def test_untrusted_pose_error_freezes_adaptation_and_integral(bad_e: float) -> None:
+    # Issue 15: with E non-finite or at/over O the law must not integrate it (log² at the
+    # clip would multiply the adaptive gain ~40×); the barrier term holds its last value.
+    from control_loop.rsdnn import barrier_log2
+
+    sdnn = default_sdnn()
+    gains = RsdnnGains(ki=1000.0)
+    ctl = RSDNN(sdnn, gains)
+    ref, meas = np.array([0.5, 0.4]), np.array([0.45, 0.42])
+    for _ in range(50):
+        ctl.command(ref, meas, 0.1, 1e-3)
+    chi, integ = ctl.chi_hat.copy(), ctl.integral.copy()
+    u = ctl.command(ref, meas, bad_e, 1e-3)
+    np.testing.assert_array_equal(ctl.chi_hat, chi)
+    np.testing.assert_array_equal(ctl.integral, integ)
+    e = meas - ref
+    L2 = barrier_log2(0.1, gains.barrier_O, gains.e_clip)
+    expect = (sdnn.rpm_for_wheel_speed(ref) - 0.5 * np.asarray(gains.epsilon) * e
+              - np.asarray(gains.gamma) * e * L2 * chi - gains.ki * integ)
+    np.testing.assert_allclose(u, np.clip(expect, -gains.u_max, gains.u_max), rtol=1e-12)

@@ -175,3 +175,52 @@ def test_output_is_always_finite_and_in_the_box(steps: list) -> None:
     assert all(a != b for a, b in itertools.pairwise(states))
     assert all(tr.reason for tr in sup.transitions)
     assert sup.state == states[-1]
+
+
+def test_future_stamp_is_not_a_fresh_pose() -> None:
+    # A pose stamped 1e9 s ahead has age −1e9: it must not pass as fresh (issue 15).
+    sup = SafetySupervisor()
+    sup.filter(np.array([0.5, 0.4]), 0.05, 0.0, 0.0)
+    sup.filter(np.array([0.5, 0.4]), 0.05, -0.01, 0.001)  # within the clock tolerance
+    assert sup.state == S.RUN
+    sup.filter(np.array([0.5, 0.4]), 0.05, -1e9, 0.002)
+    assert sup.state == S.BRAKE and "future" in sup.transitions[-1].reason
+
+
+def test_pose_suspicion_caps_within_the_ddot_bound_and_a_fault_brakes() -> None:
+    p = SafetyParams()
+    sup = SafetySupervisor(p)
+    sup.filter(np.array([0.7, 0.7]), 0.05, 0.0, 0.0)
+    outs = [sup.filter(np.array([0.7, 0.7]), 0.05, 0.0, (i + 1) * DT, pose_suspect="gate")
+            for i in range(200)]
+    assert sup.state == S.CAP and sup.transitions[-1].reason == "pose suspect: gate"
+    top = np.array(outs)[:, 0]
+    dec = -np.diff(top) / DT
+    assert np.all(dec <= p.theta_ddot_max + 1e-9) and top[-1] == pytest.approx(
+        0.7 - p.theta_ddot_max * 0.199, abs=1e-9)
+    # The suspicion clears: back to RUN (E is small), the envelope recovers at the same rate.
+    sup.filter(np.array([0.7, 0.7]), 0.05, 0.0, 0.3)
+    assert sup.state == S.RUN
+    sup.filter(np.array([0.7, 0.7]), 0.05, 0.0, 0.4, pose_fault="frozen pose for 0.25 s")
+    assert sup.state == S.BRAKE
+    assert sup.transitions[-1].reason == "pose fault: frozen pose for 0.25 s"
+
+
+def test_braking_follows_the_command_inside_the_envelope_rate_limited() -> None:
+    # Steered braking: the controller may still steer (here it straightens the robot), but
+    # no wheel exceeds the falling envelope or changes faster than θ̈_max.
+    p = SafetyParams()
+    sup = SafetySupervisor(p)
+    sup.filter(np.array([0.6, 0.3]), 0.1, 0.0, 0.0)
+    sup.filter(np.array([0.6, 0.3]), p.barrier, 0.0, DT)
+    outs = []
+    t = 2 * DT
+    while sup.state != S.SAFE_STOP and t < 10.0:
+        outs.append(sup.filter(np.array([0.6, 0.6]), p.barrier, 0.0, t))
+        t += DT
+    o = np.array(outs)
+    env = np.maximum(0.6 * (1.0 - (np.arange(len(o)) + 1) * DT / (0.6 / p.theta_ddot_max)), 0)
+    assert np.all(o.max(axis=1) <= env + 1e-9)
+    assert np.all(np.abs(np.diff(o, axis=0)) <= p.theta_ddot_max * DT + 1e-12)
+    assert o[200, 1] > 0.3  # the slower wheel did follow the command up
+    assert t == pytest.approx(DT + 0.6 / p.theta_ddot_max, abs=3 * DT)

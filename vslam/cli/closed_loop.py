@@ -94,6 +94,11 @@ def run_closed_loop_cli(args: argparse.Namespace) -> int:
         raise SettingsError(f"--rsdnn-ki: expected a finite value >= 0, got {args.rsdnn_ki}")
     gains = replace(CLOSED_LOOP_GAINS, ki=ki)
     sched = SchedulerParams(nmpc_period_s=period_s, predict_pose=args.predict_pose, seed=args.seed)
+    fault = None
+    if args.fault is not None:
+        from control_loop.faults import parse_fault
+
+        fault = parse_fault(args.fault)
     console = Console(stderr=True)
     results: list[ScenarioResult] = []
     extras: list[dict[str, Any]] = []
@@ -121,6 +126,14 @@ def run_closed_loop_cli(args: argparse.Namespace) -> int:
                 source: Any = args.pose_source
                 if slam_settings is not None:
                     source = _slam_source(slam_settings, float(args.slam_time_scale))
+                inner = source
+                if fault is not None:
+                    from control_loop.faults import FaultyPoseSource
+                    from control_loop.pose_source import make_pose_source
+
+                    if isinstance(source, str):
+                        source = make_pose_source(source, args.seed)
+                    source = FaultyPoseSource(source, fault, args.seed)
                 try:
                     res = run_scenario(
                         terrain,
@@ -139,10 +152,10 @@ def run_closed_loop_cli(args: argparse.Namespace) -> int:
                         recording.log_run(res, source if slam_settings is not None else None)
                 finally:
                     if slam_settings is not None:
-                        source.close()
+                        inner.close()
                 progress.update(task, completed=1.0)
                 results.append(res)
-                extras.append(_pose_metrics(source) if slam_settings is not None else {})
+                extras.append(_pose_metrics(inner) if slam_settings is not None else {})
     if recording is not None:
         recording.close()
     payload = {"runs": [{**r.to_json(), **x} for r, x in zip(results, extras, strict=True)]}
@@ -173,6 +186,8 @@ def run_closed_loop_cli(args: argparse.Namespace) -> int:
                     "lyapunov_mu": r.lyapunov_mu,
                     "lyapunov_ell": r.lyapunov_ell,
                     "realtime_factor": r.realtime_factor,
+                    "max_path_dev_true": r.max_path_dev_true,
+                    "gate_max_d2": r.gate_max_d2,
                     "transitions": [list(tr) for tr in r.transitions],
                     **x,
                 }
@@ -300,6 +315,10 @@ def register(subparsers: Any) -> None:
         "control_loop.scenarios.CLOSED_LOOP_GAINS)",
     )
     p.add_argument("--seed", type=int, default=0, help="terrain / noise seed (default 0)")
+    p.add_argument("--fault", metavar="KIND@T", default=None,
+                   help="inject a pose fault from T seconds on: nan, inf, -inf, spike, jump, "
+                   "frozen, frozen-future, stop, delay, drift, noise (e.g. frozen@20; see "
+                   "control_loop.faults); the JSON gains fault and detected_at_s")
     p.add_argument(
         "--json",
         metavar="FILE",
