@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import json
+import logging
 import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from vslam.cli.main import main
@@ -106,3 +108,122 @@ def test_resource_monitor_counts_child_processes() -> None:
         subprocess.run([sys.executable, "-c", hold], check=True)  # live child: RSS sampled
     assert mon.cpu >= 0.45
     assert mon.peak_rss >= own + 150 * 2**20
+
+
+def test_out_on_a_file_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """--out naming an existing file: exit 2, one line naming it, the file untouched."""
+    target = tmp_path / "notes.txt"
+    target.write_text("keep me\n")
+    rc = main(["run", "synthetic:lemniscate", "--out", str(target), "--quiet"])
+    err = capsys.readouterr().err
+    assert rc == 2 and err.startswith(f"vslam: error: {target}: exists and is not a folder")
+    assert err.count("\n") == 1 and target.read_text() == "keep me\n"
+
+
+@pytest.mark.shared
+def test_damaged_images_are_counted_warned_and_strict_keeps_outputs(
+        tmp_path: Path, shared_data: Path, capsys: pytest.CaptureFixture[str],
+        caplog: pytest.LogCaptureFixture) -> None:
+    """A KITTI copy with frame 2's left PNG cut to 300 bytes and frame 4's right PNG empty:
+    both frames are missing from frames.tum, run.json counts and names them, the warning comes
+    at the frame (before frame 3 is tracked); --strict stops at frame 2 with frames 0-1 kept."""
+    from tests.test_bad_input_run import kitti_copy
+
+    root = kitti_copy(tmp_path, {"image_0/000002.png": 300, "image_1/000004.png": 0},
+                      shared_data)
+    seq = root / "sequences" / "90"
+    common = ["--no-local-ba", "--no-loop-closure", "--seed", "1"]  # not -q: it hides warnings
+    out = tmp_path / "run"
+    order: list[str] = []
+
+    import vslam.slam.system as system
+
+    real_track = system.Slam.track
+
+    def track(self: system.Slam, frame: object) -> object:
+        order.append(f"track {frame.index}")  # type: ignore[attr-defined]
+        return real_track(self, frame)  # type: ignore[arg-type]
+
+    class Spy(logging.Handler):
+        def emit(self, record: logging.LogRecord) -> None:
+            if "frame skipped" in record.getMessage():
+                order.append("warn")
+
+    spy = Spy(level=logging.WARNING)
+    logging.getLogger("vslam.io.sequences").addHandler(spy)
+    try:
+        with pytest.MonkeyPatch.context() as mp:
+            mp.setattr(system.Slam, "track", track)
+            rc = main(["run", f"kitti:{root}#90", "--out", str(out), "--max-frames", "6",
+                       *common])
+    finally:
+        logging.getLogger("vslam.io.sequences").removeHandler(spy)
+    assert rc == 0
+    # the warning for frame 2 comes after frame 1 is tracked and before frame 3
+    assert order[:4] == ["track 0", "track 1", "warn", "track 3"], order
+    s = json.loads((out / "run.json").read_text())
+    assert s["skipped_frames"] == 2 and s["frames"] == 6 and s["completed"] is True
+    assert [(r["index"], Path(r["file"])) for r in s["skipped"]] == [
+        (2, seq / "image_0" / "000002.png"), (4, seq / "image_1" / "000004.png")]
+    assert "truncated PNG" in s["skipped"][0]["reason"]
+    assert "empty file (0 bytes)" in s["skipped"][1]["reason"]
+    stamps = np.loadtxt(out / "frames.tum", ndmin=2)[:, 0]
+    assert np.allclose(stamps, [0.0, 0.1, 0.3, 0.5, 0.6, 0.7])  # times.txt minus 0.2, 0.4
+    capsys.readouterr()
+
+    strict = tmp_path / "strict"
+    rc = main(["run", f"kitti:{root}#90", "--out", str(strict), "--strict", *common])
+    err = capsys.readouterr().err
+    assert rc == 2 and "Traceback" not in err
+    assert err.strip().splitlines()[-1].startswith(
+        f"vslam: error: {seq / 'image_0' / '000002.png'}: unreadable image: truncated PNG")
+    s = json.loads((strict / "run.json").read_text())
+    assert s["completed"] is False and s["frames"] == 2 and s["skipped_frames"] == 1
+    assert "000002.png" in s["error"]
+    assert np.allclose(np.loadtxt(strict / "frames.tum", ndmin=2)[:, 0], [0.0, 0.1])
+
+
+@pytest.mark.shared
+def test_run_json_records_the_camera_used(tmp_path: Path, shared_data: Path,
+                                          caplog: pytest.LogCaptureFixture) -> None:
+    """ORB-SLAM3's KITTI00-02 camera (fx 718.856) in --settings on the clip: run.json's camera
+    and settings.camera are calib.txt's (fx 707.0912, bf 379.8145), the file's is kept aside,
+    and the difference is warned."""
+    yaml_path = tmp_path / "KITTI00-02.yaml"
+    yaml_path.write_text(
+        "%YAML:1.0\nCamera.type: \"PinHole\"\nCamera.fx: 718.856\nCamera.fy: 718.856\n"
+        "Camera.cx: 607.1928\nCamera.cy: 185.2157\nCamera.width: 1241\nCamera.height: 376\n"
+        "Camera.bf: 386.1448\nORBextractor.nFeatures: 1500\n")
+    out = tmp_path / "k"
+    with caplog.at_level(logging.WARNING):
+        rc = main(["run", f"kitti:{shared_data / 'kitti_clip'}#90", "--out", str(out),
+                   "--settings", str(yaml_path), "--max-frames", "2",
+                   "--no-local-ba", "--no-loop-closure"])
+    assert rc == 0
+    s = json.loads((out / "run.json").read_text())
+    for cam in (s["camera"], s["settings"]["camera"]):
+        assert cam["fx"] == pytest.approx(707.0912) and cam["cx"] == pytest.approx(601.8873)
+        assert cam["fx"] * cam["baseline"] == pytest.approx(379.8145)
+        assert (cam["width"], cam["height"]) == (1226, 370)
+    assert s["settings_file_camera"]["fx"] == pytest.approx(718.856)
+    assert s["settings"]["ORBextractor.nFeatures"] == 1500
+    assert "fx 718.856 vs 707.091" in caplog.text
+
+
+def test_stdout_is_one_json_line(tmp_path: Path) -> None:
+    """`vslam run … | python -m json.tool` works: stdout of the real console script holds the
+    summary line only, logs (a settings warning here) go to stderr, no progress bar off a tty."""
+    yaml_path = tmp_path / "s.yaml"
+    yaml_path.write_text("%YAML:1.0\nORBextractor.nFeatures: 500\nfoo: 1\n")
+    proc = subprocess.run(
+        [str(Path(sys.executable).with_name("vslam")), "run",
+         "synthetic:straight?duration=1&width=320&height=240",
+         "--out", str(tmp_path / "o"), "--settings", str(yaml_path), "--max-frames", "3",
+         "--no-local-ba", "--no-loop-closure"],
+        capture_output=True, text=True, timeout=300, check=False)
+    assert proc.returncode == 0, proc.stderr
+    lines = proc.stdout.splitlines()
+    assert len(lines) == 1, proc.stdout
+    summary = json.loads(lines[0])
+    assert summary["frames"] == 3
+    assert "foo" in proc.stderr and "tracking" not in proc.stderr  # warning yes, bar no
