@@ -168,6 +168,24 @@ def test_missing_right_and_corrupt_images(tmp_path: Path, caplog: pytest.LogCapt
     assert [f.index for f in frames] == [0, 1, 3, 5]
     assert seq.skipped_frames == 2 and seq.skip_reasons["unreadable image"] == 1
     assert "right frame missing" in caplog.text and "unreadable image" in caplog.text
+    assert [(r.index, Path(r.file).name) for r in seq.skipped] == [(2, files0[2].name),
+                                                                  (4, files0[4].name)]
+    assert "truncated PNG" in seq.skipped[1].reason  # the PNG signature, then garbage
+
+
+@pytest.mark.shared
+def test_shared_span_empty_right_image_is_recorded(tmp_path: Path, shared_data: Path) -> None:
+    """A 0-byte cam1 PNG in a copy of the shared span: that pair is dropped and recorded."""
+    from tests.test_bad_input_run import euroc_copy, euroc_names
+
+    name = euroc_names(shared_data)[3]
+    root = euroc_copy(tmp_path, {f"cam1/{name}": 0}, shared_data)
+    seq = EurocSequence(root)
+    it = iter(seq)
+    idx = [next(it).index for _ in range(4)]
+    assert idx == [0, 1, 2, 4]
+    assert [(r.index, Path(r.file).name) for r in seq.skipped] == [(3, name)]
+    assert "empty file (0 bytes)" in seq.skipped[0].reason
 
 
 def test_non_monotonic_stamps_name_file(tmp_path: Path) -> None:

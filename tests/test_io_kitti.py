@@ -84,6 +84,41 @@ def test_missing_and_corrupt_images_are_skipped_counted_warned(
     assert seq.skip_reasons["unreadable image"] == 1
     assert "skipped 1 frame" in caplog.text and "missing image" in caplog.text
     assert seq.camera.baseline == pytest.approx(0.5)
+    # each drop is recorded with its frame and file (run.json lists them)
+    assert [(r.index, Path(r.file).relative_to(seq_dir).as_posix()) for r in seq.skipped] == [
+        (2, "image_1/000002.png"), (4, "image_0/000004.png")]
+    assert "cannot be decoded" in seq.skipped[1].reason
+
+
+def test_empty_and_truncated_pngs_warn_at_their_frame(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    """A 0-byte right PNG and a left PNG cut short: each is warned while its frame is read
+    (before the next frame is yielded), with the file and the reason."""
+    seq_dir = _make_kitti(tmp_path, n=5)
+    (seq_dir / "image_1" / "000001.png").write_bytes(b"")
+    left3 = seq_dir / "image_0" / "000003.png"
+    left3.write_bytes(left3.read_bytes()[:100])
+    seq = open_sequence(f"kitti:{tmp_path}#07")
+    it = iter(seq)
+    with caplog.at_level(logging.WARNING):
+        assert next(it).index == 0 and not caplog.records
+        assert next(it).index == 2
+        assert len(caplog.records) == 1
+        assert "image_1/000001.png" in caplog.text and "empty file (0 bytes)" in caplog.text
+        assert next(it).index == 4
+        assert len(caplog.records) == 2 and "000003.png: unreadable image: truncated PNG" in (
+            caplog.records[1].getMessage())
+    assert [r.index for r in seq.skipped] == [1, 3] and seq.skipped_frames == 2
+
+
+def test_damaged_first_image_does_not_hide_the_sequence(tmp_path: Path) -> None:
+    """The image size comes from the first decodable left image; frame 0 is skipped."""
+    seq_dir = _make_kitti(tmp_path, n=3)
+    (seq_dir / "image_0" / "000000.png").write_bytes(b"")
+    seq = open_sequence(f"kitti:{tmp_path}#07")
+    assert (seq.camera.width, seq.camera.height) == (40, 24)
+    assert [f.index for f in seq] == [1, 2] and seq.skipped[0].index == 0
 
 
 def test_non_monotonic_times_error_names_file(tmp_path: Path) -> None:

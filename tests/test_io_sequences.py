@@ -101,3 +101,33 @@ def test_base_sequence_counts_and_warns(caplog: pytest.LogCaptureFixture) -> Non
     assert [f.index for f in frames] == [0, 2] and seq.skipped_frames == 1
     assert "skipped 1 frame(s) (1 unreadable image)" in caplog.text
     assert np.array_equal(seq.timestamps(), [0.0, 2.0])
+
+
+def test_decode_gray_image_says_why(tmp_path: Path) -> None:
+    """Missing, empty, truncated PNG and JPEG, garbage: None with the reason; a complete file
+    decodes to its pixels. A truncated JPEG would otherwise decode to a partly grey image."""
+    import cv2
+
+    from vslam.io.sequences import decode_gray_image
+
+    rng = np.random.default_rng(0)
+    img = rng.integers(0, 256, (48, 64), dtype=np.uint8)
+    png, jpg = tmp_path / "a.png", tmp_path / "a.jpg"
+    cv2.imwrite(str(png), img)
+    cv2.imwrite(str(jpg), img)
+    got, why = decode_gray_image(png)
+    assert why == "" and got is not None and np.array_equal(got, img)
+    cases = {
+        "missing.png": (None, "file missing"),
+        "empty.png": (b"", "empty file (0 bytes)"),
+        "cut.png": (png.read_bytes()[:-1], "truncated PNG"),
+        "cut.jpg": (jpg.read_bytes()[: jpg.stat().st_size * 2 // 3], "truncated JPEG"),
+        "junk.png": (b"GIF89a" + rng.bytes(200), "cannot be decoded"),
+    }
+    for name, (data, needle) in cases.items():
+        if data is not None:
+            (tmp_path / name).write_bytes(data)
+        got, why = decode_gray_image(tmp_path / name)
+        assert got is None and needle in why, (name, why)
+    # OpenCV alone would hand back an image for the cut JPEG: the check is what refuses it
+    assert cv2.imread(str(tmp_path / "cut.jpg"), cv2.IMREAD_UNCHANGED) is not None
