@@ -19,8 +19,8 @@ import cv2
 import numpy as np
 
 from vslam.camera import StereoCamera
-from vslam.slam.features import OrbExtractor, OrbParams
-from vslam.slam.stereo import match_stereo
+from vslam.slam.frontend.features import OrbExtractor, OrbParams
+from vslam.slam.frontend.stereo import match_stereo
 
 __all__ = ["main"]
 

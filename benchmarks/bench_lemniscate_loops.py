@@ -255,8 +255,8 @@ class KeyframeProbe:
 
 
 def _instrumented_run(args: argparse.Namespace) -> tuple[Any, KeyframeProbe]:
+    import vslam.slam.frontend.tracking as trk
     import vslam.slam.run as runmod
-    import vslam.slam.tracking as trk
     from vslam.io import open_sequence
     from vslam.slam.settings import Settings, apply_overrides
 

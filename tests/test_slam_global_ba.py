@@ -9,7 +9,7 @@ from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 from slam_keyframes import CAM, observing_keyframe
 
-from vslam.slam.frame import Pyramid
+from vslam.slam.frontend.frame import Pyramid
 from vslam.slam.geometry import invert
 from vslam.slam.global_ba import (
     GlobalBAError,

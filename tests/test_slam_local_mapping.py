@@ -10,7 +10,7 @@ from slam_planar_world import PlanarCorridor
 
 from vslam.camera import StereoCamera, StereoFrame
 from vslam.metrics import ape
-from vslam.slam.frame import Pyramid
+from vslam.slam.frontend.frame import Pyramid
 from vslam.slam.geometry import invert, se3_exp
 from vslam.slam.local_mapping import LocalMapper, LocalMappingOptions, fuse_points
 from vslam.slam.map import KeyFrame, Map
@@ -397,7 +397,7 @@ def test_epipolar_two_nn_ratio_matches_opencv_masked_knn() -> None:
     OpenCV's masked 2-NN matcher on the same band mask (the reference implementation)."""
     import cv2
 
-    from vslam.slam.descriptors import hamming_pairs
+    from vslam.slam.frontend.descriptors import hamming_pairs
     from vslam.slam.triangulate import _best_two_ratio, _epipolar_pairs
 
     rng = np.random.default_rng(7)

@@ -15,7 +15,7 @@ from slam_keyframes import CAM, observing_keyframe
 from slam_planar_world import PlanarCorridor
 
 from vslam.metrics import ape
-from vslam.slam.frame import Pyramid
+from vslam.slam.frontend.frame import Pyramid
 from vslam.slam.global_ba import GlobalBAParams
 from vslam.slam.loop_closing import LoopCloser, LoopClosingParams
 from vslam.slam.map import KeyFrame, Map

@@ -220,7 +220,7 @@ def test_synthetic_repetitive_world_revisits_accepted_lookalikes_rejected() -> N
     index finds most similar must all be rejected. Depth comes from the renderer's depth image
     with 0.3 px disparity noise (the stereo matcher is tested elsewhere)."""
     from vslam.io.synthetic import SyntheticWorld, lemniscate, preset
-    from vslam.slam.features import OrbExtractor, OrbParams
+    from vslam.slam.frontend.features import OrbExtractor, OrbParams
     from vslam.slam.place_index import PlaceIndex, Vocabulary
 
     rng = np.random.default_rng(0)

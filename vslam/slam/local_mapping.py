@@ -34,9 +34,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from vslam.camera import StereoCamera
-from vslam.slam.frame import Pyramid
+from vslam.slam.frontend.frame import Pyramid
+from vslam.slam.frontend.matching import TH_LOW, search_by_projection
 from vslam.slam.map import KeyFrame, LocalWindow, Map
-from vslam.slam.matching import TH_LOW, search_by_projection
 
 __all__ = [
     "KeyframeDatabase",

@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from vslam.slam.frame import Frame, Pyramid
+from vslam.slam.frontend.frame import Frame, Pyramid
 from vslam.slam.geometry import invert
 
 __all__ = ["COVIS_MIN_SHARED", "KeyFrame", "LocalWindow", "Map"]

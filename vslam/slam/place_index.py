@@ -22,7 +22,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from vslam.errors import FormatError, InputFileError, VslamError
-from vslam.slam.descriptors import hamming_pairs, popcount_words
+from vslam.slam.frontend.descriptors import hamming_pairs, popcount_words
 
 __all__ = [
     "BowVector",
@@ -612,7 +612,8 @@ def descriptors_from_sequences(
     """ORB descriptors (N,32) and their image ids (N,) from every ``stride``-th frame of sequences.
 
     Sequences are opened with :func:`vslam.io.open_sequence`; features come from the project's
-    ORB-SLAM-style extractor (``vslam.slam.features``), or OpenCV's ORB when that is absent.
+    ORB-SLAM-style extractor (``vslam.slam.frontend.features``), or OpenCV's ORB when that is
+    absent.
     """
     from vslam.io import open_sequence
 
@@ -649,7 +650,7 @@ def _extractor(
 ) -> tuple[Callable[[NDArray[np.uint8]], NDArray[np.uint8]], Callable[[], None]]:
     """(image -> (N,32) ORB descriptors for images of ``shape``, release function)."""
     try:
-        from vslam.slam.features import OrbExtractor, OrbParams
+        from vslam.slam.frontend.features import OrbExtractor, OrbParams
     except ImportError:  # pragma: no cover - the project extractor is part of the package
         import cv2
 

@@ -23,12 +23,12 @@ from numpy.typing import NDArray
 from vslam.camera import StereoCamera, StereoFrame
 from vslam.errors import SettingsError, VslamError
 from vslam.slam.blas import single_threaded_blas
-from vslam.slam.frame import Frame, FrontEnd, Pyramid
+from vslam.slam.frontend.frame import Frame, FrontEnd, Pyramid
+from vslam.slam.frontend.tracking import KeyframeHook, Tracker, TrackerOptions, TrackState
 from vslam.slam.geometry import invert
 from vslam.slam.local_mapping import KeyframeDatabase, LocalMapper, LocalMappingOptions
 from vslam.slam.map import KeyFrame, Map
 from vslam.slam.settings import Settings
-from vslam.slam.tracking import KeyframeHook, Tracker, TrackerOptions, TrackState
 from vslam.trajectory import Trajectory
 
 if TYPE_CHECKING:

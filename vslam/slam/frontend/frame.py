@@ -2,9 +2,9 @@
 
 ``FrontEnd`` turns a ``StereoFrame`` into a :class:`Frame` (left/right extraction in parallel,
 then row-band stereo matching). It uses the project's ORB-SLAM-style extractor and stereo
-matcher (``vslam.slam.features`` / ``vslam.slam.stereo``) when present; otherwise a small
-OpenCV-ORB stand-in with the same matching rules, so the tracker never depends on which is
-installed. The seam is ``FrontEnd.process(frame) -> (Frame, timings)``.
+matcher (``vslam.slam.frontend.features`` / ``vslam.slam.frontend.stereo``) when present;
+otherwise a small OpenCV-ORB stand-in with the same matching rules, so the tracker never
+depends on which is installed. The seam is ``FrontEnd.process(frame) -> (Frame, timings)``.
 
 ``FreezeDetector`` flags a stereo pair that repeats the previous one (a frozen camera driver
 re-sending its last buffer with advancing timestamps); such a frame is marked ``frozen`` and
@@ -24,7 +24,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from vslam.camera import StereoCamera, StereoFrame
-from vslam.slam.descriptors import hamming_pairs
+from vslam.slam.frontend.descriptors import hamming_pairs
 from vslam.slam.settings import Settings
 
 __all__ = ["Frame", "FreezeDetector", "FrontEnd", "Pyramid"]
@@ -299,7 +299,7 @@ class FrontEnd:
         self._shape = shape
         s = self.settings
         try:
-            from vslam.slam.features import OrbExtractor, OrbParams
+            from vslam.slam.frontend.features import OrbExtractor, OrbParams
 
             params = OrbParams(
                 n_features=s.n_features,
@@ -316,7 +316,7 @@ class FrontEnd:
             self._ext_r = _CvOrbExtractor(s)
             self.backend = "opencv"
         try:
-            from vslam.slam.stereo import match_stereo
+            from vslam.slam.frontend.stereo import match_stereo
 
             self._match_stereo = match_stereo
         except ImportError:

@@ -31,18 +31,18 @@ import numpy as np
 from numpy.typing import NDArray
 
 from vslam.camera import StereoCamera
-from vslam.slam.frame import Frame, Pyramid
-from vslam.slam.geometry import invert, orthonormalize, se3_exp, se3_log, transform
-from vslam.slam.local_mapping import KeyframeDatabase, LocalMapper, LocalMappingOptions
-from vslam.slam.map import KeyFrame, Map
-from vslam.slam.matching import (
+from vslam.slam.frontend.frame import Frame, Pyramid
+from vslam.slam.frontend.matching import (
     TH_HIGH,
     TH_LOW,
     knn_match,
     orientation_consistent,
     search_by_projection,
 )
-from vslam.slam.pose_opt import optimize_pose
+from vslam.slam.frontend.pose_opt import optimize_pose
+from vslam.slam.geometry import invert, orthonormalize, se3_exp, se3_log, transform
+from vslam.slam.local_mapping import KeyframeDatabase, LocalMapper, LocalMappingOptions
+from vslam.slam.map import KeyFrame, Map
 from vslam.slam.settings import Settings
 
 __all__ = ["KeyframeHook", "TrackResult", "TrackState", "Tracker", "TrackerOptions"]

@@ -14,7 +14,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
-from vslam.slam.descriptors import hamming_pairs
+from vslam.slam.frontend.descriptors import hamming_pairs
 
 __all__ = [
     "HISTO_LENGTH",

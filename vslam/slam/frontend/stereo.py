@@ -26,8 +26,8 @@ from numpy.typing import NDArray
 
 from vslam.camera import StereoCamera
 from vslam.errors import SettingsError
-from vslam.slam.descriptors import hamming_pairs
-from vslam.slam.features import Features, build_pyramid, flat_pyramid
+from vslam.slam.frontend.descriptors import hamming_pairs
+from vslam.slam.frontend.features import Features, build_pyramid, flat_pyramid
 
 __all__ = [
     "TH_HIGH",

@@ -1,4 +1,4 @@
-"""Tests of the ORB-SLAM3-style ORB extractor (vslam.slam.features)."""
+"""Tests of the ORB-SLAM3-style ORB extractor (vslam.slam.frontend.features)."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from vslam.errors import SettingsError
-from vslam.slam.features import (
+from vslam.slam.frontend.features import (
     EDGE_THRESHOLD,
     PATCH_SIZE,
     OrbExtractor,

@@ -1,4 +1,4 @@
-"""Tests of ORB-SLAM-style stereo matching (vslam.slam.stereo)."""
+"""Tests of ORB-SLAM-style stereo matching (vslam.slam.frontend.stereo)."""
 
 from __future__ import annotations
 
@@ -11,8 +11,8 @@ import pytest
 
 from vslam.camera import StereoCamera
 from vslam.errors import SettingsError
-from vslam.slam.features import Features, OrbExtractor, OrbParams
-from vslam.slam.stereo import (
+from vslam.slam.frontend.features import Features, OrbExtractor, OrbParams
+from vslam.slam.frontend.stereo import (
     StereoParams,
     _band_candidates,
     close_mask,

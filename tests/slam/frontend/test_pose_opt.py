@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 
 from vslam.camera import StereoCamera
+from vslam.slam.frontend.pose_opt import _normal_equations, _robust_cost, optimize_pose
 from vslam.slam.geometry import se3_exp
-from vslam.slam.pose_opt import _normal_equations, _robust_cost, optimize_pose
 
 CAM = StereoCamera(fx=718.0, fy=716.0, cx=607.0, cy=185.0, baseline=0.54, width=1226, height=370)
 
