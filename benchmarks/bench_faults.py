@@ -37,14 +37,16 @@ def main() -> None:
     t0 = time.perf_counter()
     with ProcessPoolExecutor(a.jobs) as ex:
         rows = list(ex.map(_one, cases))
-    print(f"| terrain | config | fault | expected | outcome | max true E (m) | detected after (s) "
-          f"| pass |  ({a.base} poses, laps {a.laps}, fault at {a.at} s)")
-    print("|---|---|---|---|---|---|---|---|")
+    print(f"{a.base} poses, laps {a.laps}, fault at {a.at} s\n")
+    print("| terrain | config | fault | expected | outcome | max true E (m) | detected after (s) "
+          "| poses rejected | pass |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         det = "–" if r.detection_delay_s is None else f"{r.detection_delay_s:.2f}"
         out = "completed" if r.completed else f"stopped: {r.stopped_by}"
         print(f"| {r.terrain} | {r.config} | {r.fault} | {r.expected} | {out} | "
-              f"{r.max_E_true:.3f} | {det} | {'yes' if r.passed else 'NO: ' + r.why} |")
+              f"{r.max_E_true:.3f} | {det} | {r.poses_rejected} | "
+              f"{'yes' if r.passed else 'NO: ' + r.why} |")
     n_ok = sum(r.passed for r in rows)
     print(f"\n{n_ok}/{len(rows)} cases pass; {time.perf_counter() - t0:.0f} s wall")
 

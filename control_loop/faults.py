@@ -152,9 +152,10 @@ DETECTABLE: frozenset[str] = frozenset(
 
 def expected_detection(kind: str) -> str:
     """What the monitor is meant to do with a fault kind: ``"stop"`` (latch a safe stop),
-    ``"reject"`` (reject the bad poses and drive on), or ``"none"`` (cannot be told from a
-    correct pose: a late but honestly stamped pose, or a drift slower than the slip
-    allowance)."""
+    ``"reject"`` (reject the bad pose and drive on: the run ends as it would without the
+    fault), or ``"none"`` (not a lie the pose stream shows: a late but honestly stamped pose
+    is the stale-pose timeout's business, and a drift slower than the slip allowance passes
+    as slip; the barrier on the true error is all that is asked)."""
     if kind == "spike":
         return "reject"
     if kind in DETECTABLE:
@@ -178,6 +179,8 @@ class FaultCase:
     detection_delay_s: float | None
     latched: bool
     nonfinite_commands: int
+    poses_rejected: int
+    gate_max_d2: float
     expected: str
     passed: bool
     why: str
@@ -219,17 +222,21 @@ def run_fault_case(
         problems.append(f"true error {worst:.3f} m reached O")
     if nonfinite:
         problems.append(f"{nonfinite} non-finite wheel commands")
+    pose_stop = latched and not (res.stopped_by or "").startswith("barrier crossed")
     if expected == "stop" and not latched:
         problems.append("no safe stop")
-    if expected == "reject" and (res.detected_at_s is None or latched):
-        problems.append("not rejected" if res.detected_at_s is None else "stopped")
-    if expected == "none" and fault is None and latched:
+    if expected == "reject" and res.detected_at_s is None:
+        problems.append("not rejected")
+    if expected == "reject" and pose_stop:
+        problems.append(f"stopped by the pose check ({res.stopped_by})")
+    if fault is None and pose_stop:  # a barrier stop on honest poses is a real one
         problems.append(f"false stop ({res.stopped_by})")
     return FaultCase(
         terrain=terrain, config=config, fault="none" if fault is None else str(fault),
         base=base, completed=res.completed, stopped_by=res.stopped_by,
         max_E_true=float(worst) if _math.isfinite(worst) else _math.inf,
         detected_at_s=res.detected_at_s, detection_delay_s=delay, latched=latched,
-        nonfinite_commands=nonfinite, expected=expected, passed=not problems,
+        nonfinite_commands=nonfinite, poses_rejected=res.poses_rejected,
+        gate_max_d2=res.gate_max_d2, expected=expected, passed=not problems,
         why="; ".join(problems) or "ok",
     )

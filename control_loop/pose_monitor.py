@@ -79,7 +79,7 @@ class PoseGateParams:
     v_max: float = 0.5
     sigma_floor_xy: float = 0.005
     sigma_floor_yaw: float = 0.002
-    confirm_s: float = 0.25
+    confirm_s: float = 0.2
     history_s: float = 3.0
 
     def __post_init__(self) -> None:
