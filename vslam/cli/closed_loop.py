@@ -7,7 +7,16 @@ it, and its pose — mapped to the robot through the camera mounting, delivered 
 real processing time — is what the NMPC and the safety barrier receive.
 
 ``--out DIR`` writes ``closed_loop.json`` plus one ``<terrain>_<config>.npz`` time series per
-run (t, pose, ref, E, state, wheel_ref, wheel_meas, nmpc_ms), which ``vslam report`` plots."""
+run (t, pose, ref, E, state, wheel_ref, wheel_meas, nmpc_ms), which ``vslam report`` plots.
+A run that stopped on stale SLAM poses says why (``stop_explained``: the SLAM's processing
+time that caused it, and the ``--slam-time-scale`` / ``--pose-timeout-s`` to rerun with).
+
+``--monte-carlo N`` runs seeds ``--seed`` … ``--seed``+N−1 of every selected terrain × config
+(terrain slip, INS noise, fault noise and, with SLAM, a fresh SLAM and camera noise per run)
+on ``--workers`` processes or ``--executor ray``, and prints per cell the distribution of max
+E (measured and true), P(barrier stop) with its Wilson 95 % interval, the other stops and the
+worst seed; ``--out DIR`` writes ``monte_carlo.json``. With ``--pose-source slam`` a run takes
+minutes."""
 
 from __future__ import annotations
 
@@ -25,7 +34,7 @@ from rich.table import Table
 from vslam.cli.common import emit_json, write_json_atomic
 from vslam.errors import SettingsError
 
-__all__ = ["register", "run_closed_loop_cli"]
+__all__ = ["monte_carlo_table", "register", "run_closed_loop_cli"]
 
 _TERRAINS = ("asphalt", "soft-soil")
 _CONFIGS = ("no-nmpc", "sdnn", "full")
@@ -99,6 +108,13 @@ def run_closed_loop_cli(args: argparse.Namespace) -> int:
         from control_loop.faults import parse_fault
 
         fault = parse_fault(args.fault)
+    if args.monte_carlo is not None:
+        return _monte_carlo_cli(args, terrains, configs, laps, horizon, dt_ocp, period_s,
+                                pose_timeout, slam_settings)
+    for flag, value in (("workers", args.workers), ("executor", args.executor),
+                        ("ray-address", args.ray_address)):
+        if value is not None:
+            raise SettingsError(f"--{flag}: only used with --monte-carlo N, got {value}")
     console = Console(stderr=True)
     results: list[ScenarioResult] = []
     extras: list[dict[str, Any]] = []
@@ -155,7 +171,14 @@ def run_closed_loop_cli(args: argparse.Namespace) -> int:
                         inner.close()
                 progress.update(task, completed=1.0)
                 results.append(res)
-                extras.append(_pose_metrics(inner) if slam_settings is not None else {})
+                extra: dict[str, Any] = {}
+                if slam_settings is not None:
+                    from control_loop.slam_source import explain_stale_stop
+
+                    extra = _pose_metrics(inner)
+                    extra["stop_explained"] = explain_stale_stop(
+                        inner, res.stopped_by, res.brake_s, pose_timeout)
+                extras.append(extra)
     if recording is not None:
         recording.close()
     payload = {"runs": [{**r.to_json(), **x} for r, x in zip(results, extras, strict=True)]}
@@ -189,6 +212,7 @@ def run_closed_loop_cli(args: argparse.Namespace) -> int:
                     "max_path_dev_true": r.max_path_dev_true,
                     "gate_max_d2": r.gate_max_d2,
                     "transitions": [list(tr) for tr in r.transitions],
+                    "stop_explained": None,
                     **x,
                 }
                 for r, x in zip(results, extras, strict=True)
@@ -208,6 +232,119 @@ def run_closed_loop_cli(args: argparse.Namespace) -> int:
                 nmpc_ms=r.nmpc_ms,
             )
     return 0
+
+
+def _monte_carlo_cli(args: argparse.Namespace, terrains: tuple[str, ...],
+                     configs: tuple[str, ...], laps: float, horizon: float, dt_ocp: float,
+                     period_s: float, pose_timeout: float, slam_settings: Any) -> int:
+    """``--monte-carlo N``: parse into the library's settings, run, print the table, save."""
+    from control_loop.monte_carlo import (
+        McProgress,
+        MonteCarloParams,
+        RunOptions,
+        check_ray_address,
+        run_monte_carlo,
+    )
+
+    if args.rerun:
+        raise SettingsError(f"--rerun: one recording per run, not with --monte-carlo, got "
+                            f"{args.rerun}")
+    executor = args.executor or "local"
+    if args.ray_address is not None and executor != "ray":
+        raise SettingsError(f"--ray-address: only used with --executor ray, got "
+                            f"{args.ray_address}")
+    params = MonteCarloParams(
+        n=args.monte_carlo, seed=args.seed, terrains=terrains, configs=configs,
+        workers=2 if args.workers is None else args.workers, executor=executor,
+        ray_address=args.ray_address,
+    )
+    if params.executor == "ray" and params.ray_address:
+        check_ray_address(params.ray_address)  # before any display: one line, exit 2
+    out = Path(args.out) if args.out else None
+    if out is not None:
+        if out.exists() and not out.is_dir():
+            raise SettingsError(f"--out: expected a folder, got the file {out}")
+        out.mkdir(parents=True, exist_ok=True)
+    options = RunOptions(
+        pose_source=args.pose_source, laps=laps, horizon_s=horizon, dt_ocp=dt_ocp,
+        nmpc_period_s=period_s, solver=args.solver, predict_pose=args.predict_pose,
+        pose_timeout_s=pose_timeout, rsdnn_ki=args.rsdnn_ki, fault=args.fault,
+        slam_settings=slam_settings, slam_time_scale=float(args.slam_time_scale),
+    )
+    console = Console(stderr=True)
+    total = len(terrains) * len(configs) * params.n
+    with Progress(
+        TextColumn("{task.description}"),
+        BarColumn(),
+        TextColumn("{task.percentage:>3.0f}%"),
+        TimeElapsedColumn(),
+        console=console,
+        transient=True,
+        disable=args.quiet or not console.is_terminal,
+    ) as progress:
+        overall = progress.add_task(f"monte carlo: 0/{total} runs", total=total)
+        tasks: dict[int, Any] = {}
+        finished = 0
+
+        def on_progress(ev: McProgress) -> None:
+            nonlocal finished
+            s = ev.spec
+            if ev.run is not None:
+                finished += 1
+                progress.update(overall, completed=finished,
+                                description=f"monte carlo: {finished}/{total} runs")
+                if s.index in tasks:
+                    progress.remove_task(tasks.pop(s.index))
+                return
+            if s.index not in tasks:
+                tasks[s.index] = progress.add_task(
+                    f"  {s.terrain} / {s.config} seed {s.seed}", total=1.0)
+            progress.update(tasks[s.index], completed=ev.fraction)
+
+        result = run_monte_carlo(params, options, on_progress=on_progress)
+    out_console = Console()
+    if not out_console.is_terminal:
+        out_console = Console(width=160)
+    out_console.print(monte_carlo_table(result))
+    if args.json:
+        emit_json(args.json, result.to_json())
+    if out is not None:
+        write_json_atomic(out / "monte_carlo.json", result.to_json())
+    return 0
+
+
+def _dist(d: Any) -> str:
+    """mean / p50 / p95 / max of a Distribution, in m."""
+    if d.n == 0:
+        return "–"
+    return f"{d.mean:.3f} / {d.p50:.3f} / {d.p95:.3f} / {d.max:.3f}"
+
+
+def monte_carlo_table(result: Any) -> Table:
+    """The Monte-Carlo summary as a rich table (one row per terrain × config)."""
+    st = result.settings
+    seeds = st.get("seeds") or []
+    span = f"seeds {seeds[0]}–{seeds[-1]}" if seeds else ""
+    table = Table(title=(
+        f"Closed loop, Monte Carlo: {st.get('n')} runs per cell ({span}), pose source "
+        f"{st.get('pose_source')}, {st.get('laps')} laps; E in m as mean / p50 / p95 / max; "
+        f"O = 0.4 m"))
+    for col in ("terrain", "config", "max E (measured)", "max E (true)",
+                "max path dev. (true)", "P(barrier stop) [95 % CI]", "other stops",
+                "worst (seed: true E)"):
+        table.add_column(col, justify="left" if col in ("terrain", "config", "other stops")
+                         else "right")
+    for c in result.cells:
+        lo, hi = c.p_barrier_ci95
+        others = ", ".join(f"{k} ×{v}" for k, v in c.other_stops.items()) or "–"
+        worst = "–" if c.worst_seed is None else f"{c.worst_seed}: {c.worst_max_E_true:.3f}"
+        table.add_row(
+            c.terrain, c.config, _dist(c.max_E), _dist(c.max_E_true),
+            _dist(c.max_path_dev_true),
+            f"{c.barrier_stops}/{c.n} = {c.p_barrier:.2f} [{lo:.2f}, {hi:.2f}]",
+            others, worst,
+        )
+    return table
 
 
 def _fmt(v: float | None, nd: int = 3) -> str:
@@ -251,6 +388,10 @@ def _print_table(console: Console, results: list[Any],
             "–" if ape is None else f"{ape:.3f}",
         )
     console.print(table)
+    for i, r in enumerate(results):
+        why = (extras[i] if extras else {}).get("stop_explained")
+        if why:
+            console.print(f"{r.terrain} / {r.config}: {why}", markup=False, highlight=False)
 
 
 def register(subparsers: Any) -> None:
@@ -319,6 +460,17 @@ def register(subparsers: Any) -> None:
                    help="inject a pose fault from T seconds on: nan, inf, -inf, spike, jump, "
                    "frozen, frozen-future, stop, delay, drift, noise (e.g. frozen@20; see "
                    "control_loop.faults); the JSON gains fault and detected_at_s")
+    p.add_argument("--monte-carlo", type=int, metavar="N", default=None,
+                   help="run N seeds (--seed, --seed+1, ...) of each terrain x config and "
+                   "print max E / true E distributions, P(barrier stop) with a Wilson 95 %% "
+                   "interval, other stops and the worst seed; --out DIR writes "
+                   "monte_carlo.json (with --pose-source slam each run takes minutes)")
+    p.add_argument("--workers", type=int, metavar="K", default=None,
+                   help="--monte-carlo: local worker processes (default 2)")
+    p.add_argument("--executor", choices=("local", "ray"), default=None,
+                   help="--monte-carlo: local process pool or Ray tasks (default local)")
+    p.add_argument("--ray-address", metavar="HOST:PORT", default=None,
+                   help="--executor ray: an existing Ray cluster (default: a local Ray)")
     p.add_argument(
         "--json",
         metavar="FILE",
