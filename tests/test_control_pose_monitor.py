@@ -140,7 +140,8 @@ def test_silence_after_a_rejection_is_confirmed_without_a_new_delivery() -> None
     _drive(mon, 1.0, truth)
     mon.deliver(1.0, np.array([5.0, 0, 0]), 1.001)  # a jump, then nothing more
     _drive(mon, 1.3, lambda t: None, start_k=1001)
-    assert mon.fault is not None and mon.fault_t == pytest.approx(1.25, abs=2 * DT)
+    assert mon.fault is not None
+    assert mon.fault_t == pytest.approx(1.0 + PoseGateParams().confirm_s, abs=2 * DT)
 
 
 def test_honest_ins_stream_false_alarm_rate_within_the_bound() -> None:
