@@ -22,16 +22,16 @@ from scipy.spatial.transform import Rotation
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from vslam.camera import StereoCamera
-from vslam.slam.local_ba import invert_poses, local_bundle_adjust
-from vslam.slam.loop_verify import LoopKeyframe, verify_loop
-from vslam.slam.place_index import PlaceIndex, Vocabulary
-from vslam.slam.pose_graph import (
+from vslam.slam.backend.local_ba import invert_poses, local_bundle_adjust
+from vslam.slam.backend.pose_graph import (
     EDGE_COVIS,
     EDGE_LOOP,
     EDGE_TREE,
     optimize_essential_graph,
     relative_poses,
 )
+from vslam.slam.loop_verify import LoopKeyframe, verify_loop
+from vslam.slam.place_index import PlaceIndex, Vocabulary
 
 CAM = StereoCamera(fx=450.0, fy=450.0, cx=376.0, cy=240.0, baseline=0.32, width=752, height=480)
 SIGMA2 = 1.2 ** (2 * np.arange(8))
@@ -204,7 +204,7 @@ def bench_loop_verify(quick: bool) -> None:
 
 def bench_global_ba(quick: bool) -> None:
     print("## global BA (gtsam LM over every keyframe and point; background = worker process)")
-    from vslam.slam.global_ba import GlobalBAParams, GlobalBAProblem, solve_global_ba
+    from vslam.slam.backend.global_ba import GlobalBAParams, GlobalBAProblem, solve_global_ba
 
     for n_kf, n_pts in [(30, 3000)] if quick else [(30, 3000), (100, 10000)]:
         p = ba_problem(n_kf, n_pts)
@@ -233,7 +233,7 @@ def bench_global_ba(quick: bool) -> None:
     import multiprocessing as mp_
     import threading
 
-    from vslam.slam import global_ba as gmod
+    from vslam.slam.backend import global_ba as gmod
 
     t0 = time.perf_counter()
     ctx = mp_.get_context("spawn")

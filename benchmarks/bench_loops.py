@@ -120,7 +120,7 @@ def _circle_graph(k: int) -> tuple[tuple[Any, ...], np.ndarray]:
     8 x 8 loop between the first and last keyframes; (optimiser args, true T_wc)."""
     from scipy.spatial.transform import Rotation
 
-    from vslam.slam.pose_graph import EDGE_COVIS, EDGE_LOOP, EDGE_TREE, relative_poses
+    from vslam.slam.backend.pose_graph import EDGE_COVIS, EDGE_LOOP, EDGE_TREE, relative_poses
 
     th = np.linspace(0.0, 2.0 * np.pi, k, endpoint=False)
     truth = np.tile(np.eye(4), (k, 1, 1))
@@ -142,7 +142,7 @@ def _circle_graph(k: int) -> tuple[tuple[Any, ...], np.ndarray]:
 
 def bench_pose_graph(sizes: list[int]) -> None:
     """Print solve time and the longest stall of a 1 ms ticker thread per graph size."""
-    from vslam.slam.pose_graph import optimize_essential_graph
+    from vslam.slam.backend.pose_graph import optimize_essential_graph
 
     print(f"# essential graph (gtsam LM), load {os.getloadavg()[0]:.1f}")
     print(f"{'keyframes':>10s}{'edges':>8s}{'solve ms':>10s}{'GIL stall ms':>14s}")

@@ -59,7 +59,7 @@ def main() -> None:
     """Parse options, run, print the figures."""
     import psutil
 
-    from vslam.slam.local_mapping import LocalMappingOptions
+    from vslam.slam.backend.local_mapping import LocalMappingOptions
     from vslam.slam.settings import Settings, apply_overrides
     from vslam.slam.system import Slam
 

@@ -51,7 +51,7 @@ def main() -> None:
     import psutil
 
     from vslam.io import open_sequence
-    from vslam.slam.local_mapping import LocalMappingOptions
+    from vslam.slam.backend.local_mapping import LocalMappingOptions
     from vslam.slam.settings import Settings, apply_overrides
     from vslam.slam.system import Slam
 

@@ -8,8 +8,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from vslam.camera import StereoCamera
+from vslam.slam.backend.map import KeyFrame
 from vslam.slam.geometry import invert
-from vslam.slam.map import KeyFrame
 
 __all__ = ["CAM", "observing_keyframe"]
 

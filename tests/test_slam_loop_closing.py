@@ -15,10 +15,10 @@ from slam_keyframes import CAM, observing_keyframe
 from slam_planar_world import PlanarCorridor
 
 from vslam.metrics import ape
+from vslam.slam.backend.global_ba import GlobalBAParams
+from vslam.slam.backend.map import KeyFrame, Map
 from vslam.slam.frontend.frame import Pyramid
-from vslam.slam.global_ba import GlobalBAParams
 from vslam.slam.loop_closing import LoopCloser, LoopClosingParams
-from vslam.slam.map import KeyFrame, Map
 from vslam.slam.place_index import PlaceIndex, Vocabulary
 from vslam.slam.run import run_slam
 from vslam.slam.settings import Settings
@@ -491,8 +491,8 @@ def test_large_pose_graph_goes_to_the_offload_and_matches_in_thread() -> None:
 
 def test_mapper_worker_process_solves_the_pose_graph() -> None:
     """The local mapper's worker process (spawned) runs a pose graph like the thread does."""
-    from vslam.slam.local_mapping import LocalMapper, LocalMappingOptions
-    from vslam.slam.pose_graph import EDGE_LOOP, EDGE_TREE, optimize_essential_graph
+    from vslam.slam.backend.local_mapping import LocalMapper, LocalMappingOptions
+    from vslam.slam.backend.pose_graph import EDGE_LOOP, EDGE_TREE, optimize_essential_graph
 
     poses = np.tile(np.eye(4), (6, 1, 1))
     poses[:, 0, 3] = np.arange(6.0)

@@ -8,7 +8,7 @@ from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
 from vslam.camera import StereoCamera
-from vslam.slam.local_ba import invert_poses
+from vslam.slam.backend.local_ba import invert_poses
 from vslam.slam.loop_verify import (
     LoopConsistency,
     LoopKeyframe,

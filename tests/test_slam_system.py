@@ -11,8 +11,8 @@ from slam_planar_world import PlanarCorridor
 
 from vslam.errors import SettingsError
 from vslam.metrics import ape
-from vslam.slam.local_mapping import LocalMappingOptions
-from vslam.slam.map import COVIS_MIN_SHARED
+from vslam.slam.backend.local_mapping import LocalMappingOptions
+from vslam.slam.backend.map import COVIS_MIN_SHARED
 from vslam.slam.settings import Settings
 from vslam.slam.system import Slam
 

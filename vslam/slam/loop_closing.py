@@ -25,7 +25,7 @@ of the essential graph, and the write-back. Verification (RANSAC, guided matchin
 pose-graph optimisation run unlocked; before the write-back the loop's keyframes are checked
 to be still alive (culled meanwhile: the loop is abandoned) and keyframes and points created
 meanwhile follow the correction through the spanning tree / their reference keyframe
-(:func:`vslam.slam.global_ba.apply_keyframe_correction`, shared with the global-BA merge).
+(:func:`vslam.slam.backend.global_ba.apply_keyframe_correction`, shared with the global-BA merge).
 gtsam holds the GIL for a whole solve, so a large essential graph (>= 100 keyframes by
 default) is optimised in the mapper's worker process (``offload``). The essential graph
 carries ORB-SLAM's loop connections: every keyframe of the current group to every keyframe
@@ -46,13 +46,21 @@ import numpy as np
 from numpy.typing import NDArray
 
 from vslam.camera import StereoCamera
-from vslam.slam.geometry import invert, orthonormalize, so3_log, transform
-from vslam.slam.global_ba import (
+from vslam.slam.backend.global_ba import (
     GlobalBAMerge,
     GlobalBAParams,
     GlobalBundleAdjuster,
     apply_keyframe_correction,
 )
+from vslam.slam.backend.map import KeyFrame, Map
+from vslam.slam.backend.pose_graph import (
+    EDGE_COVIS,
+    EDGE_LOOP,
+    EDGE_TREE,
+    optimize_essential_graph,
+    relative_poses,
+)
+from vslam.slam.geometry import invert, orthonormalize, so3_log, transform
 from vslam.slam.loop_verify import (
     LoopConsistency,
     LoopKeyframe,
@@ -60,15 +68,7 @@ from vslam.slam.loop_verify import (
     LoopVerifyParams,
     verify_loop,
 )
-from vslam.slam.map import KeyFrame, Map
 from vslam.slam.place_index import BowVector, PlaceIndex, Vocabulary
-from vslam.slam.pose_graph import (
-    EDGE_COVIS,
-    EDGE_LOOP,
-    EDGE_TREE,
-    optimize_essential_graph,
-    relative_poses,
-)
 
 __all__ = ["EssentialGraph", "LoopClosedEvent", "LoopCloser", "LoopClosingParams"]
 

@@ -1,7 +1,7 @@
 """The stereo SLAM system: ``Slam(settings, camera).track(frame) -> Pose | None``.
 
 Wraps the front end (ORB extraction + stereo matching), the tracker, local mapping (a
-background thread by default, see :mod:`vslam.slam.local_mapping`, which calls the keyframe
+background thread by default, see :mod:`vslam.slam.backend.local_mapping`, which calls the keyframe
 hooks of the back-end, e.g. loop closing) and the bookkeeping needed for the three output
 trajectories: online poses as published, keyframe poses after the last optimisation (culled
 keyframes left out), and every frame re-derived from its reference keyframe at the end
@@ -22,12 +22,12 @@ from numpy.typing import NDArray
 
 from vslam.camera import StereoCamera, StereoFrame
 from vslam.errors import SettingsError, VslamError
+from vslam.slam.backend.local_mapping import KeyframeDatabase, LocalMapper, LocalMappingOptions
+from vslam.slam.backend.map import KeyFrame, Map
 from vslam.slam.blas import single_threaded_blas
 from vslam.slam.frontend.frame import Frame, FrontEnd, Pyramid
 from vslam.slam.frontend.tracking import KeyframeHook, Tracker, TrackerOptions, TrackState
 from vslam.slam.geometry import invert
-from vslam.slam.local_mapping import KeyframeDatabase, LocalMapper, LocalMappingOptions
-from vslam.slam.map import KeyFrame, Map
 from vslam.slam.settings import Settings
 from vslam.trajectory import Trajectory
 

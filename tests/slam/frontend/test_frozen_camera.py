@@ -20,8 +20,8 @@ from slam_planar_world import PlanarCorridor
 
 from vslam.camera import StereoFrame
 from vslam.metrics import ape
+from vslam.slam.backend.local_mapping import LocalMappingOptions
 from vslam.slam.frontend.frame import FreezeDetector
-from vslam.slam.local_mapping import LocalMappingOptions
 from vslam.slam.settings import Settings
 from vslam.slam.system import Slam
 

@@ -10,10 +10,10 @@ from slam_planar_world import PlanarCorridor
 
 from vslam.camera import StereoCamera, StereoFrame
 from vslam.metrics import ape
+from vslam.slam.backend.local_mapping import LocalMappingOptions
 from vslam.slam.frontend.matching import hamming, orientation_consistent
 from vslam.slam.frontend.pose_opt import optimize_pose
 from vslam.slam.geometry import invert, orthonormalize, se3_exp, se3_log, so3_exp
-from vslam.slam.local_mapping import LocalMappingOptions
 from vslam.slam.settings import Settings
 from vslam.slam.system import Slam
 

@@ -33,6 +33,29 @@ _LAZY = {
     "TrackerOptions": "tracking",
 }
 
-__all__ = sorted(_LAZY)
+__all__ = [
+    "TH_HIGH",
+    "TH_LOW",
+    "Features",
+    "Frame",
+    "FreezeDetector",
+    "FrontEnd",
+    "OrbExtractor",
+    "OrbParams",
+    "PoseResult",
+    "Pyramid",
+    "StereoMatches",
+    "StereoParams",
+    "TrackResult",
+    "TrackState",
+    "Tracker",
+    "TrackerOptions",
+    "build_pyramid",
+    "hamming_pairs",
+    "knn_match",
+    "match_stereo",
+    "optimize_pose",
+    "search_by_projection",
+]
 
 __getattr__ = lazy_getattr(__name__, _LAZY)

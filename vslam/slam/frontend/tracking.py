@@ -5,7 +5,7 @@ projection (falling back to descriptor matching against the reference keyframe),
 pose, then track the local map (covisible keyframes and their points) and optimise again.
 Keyframes are inserted by ORB-SLAM's stereo rules (observations of the tracked points and new
 close stereo points are added here); the rest of local mapping runs in
-:class:`~vslam.slam.local_mapping.LocalMapper` (a thread, or inline). Tracking holds the map
+:class:`~vslam.slam.backend.local_mapping.LocalMapper` (a thread, or inline). Tracking holds the map
 lock for one frame. When tracking is lost the frame is relocalised against candidate
 keyframes from the place index (brute-force descriptor votes without a vocabulary), by
 descriptor matches + EPnP RANSAC + refinement; when that keeps failing a new map is started
@@ -31,6 +31,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from vslam.camera import StereoCamera
+from vslam.slam.backend.local_mapping import KeyframeDatabase, LocalMapper, LocalMappingOptions
+from vslam.slam.backend.map import KeyFrame, Map
 from vslam.slam.frontend.frame import Frame, Pyramid
 from vslam.slam.frontend.matching import (
     TH_HIGH,
@@ -41,8 +43,6 @@ from vslam.slam.frontend.matching import (
 )
 from vslam.slam.frontend.pose_opt import optimize_pose
 from vslam.slam.geometry import invert, orthonormalize, se3_exp, se3_log, transform
-from vslam.slam.local_mapping import KeyframeDatabase, LocalMapper, LocalMappingOptions
-from vslam.slam.map import KeyFrame, Map
 from vslam.slam.settings import Settings
 
 __all__ = ["KeyframeHook", "TrackResult", "TrackState", "Tracker", "TrackerOptions"]

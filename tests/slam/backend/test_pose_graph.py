@@ -8,8 +8,8 @@ from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
 from vslam.camera import StereoCamera
-from vslam.slam.local_ba import invert_poses
-from vslam.slam.pose_graph import (
+from vslam.slam.backend.local_ba import invert_poses
+from vslam.slam.backend.pose_graph import (
     EDGE_COVIS,
     EDGE_LOOP,
     EDGE_TREE,

@@ -32,9 +32,9 @@ from numpy.typing import NDArray
 
 from vslam.camera import StereoCamera
 from vslam.errors import VslamError
+from vslam.slam.backend.local_ba import LocalBAParams, local_bundle_adjust
+from vslam.slam.backend.map import Map
 from vslam.slam.geometry import invert, orthonormalize
-from vslam.slam.local_ba import LocalBAParams, local_bundle_adjust
-from vslam.slam.map import Map
 
 __all__ = [
     "GlobalBAError",

@@ -10,10 +10,10 @@ from slam_planar_world import PlanarCorridor
 
 from vslam.camera import StereoCamera, StereoFrame
 from vslam.metrics import ape
+from vslam.slam.backend.local_mapping import LocalMapper, LocalMappingOptions, fuse_points
+from vslam.slam.backend.map import KeyFrame, Map
 from vslam.slam.frontend.frame import Pyramid
 from vslam.slam.geometry import invert, se3_exp
-from vslam.slam.local_mapping import LocalMapper, LocalMappingOptions, fuse_points
-from vslam.slam.map import KeyFrame, Map
 from vslam.slam.settings import Settings
 from vslam.slam.system import Slam
 
@@ -217,7 +217,7 @@ def test_fusion_keeps_the_point_with_more_observations() -> None:
 def test_search_in_neighbours_fuses_a_new_keyframes_duplicates() -> None:
     """A new keyframe that re-created points its covisible neighbour already has (untracked
     features): searching the neighbours merges them, and covisibility grows accordingly."""
-    from vslam.slam.local_mapping import fuse_with_neighbours
+    from vslam.slam.backend.local_mapping import fuse_with_neighbours
 
     pw, desc = _scene(200, seed=6)
     mp = Map(PYR)
@@ -320,7 +320,7 @@ def test_busy_mapper_orbslam_rule_queues_at_most_three_and_hooks_run_in_order(
     order, with the map lock held (a consistent map)."""
     import threading
 
-    from vslam.slam.local_ba import local_bundle_adjust
+    from vslam.slam.backend.local_ba import local_bundle_adjust
 
     seq, frames = corridor
     seen: list[int] = []
@@ -397,8 +397,8 @@ def test_epipolar_two_nn_ratio_matches_opencv_masked_knn() -> None:
     OpenCV's masked 2-NN matcher on the same band mask (the reference implementation)."""
     import cv2
 
+    from vslam.slam.backend.triangulate import _best_two_ratio, _epipolar_pairs
     from vslam.slam.frontend.descriptors import hamming_pairs
-    from vslam.slam.triangulate import _best_two_ratio, _epipolar_pairs
 
     rng = np.random.default_rng(7)
     n, m = 300, 400

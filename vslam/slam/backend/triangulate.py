@@ -13,10 +13,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from vslam.camera import StereoCamera
+from vslam.slam.backend.map import KeyFrame, Map
 from vslam.slam.frontend.descriptors import hamming_pairs
 from vslam.slam.frontend.frame import Pyramid
 from vslam.slam.frontend.matching import TH_LOW, orientation_consistent
-from vslam.slam.map import KeyFrame, Map
 
 __all__ = ["commit_pair", "triangulate_new_points", "triangulate_pair"]
 

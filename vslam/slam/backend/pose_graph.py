@@ -20,8 +20,8 @@ from numpy.typing import NDArray
 
 from vslam.camera import StereoCamera
 from vslam.errors import VslamError
+from vslam.slam.backend.local_ba import LocalBAParams, LocalBAResult, local_bundle_adjust
 from vslam.slam.geometry import invert
-from vslam.slam.local_ba import LocalBAParams, LocalBAResult, local_bundle_adjust
 
 __all__ = [
     "EDGE_COVIS",
@@ -223,7 +223,7 @@ def global_bundle_adjust(
     """Bundle adjustment over every keyframe and point, only ``fixed_kf`` held (after a loop).
 
     Same inputs/outputs and conventions (``T_cw``) as
-    :func:`vslam.slam.local_ba.local_bundle_adjust`.
+    :func:`vslam.slam.backend.local_ba.local_bundle_adjust`.
     """
     k = len(np.asarray(kf_poses_cw))
     if not 0 <= fixed_kf < max(k, 1):

@@ -11,7 +11,7 @@ from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
 from vslam.camera import StereoCamera
-from vslam.slam.local_ba import (
+from vslam.slam.backend.local_ba import (
     BundleAdjustmentError,
     LocalBAParams,
     LocalBAResult,

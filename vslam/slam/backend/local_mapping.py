@@ -34,9 +34,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from vslam.camera import StereoCamera
+from vslam.slam.backend.map import KeyFrame, LocalWindow, Map
 from vslam.slam.frontend.frame import Pyramid
 from vslam.slam.frontend.matching import TH_LOW, search_by_projection
-from vslam.slam.map import KeyFrame, LocalWindow, Map
 
 __all__ = [
     "KeyframeDatabase",
@@ -307,12 +307,12 @@ def _worker_init(abort: Any) -> None:
 
 def _worker_warm() -> None:
     """Worker-process warm-up: import the bundle adjustment (and gtsam) before it is needed."""
-    import vslam.slam.local_ba  # noqa: F401
+    import vslam.slam.backend.local_ba  # noqa: F401
 
 
 def _worker_ba(args: tuple[Any, ...], kwargs: dict[str, Any]) -> Any:
     """Run one local BA in the worker; the abort event skips its second pass."""
-    from vslam.slam.local_ba import local_bundle_adjust
+    from vslam.slam.backend.local_ba import local_bundle_adjust
 
     stop = _WORKER_ABORT.is_set if _WORKER_ABORT is not None else None
     return local_bundle_adjust(*args, should_stop=stop, **kwargs)
@@ -372,7 +372,7 @@ class LocalMapper:
         self._ba: Callable[..., Any] | None = None
         if self.options.local_ba:
             try:
-                from vslam.slam.local_ba import local_bundle_adjust
+                from vslam.slam.backend.local_ba import local_bundle_adjust
 
                 self._ba = local_bundle_adjust
             except ImportError as err:
@@ -541,7 +541,7 @@ class LocalMapper:
         #    outside the lock (only this thread changes old keyframes), created under it
         guard.stage = "triangulate"
         if nbs:
-            from vslam.slam.triangulate import commit_pair, triangulate_pair
+            from vslam.slam.backend.triangulate import commit_pair, triangulate_pair
 
             for nid in nbs:
                 with guard:

@@ -9,9 +9,7 @@ from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 from slam_keyframes import CAM, observing_keyframe
 
-from vslam.slam.frontend.frame import Pyramid
-from vslam.slam.geometry import invert
-from vslam.slam.global_ba import (
+from vslam.slam.backend.global_ba import (
     GlobalBAError,
     GlobalBAParams,
     GlobalBundleAdjuster,
@@ -19,7 +17,9 @@ from vslam.slam.global_ba import (
     snapshot_map,
     solve_global_ba,
 )
-from vslam.slam.map import KeyFrame, Map
+from vslam.slam.backend.map import KeyFrame, Map
+from vslam.slam.frontend.frame import Pyramid
+from vslam.slam.geometry import invert
 from vslam.slam.settings import Settings
 
 
