@@ -8,6 +8,7 @@ and bad files get a one-line message naming the file, the line and what was expe
 from __future__ import annotations
 
 import logging
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -56,28 +57,59 @@ def first_data_line(path: Path) -> str | None:
     return None
 
 
-def _diagnose(path: Path, ncols: int | tuple[int, ...], delimiter: str | None, what: str) -> None:
-    """Scan line by line and raise FormatError at the first malformed line."""
+def _number(field: str) -> float:
+    """``float(field)`` for the plain ASCII decimal spellings numpy's parser takes (Python's
+    float() alone would also take ``1_000`` and non-ASCII digits); ValueError otherwise."""
+    if not field.isascii() or "_" in field:
+        raise ValueError(field)
+    return float(field)
+
+
+def _diagnose(path: Path, ncols: int | tuple[int, ...], delimiter: str | None, what: str
+              ) -> NDArray[np.float64]:
+    """Scan line by line: FormatError at the first malformed line, else the parsed rows.
+
+    Reached only when ``numpy.loadtxt`` refused the file. Lines holding only whitespace (which
+    loadtxt reads as a one-field row when a delimiter is given) and ``#`` comments, also after
+    data as loadtxt strips them, are skipped; every data line must have the first one's count.
+    """
     allowed = (ncols,) if isinstance(ncols, int) else ncols
     want = " or ".join(str(c) for c in allowed) if len(allowed) < 3 else f">= {min(allowed)}"
+    rows: list[list[float]] = []
     with open(path, encoding="utf-8-sig", errors="replace") as fh:
         for lineno, line in enumerate(fh, start=1):
-            s = line.strip()
-            if not s or s.startswith("#"):
+            s = line.partition("#")[0].strip()
+            if not s:
                 continue
             fields = _split(s, delimiter)
             if len(fields) not in allowed:
                 raise FormatError(
                     f"{path} line {lineno}: {len(fields)} columns, expected {want} ({what})"
                 )
-            for k, f in enumerate(fields):
-                try:
-                    float(f)
-                except ValueError:
-                    raise FormatError(
-                        f"{path} line {lineno}: column {k + 1} is {f!r}, expected a number ({what})"
-                    ) from None
-    raise FormatError(f"{path}: cannot parse as {what}")
+            if rows and len(fields) != len(rows[0]):
+                raise FormatError(
+                    f"{path} line {lineno}: {len(fields)} columns, expected {len(rows[0])} as "
+                    f"in the first data line ({what})"
+                )
+            try:
+                rows.append([_number(f) for f in fields])
+            except ValueError:
+                k, f = next((k, f) for k, f in enumerate(fields) if not _is_number(f))
+                raise FormatError(
+                    f"{path} line {lineno}: column {k + 1} is {f!r}, expected a number ({what})"
+                ) from None
+    if not rows:
+        raise FormatError(f"{path}: no data rows ({what})")
+    return np.array(rows, dtype=np.float64)
+
+
+def _is_number(field: str) -> bool:
+    """True when :func:`_number` parses ``field``."""
+    try:
+        _number(field)
+    except ValueError:
+        return False
+    return True
 
 
 def read_table(
@@ -91,15 +123,16 @@ def read_table(
     path = _existing(Path(path), what or "trajectory")
     allowed = (ncols,) if isinstance(ncols, int) else tuple(ncols)
     try:
-        mat = np.loadtxt(path, comments="#", delimiter=delimiter, ndmin=2, dtype=np.float64,
-                         encoding="utf-8-sig")
-    except ValueError:
-        _diagnose(path, allowed, delimiter, what)
-        raise  # pragma: no cover - _diagnose always raises
+        with warnings.catch_warnings():  # "input contained no data": reported below instead
+            warnings.filterwarnings("ignore", "loadtxt: input contained no data", UserWarning)
+            mat = np.loadtxt(path, comments="#", delimiter=delimiter, ndmin=2, dtype=np.float64,
+                             encoding="utf-8-sig")
+    except ValueError:  # named at its line, or parsed line by line (whitespace-only lines)
+        mat = _diagnose(path, allowed, delimiter, what)
     if mat.size == 0:
         raise FormatError(f"{path}: no data rows ({what})")
     if mat.shape[1] not in allowed:
-        _diagnose(path, allowed, delimiter, what)
+        mat = _diagnose(path, allowed, delimiter, what)
     if not np.isfinite(mat).all():
         row = int(np.argmax(~np.isfinite(mat).all(axis=1)))
         raise FormatError(f"{path}: non-finite value in data row {row + 1} ({what})")
