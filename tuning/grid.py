@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -111,6 +112,19 @@ def _scalar(path: Path, key: str, value: Any) -> Value:
     raise SettingsError(f"{path}: value of {key!r} must be a number or string, got {value!r}")
 
 
+def _bound(path: Path, key: str, name: str, value: Any) -> float:
+    """A finite ``low``/``high`` of a search range: a number, or text that is one (PyYAML reads
+    ``1e3`` as a string); a bool, list or non-finite value is refused."""
+    try:
+        num = float(value) if isinstance(value, (int, float, str)) else math.nan
+    except ValueError:
+        num = math.nan
+    if isinstance(value, bool) or not math.isfinite(num):
+        raise SettingsError(f"{path}: range for {key!r}: {name} must be a finite number, "
+                            f"got {value!r}")
+    return num
+
+
 def load_grid(spec: str) -> Grid | SearchSpace:
     """``paper`` or a YAML file: ``{grid: {KEY: [values…]}, fixed: {KEY: value}}``.
 
@@ -123,8 +137,14 @@ def load_grid(spec: str) -> Grid | SearchSpace:
     if not path.is_file():
         raise InputFileError(f"{path}: grid file not found (use --grid paper or a YAML file)")
     try:
-        doc = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as err:
+        text = path.read_bytes().decode("utf-8-sig")
+    except OSError as err:
+        raise InputFileError(f"{path}: cannot read the grid file ({err.strerror or err})") from err
+    except UnicodeDecodeError:
+        raise SettingsError(f"{path}: not a UTF-8 text file; expected a YAML grid file") from None
+    try:
+        doc = yaml.safe_load(text)
+    except (yaml.YAMLError, RecursionError) as err:
         raise SettingsError(f"{path}: not valid YAML ({err.__class__.__name__})") from err
     if not isinstance(doc, dict) or not doc:
         raise SettingsError(f"{path}: expected a mapping of settings keys to value lists")
@@ -141,7 +161,7 @@ def load_grid(spec: str) -> Grid | SearchSpace:
         if isinstance(values, dict):
             if "low" not in values or "high" not in values:
                 raise SettingsError(f"{path}: range for {key!r} needs 'low' and 'high'")
-            low, high = float(values["low"]), float(values["high"])
+            low, high = (_bound(path, key, name, values[name]) for name in ("low", "high"))
             if not low < high:
                 raise SettingsError(f"{path}: range for {key!r} needs low < high")
             ranges.append((str(key), low, high, bool(values.get("int", False))))
@@ -155,4 +175,7 @@ def load_grid(spec: str) -> Grid | SearchSpace:
         return SearchSpace(tuple(ranges), fixed)
     if not axes:
         raise SettingsError(f"{path}: no grid axes found")
-    return Grid(tuple(axes), fixed, name=path.stem)
+    try:
+        return Grid(tuple(axes), fixed, name=path.stem)
+    except SettingsError as err:
+        raise SettingsError(f"{path}: {err}") from None
