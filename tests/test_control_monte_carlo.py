@@ -27,7 +27,6 @@ from control_loop.monte_carlo import (
     RunOptions,
     run_monte_carlo,
     stop_kind,
-    summarise,
     wilson_interval,
 )
 from control_loop.safety import SafetyParams
