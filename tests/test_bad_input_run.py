@@ -217,6 +217,17 @@ CASES: list[Case] = [
     _run("settings_camera_without_bf", f"{OUT} --settings {{tmp}}/no_bf.yaml", "no_bf.yaml",
          "missing Camera.bf"),
     _run("settings_folder", f"{OUT} --settings {{tmp}}", "settings file not found"),
+    # --realtime-speed: a replay speed is a finite multiple of the camera rate > 0
+    _run("realtime_speed_zero", f"{OUT} --realtime --realtime-speed 0", "--realtime-speed",
+         "expected a finite number > 0", "got 0.0"),
+    _run("realtime_speed_negative", f"{OUT} --realtime --realtime-speed -1", "--realtime-speed",
+         "expected a finite number > 0", "got -1.0"),
+    _run("realtime_speed_nan", f"{OUT} --realtime --realtime-speed nan", "--realtime-speed",
+         "expected a finite number > 0", "got nan"),
+    _run("realtime_speed_inf", f"{OUT} --realtime --realtime-speed inf", "--realtime-speed",
+         "expected a finite number > 0", "got inf"),
+    _run("realtime_speed_without_realtime", f"{OUT} --realtime-speed 2", "--realtime-speed 2",
+         "only with --realtime"),
     # closed-loop reads --settings through the same loader
     Case("closed_loop_unparsable_settings",
          ["closed-loop", "--settings", "{tmp}/unparsable.yaml", "--out", "{tmp}/cl"],

@@ -59,6 +59,7 @@ def test_run_slam_writes_outputs(tmp_path: Path) -> None:
     for k in (*RUN_KEYS, "ape_kf_rmse", "ape_odom_rmse", "rpe_odom_rmse"):
         assert k in summary, k
     assert summary["frames"] == 10 and summary["loops_closed"] == 0
+    assert summary["realtime"] is None  # every frame tracked: not a real-time replay
     assert summary["ape_odom_rmse"] < 0.05
     assert summary["peak_rss_mib"] > 0 and 0 <= summary["cpu_percent"] <= 100
     lines = (tmp_path / "run" / "frames.tum").read_text().split("\n")
@@ -227,3 +228,43 @@ def test_stdout_is_one_json_line(tmp_path: Path) -> None:
     summary = json.loads(lines[0])
     assert summary["frames"] == 3
     assert "foo" in proc.stderr and "tracking" not in proc.stderr  # warning yes, bar no
+
+
+def _tum_stamps(path: Path) -> list[float]:
+    rows = [ln.split() for ln in path.read_text().splitlines() if ln and not ln.startswith("#")]
+    return [float(r[0]) for r in rows]
+
+
+@pytest.mark.slow  # ~10 s to build the synthetic world, then the run (23 s under load)
+def test_realtime_drops_frames_and_only_tracked_ones_have_poses(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """--realtime at 4x the camera (80 frames in 4 s of camera time, 1 s of wall time): a
+    2-core machine cannot track 80 frames/s, so frames drop; every frame is either tracked or
+    dropped, frames.tum holds exactly the tracked frames' stamps (without --realtime:
+    test_run_slam_writes_outputs)."""
+    from vslam.io import open_sequence
+
+    uri = "synthetic:lemniscate?laps=0.02"
+    with open_sequence(uri) as seq:
+        stamps = np.asarray(seq.timestamps(), dtype=np.float64)
+    out = tmp_path / "rt"
+    rc = main(["run", uri, "--out", str(out), "--realtime", "--realtime-speed", "4",
+               "--no-loop-closure", "--seed", "1"])
+    line = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert rc == 0
+    s = json.loads((out / "run.json").read_text())
+    rt = s["realtime"]
+    assert rt["speed"] == 4.0 and rt["frames_total"] == len(stamps) == 80
+    assert rt["dropped_frames"] > 0 and line["dropped_frames"] == rt["dropped_frames"]
+    assert rt["dropped_frames"] + rt["frames_processed"] == len(stamps)
+    assert rt["frames_processed"] == s["frames"]
+    assert rt["dropped_fraction"] == pytest.approx(rt["dropped_frames"] / 80, abs=1e-4)
+    dropped = set(rt["dropped"])
+    assert len(dropped) == rt["dropped_frames"] and dropped <= set(range(80))
+    processed = [float(stamps[i]) for i in range(80) if i not in dropped]
+    online = _tum_stamps(out / "frames.tum")
+    # tracked = processed minus lost: frames.tum has those stamps, in order, and no other
+    assert len(online) == len(processed) - s["lost_frames"] == rt["poses"]
+    assert set(online) <= set(processed) and online == sorted(online)
+    assert not set(online) & {float(stamps[i]) for i in dropped}
+    assert rt["latency_ms_p50"] > 0 and rt["latency_ms_p99"] >= rt["latency_ms_p50"]

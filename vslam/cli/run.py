@@ -7,7 +7,7 @@ import json
 import logging
 import sys
 
-__all__ = ["register", "run_command"]
+__all__ = ["realtime_speed", "register", "run_command"]
 
 log = logging.getLogger(__name__)
 
@@ -41,6 +41,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
                    help="refuse what would otherwise only warn: settings-file keys that are "
                    "unknown or unused, and frames the reader has to skip (missing, empty, "
                    "truncated or undecodable images; the outputs up to that frame are kept)")
+    p.add_argument("--realtime", action="store_true",
+                   help="replay at the camera's rate (wall clock): the tracker gets the newest "
+                   "frame when it is free, older ones are dropped (no pose); run.json's "
+                   "realtime records dropped frames and pose latency p50/p99")
+    p.add_argument("--realtime-speed", type=float, default=None, metavar="X",
+                   help="with --realtime: X times the camera's rate (default 1.0)")
     p.add_argument("--quiet", action="store_true", help="no progress bar or summary")
     p.set_defaults(func=run_command)
 
@@ -54,6 +60,7 @@ def run_command(args: argparse.Namespace) -> int:
 
     if args.max_frames is not None and args.max_frames < 1:
         raise SettingsError(f"--max-frames must be >= 1, got {args.max_frames}")
+    speed = realtime_speed(args.realtime, args.realtime_speed)
     settings = load_settings(args.settings, strict=args.strict) if args.settings else Settings()
     overrides = list(args.overrides)
     if args.no_loop_closure:
@@ -62,11 +69,30 @@ def run_command(args: argparse.Namespace) -> int:
     res = run_slam(
         args.uri, settings, args.out, max_frames=args.max_frames, rerun_path=args.rerun,
         progress=not args.quiet, seed=args.seed, local_ba=not args.no_local_ba,
-        reference=args.reference, strict=args.strict,
+        reference=args.reference, strict=args.strict, realtime_speed=speed,
     )
     if not args.quiet:
         s = res.summary
         keys = ("frames", "lost_frames", "relocalizations", "keyframes", "map_points", "fps",
                 "ape_odom_rmse", "ape_kf_rmse")
-        print(json.dumps({k: s.get(k) for k in keys}), file=sys.stdout)
+        line = {k: s.get(k) for k in keys}
+        if s.get("realtime"):
+            rt = s["realtime"]
+            line.update({k: rt.get(k) for k in ("dropped_frames", "latency_ms_p50",
+                                                 "latency_ms_p99")})
+        print(json.dumps(line), file=sys.stdout)
     return 0
+
+
+def realtime_speed(realtime: bool, speed: float | None) -> float | None:
+    """The replay speed ``--realtime [--realtime-speed X]`` asks for (None: not real time);
+    ``--realtime-speed`` alone is refused rather than silently ignored."""
+    from vslam.errors import SettingsError
+    from vslam.io.realtime import check_speed
+
+    if not realtime:
+        if speed is not None:
+            raise SettingsError(f"--realtime-speed {speed:g}: only with --realtime "
+                                "(add --realtime to replay at the camera's rate)")
+        return None
+    return check_speed(1.0 if speed is None else speed)

@@ -312,7 +312,8 @@ class RealtimeReplay(Generic[F]):
         return lat
 
     def summary(self) -> dict[str, Any]:
-        """The run.json ``realtime`` record: counts, dropped fraction, pose latency p50/p99."""
+        """The run.json ``realtime`` record: counts, dropped fraction, pose latency p50/p99
+        (ms, over the frames that gave a pose) and the dropped frames' indices."""
         total = len(self.tracked) + len(self.dropped)
         if self.late:
             log.warning("real-time replay: %d frame(s) were read after their release time "
@@ -334,4 +335,5 @@ class RealtimeReplay(Generic[F]):
             "latency_ms_p50": pct(50),
             "latency_ms_p99": pct(99),
             "latency_ms_max": round(float(lat_ms.max()), 2) if lat_ms.size else None,
+            "dropped": list(self.dropped),  # frame indices: no pose in frames.tum
         }

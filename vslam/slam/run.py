@@ -24,6 +24,7 @@ import numpy as np
 from vslam.camera import StereoCamera
 from vslam.errors import SequenceError, SettingsError, VslamError
 from vslam.fileio import OutputPathError, write_json_atomic
+from vslam.io.realtime import READ_AHEAD_MIB, ReadAhead, RealtimeReplay, check_speed
 from vslam.io.sequences import SkippedFrame
 from vslam.sequence import StereoSequence
 from vslam.slam.settings import Settings, settings_hash
@@ -220,6 +221,7 @@ def run_slam(
     local_ba: bool = True,
     reference: str = "auto",
     strict: bool = False,
+    realtime_speed: float | None = None,
 ) -> RunResult:
     """Track a whole sequence (or its first ``max_frames``) and write the run's outputs.
 
@@ -232,10 +234,16 @@ def run_slam(
     SLAM refuses are counted in ``run.json`` (``skipped_frames``, ``skipped``: index, file,
     reason). ``strict=True`` makes the first such frame an error: the outputs up to it are
     written (``completed: false``), then :class:`SequenceError` names the file.
+
+    ``realtime_speed`` (None: every frame, as fast as tracking goes) replays the sequence in
+    real time at that multiple of the camera's rate (:class:`~vslam.io.realtime.RealtimeReplay`):
+    the tracker gets the newest released frame, older ones are dropped (no pose in
+    frames.tum), and ``run.json``'s ``realtime`` records dropped frames and pose latency.
     """
     from vslam.io import write_trajectory
 
     out = _output_folder(Path(out_dir))
+    speed = check_speed(realtime_speed) if realtime_speed is not None else None
     if seed is not None:
         import cv2
 
@@ -261,27 +269,39 @@ def run_slam(
         rr_log = _RerunLog(Path(rerun_path), camera) if rerun_path else None
         bar = _progress(progress)
         last_index: int | None = None
-        with ResourceMonitor() as mon, bar:
+        feed: ReadAhead[Any] | None = None
+        replay: RealtimeReplay[Any] | None = None
+        frames: Any = seq
+        if speed is not None:
+            pair_bytes = max(2 * camera.width * camera.height, 1)
+            feed = ReadAhead(seq, None if n_run >= n_total else n_run,
+                             buffer=max(2, int(READ_AHEAD_MIB * 2**20 // pair_bytes)))
+            replay = RealtimeReplay(feed, speed)
+            frames = replay.frames()
+        with ResourceMonitor() as mon, bar, feed or nullcontext():
             task = bar.add_task("tracking", total=n_run, fps="") if bar else None
             t_start = time.perf_counter()
-            for i, frame in enumerate(() if stopped else seq):
-                if i >= n_run:
+            for i, frame in enumerate(() if stopped else frames):
+                if replay is None and i >= n_run:
                     break
                 skips.take()  # frames the reader dropped before this one are in the run
                 if strict and (stopped := skips.first_new()) is not None:
                     break
                 pose = slam.track(frame)
+                if replay is not None and pose is not None:
+                    replay.pose_ready()
                 last_index = int(frame.index)
                 if strict and (stopped := skips.slam_skip(slam)) is not None:
                     break
                 if rr_log is not None:
-                    rr_log.log(i, slam, frame.left, pose)
+                    rr_log.log(i if replay is None else int(frame.index), slam, frame.left, pose)
                 if bar is not None and task is not None:
+                    done = i + 1 + (len(replay.dropped) if replay is not None else 0)
                     fps = (i + 1) / max(time.perf_counter() - t_start, 1e-9)
-                    bar.update(task, advance=1, fps=f"{fps:5.1f} fps")
+                    bar.update(task, completed=done, fps=f"{fps:5.1f} fps")
             else:
                 skips.take()  # the sequence ran out: drops after its last frame count too
-                skips.exhausted = True
+                skips.exhausted = feed is None or feed.exhausted
                 if strict and stopped is None:
                     stopped = skips.first_new()
         # as ORB-SLAM3, let a running global BA finish (not when the run stops on an error)
@@ -364,6 +384,8 @@ def run_slam(
         "settings_file_camera": (dataclasses.asdict(settings.camera)
                                  if settings.camera is not None else None),
         "strict": strict,
+        # real-time replay (None: every frame tracked, as fast as tracking goes)
+        "realtime": replay.summary() if replay is not None else None,
         "wall_s": round(mon.wall, 3),
     }
     write_json_atomic(out / "run.json", summary)
