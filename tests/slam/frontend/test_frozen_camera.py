@@ -202,12 +202,16 @@ def test_kitti_frozen_camera_no_confident_wrong_pose(shared_data: Path, tmp_path
     stamps = {round(float(t), 3) for t in run.online.timestamps}
     assert not stamps & held
     assert len(run.online) + s["lost_frames"] == 51 - len(FROZEN)
-    # real ground truth: within 2x the clean run's APE (clean: 0.05-0.08 m)
+    # real ground truth: within 2x the clean run's APE (clean: 0.05-0.08 m). The frame APE
+    # is compared over the same frames (the clean run without the held ones: those are
+    # easy middle frames the frozen run cannot have), so the ratio measures the freeze.
     assert s["ape_kf_rmse"] <= 2 * clean["ape_kf_rmse"], (s["ape_kf_rmse"], clean["ape_kf_rmse"])
-    assert s["ape_odom_rmse"] <= 2 * clean["ape_odom_rmse"], (
-        s["ape_odom_rmse"], clean["ape_odom_rmse"])
-    # no pose after the freeze more than 1 m from the truth after SE(3) alignment
     gt = read_trajectory(tmp_path / "run" / "ground_truth.tum")
+    keep = ~np.isin(np.round(clean_run.online.timestamps, 3), sorted(held))
+    clean_same = ape(gt, clean_run.online[keep], align="se3").stats.rmse
+    frozen_odom = ape(gt, run.online, align="se3").stats.rmse
+    assert frozen_odom <= 2 * clean_same, (frozen_odom, clean_same)
+    # no pose after the freeze more than 1 m from the truth after SE(3) alignment
     r = ape(gt, run.online, align="se3")
     after = r.aligned_estimate.timestamps > 2.55  # type: ignore[union-attr]
     assert after.sum() >= 20
