@@ -87,3 +87,31 @@ def test_faulty_source_keeps_the_base_contract() -> None:
 def test_parse_fault_refuses_bad_specs(text: str) -> None:
     with pytest.raises(ControlError, match="fault"):
         parse_fault(text)
+
+
+@pytest.mark.parametrize("kind", ["nan", "jump"])
+def test_braking_stays_calm_and_the_wheels_settle_after_the_latch(kind: str) -> None:
+    # Issue 15: with a NaN or a 10 m error during braking the low level used to command
+    # down to -2391 rpm and, after the latch, the wheels swung up to 0.33 rad/s. Now the
+    # braking envelope drives the wheels: the rpm stays within the drive's forward range,
+    # and after SAFE_STOP the measured speeds only decay (no swing back above the latch
+    # speed, no reverse beyond 0.01 rad/s).
+    from control_loop.safety import SupervisorState
+    from control_loop.scenarios import run_scenario
+
+    src = FaultyPoseSource(make_pose_source("truth", 0), FaultSpec(kind, AT))
+    res = run_scenario("soft-soil", "full", pose_source=src, laps=LAPS)
+    assert not res.completed
+    state = res.state
+    brake = np.flatnonzero(state >= int(SupervisorState.BRAKE))
+    stop = np.flatnonzero(state == int(SupervisorState.SAFE_STOP))
+    assert brake.size and stop.size
+    w = res.wheel_meas
+    during = w[brake[0]:stop[0]]
+    after = w[stop[0]:]
+    assert np.all(np.isfinite(w))
+    assert after.size >= 50  # 0.5 s of log after the latch (100 Hz)
+    at_latch = np.abs(w[stop[0]]).max()
+    assert np.abs(after).max() <= at_latch + 0.02
+    assert after.min() >= -0.01
+    assert np.all(np.diff(np.abs(during).max(axis=1)) <= 0.2 * 0.01 + 0.02)  # no surge
