@@ -228,6 +228,12 @@ CASES: list[Case] = [
          "expected a finite number > 0", "got inf"),
     _run("realtime_speed_without_realtime", f"{OUT} --realtime-speed 2", "--realtime-speed 2",
          "only with --realtime"),
+    Case("sweep_realtime_speed_nan",
+         ["sweep", "synthetic:lemniscate", "--realtime", "--realtime-speed", "nan", "--out",
+          "{tmp}/s"], ("--realtime-speed", "expected a finite number > 0"), tags=("sweep",)),
+    Case("sweep_realtime_with_optuna",
+         ["sweep", "synthetic:lemniscate", "--realtime", "--search", "optuna", "--out",
+          "{tmp}/s"], ("--realtime", "not available with --search optuna"), tags=("sweep",)),
     # closed-loop reads --settings through the same loader
     Case("closed_loop_unparsable_settings",
          ["closed-loop", "--settings", "{tmp}/unparsable.yaml", "--out", "{tmp}/cl"],

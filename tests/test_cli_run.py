@@ -268,3 +268,49 @@ def test_realtime_drops_frames_and_only_tracked_ones_have_poses(
     assert set(online) <= set(processed) and online == sorted(online)
     assert not set(online) & {float(stamps[i]) for i in dropped}
     assert rt["latency_ms_p50"] > 0 and rt["latency_ms_p99"] >= rt["latency_ms_p50"]
+
+
+FAKE_RUN = '''\
+import json, sys
+from pathlib import Path
+argv = sys.argv[1:]
+out = Path(argv[argv.index("--out") + 1])
+out.mkdir(parents=True, exist_ok=True)
+(out / "run.json").write_text(json.dumps({"frames": 5, "argv": argv, "ape_odom_rmse": 0.01,
+                                          "ape_kf_rmse": 0.01, "cpu_percent": 10.0}))
+'''
+
+
+def test_sweep_realtime_reaches_every_run_and_its_key(tmp_path: Path,
+                                                      capsys: pytest.CaptureFixture[str]) -> None:
+    """vslam sweep --realtime passes --realtime --realtime-speed X to each run (a stand-in
+    launcher records its argv), and the flag is part of the run key: the same grid without it
+    runs again, --realtime and --realtime-speed 1 are one key."""
+    from tuning.store import ResultsStore
+
+    script = tmp_path / "fake_run.py"
+    script.write_text(FAKE_RUN)
+    grid = tmp_path / "g.yaml"
+    grid.write_text("ORBextractor.nFeatures: [1000, 2000]\n")
+    db = tmp_path / "r.sqlite"
+
+    def sweep(*extra: str) -> str:
+        rc = main(["sweep", "synthetic:straight?duration=1", "--grid", str(grid), "--db",
+                   str(db), "--out", str(tmp_path / "out"), "--workers", "1", "--no-plot",
+                   "--launcher", f"{sys.executable} {script}", *extra])
+        err = capsys.readouterr().err
+        assert rc == 0, err
+        return err
+
+    assert "ran 2, skipped 0" in sweep("--realtime", "--realtime-speed", "2")
+    with ResultsStore(db) as store:
+        argvs = [r.metrics["argv"] for r in store.rows()]
+    assert len(argvs) == 2
+    assert all(a[-3:] == ["--realtime", "--realtime-speed", "2.0"] for a in argvs), argvs
+    assert "ran 2, skipped 0" in sweep()  # not real time: other runs
+    assert "ran 2, skipped 0" in sweep("--realtime")
+    assert "ran 0, skipped 2" in sweep("--realtime", "--realtime-speed", "1")
+    with ResultsStore(db) as store:
+        tails = sorted(tuple(r.metrics["argv"][-3:]) for r in store.rows())
+    assert sum(t == ("--realtime", "--realtime-speed", "1.0") for t in tails) == 2
+    assert sum("--realtime" not in t for t in tails) == 2

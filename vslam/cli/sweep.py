@@ -41,6 +41,11 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.add_argument("--trials", type=int, default=20, help="optuna trials (with --search optuna)")
     p.add_argument("--objective", default="ape_odom_mm", help="optuna objective column")
     p.add_argument("--no-plot", action="store_true", help="skip the Pareto plot")
+    p.add_argument("--realtime", action="store_true",
+                   help="every run replays at the camera's rate (vslam run --realtime): a "
+                   "cell that costs more CPU drops more frames; part of every run key")
+    p.add_argument("--realtime-speed", type=float, default=None, metavar="X",
+                   help="with --realtime: X times the camera's rate (default 1.0)")
     p.add_argument("--launcher", default=None, metavar="CMD",
                    help="command prefix that starts each run, e.g. 'docker run IMG vslam' "
                    "(default: this Python's vslam); part of every run key")
@@ -68,6 +73,20 @@ def _launcher(text: str | None) -> tuple[str, ...] | None:
     return parts
 
 
+def _realtime_args(args: argparse.Namespace) -> tuple[str, ...]:
+    """The run arguments ``--realtime [--realtime-speed X]`` adds to every run, in one
+    canonical spelling (``--realtime`` = ``--realtime-speed 1``: one run key); checked here,
+    before any run starts."""
+    from vslam.cli.run import realtime_speed
+
+    speed = realtime_speed(args.realtime, args.realtime_speed)
+    if speed is None:
+        return ()
+    if args.search == "optuna":
+        raise SettingsError("--realtime: not available with --search optuna (grid sweeps only)")
+    return ("--realtime", "--realtime-speed", repr(speed))
+
+
 def run(args: argparse.Namespace) -> int:
     """Run the sweep (or search) and print the tables."""
     from rich.console import Console
@@ -90,6 +109,7 @@ def run(args: argparse.Namespace) -> int:
                  workers=args.workers if args.executor == "local" else None,
                  trials=args.trials if args.search == "optuna" else None)
     launcher = _launcher(args.launcher)
+    extra_args = _realtime_args(args)
     spec = load_grid(args.grid)
     db = args.db or args.out / "results.sqlite"
     executor = _executor(args)
@@ -120,7 +140,8 @@ def run(args: argparse.Namespace) -> int:
             write_tables(cells, args.out)
         else:
             cfg = SweepConfig(sequences, spec, args.repeat, db, args.out, args.max_frames,
-                              args.timeout, args.retry_failed, launcher=launcher)
+                              args.timeout, args.retry_failed, extra_args=extra_args,
+                              launcher=launcher)
             result = run_sweep(cfg, executor, validate=None, on_outcome=tick,
                                check_sequence=sequence_frames)
             cells = result.cells
