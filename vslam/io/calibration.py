@@ -12,6 +12,7 @@ Readers: ORB-SLAM3 settings YAML (legacy ``Camera.fx``/``Camera.bf``/``LEFT.*`` 
 from __future__ import annotations
 
 import logging
+import math
 import re
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -295,16 +296,23 @@ def _fs_real(fs: Any, key: str, path: Path, required: bool = True) -> float | No
             return float(node.string())
         except ValueError as err:
             raise FormatError(f"{path}: {key} must be a number, got {node.string()!r}") from err
+    if not (node.isInt() or node.isReal()):  # real() of a list or mapping is a silent 0
+        raise FormatError(f"{path}: {key} must be a number, got a list or mapping")
     return float(node.real())
 
 
 def _fs_mat(fs: Any, key: str, path: Path, required: bool = True) -> F64 | None:
+    import cv2
+
     node = fs.getNode(key)
     if node.empty() or node.isNone():
         if required:
             raise FormatError(f"{path}: missing {key} (ORB-SLAM3 settings, !!opencv-matrix)")
         return None
-    mat = node.mat()
+    try:
+        mat = node.mat() if node.isMap() else None
+    except cv2.error:  # a mapping that is not a valid !!opencv-matrix (rows/cols/dt/data)
+        mat = None
     if mat is None:
         raise FormatError(f"{path}: {key} must be an !!opencv-matrix")
     return np.asarray(mat, dtype=np.float64)
@@ -386,6 +394,10 @@ def _open_fs(path: Path) -> Any:
     return open_opencv_yaml(path)[0]
 
 
+#: Largest image side read from a settings file (rectification tables are width × height).
+_MAX_SIDE = 16384
+
+
 def _size(fs: Any, path: Path, prefix: str = "Camera") -> tuple[int, int]:
     w = _fs_real(fs, f"{prefix}.width", path, required=False)
     h = _fs_real(fs, f"{prefix}.height", path, required=False)
@@ -394,6 +406,9 @@ def _size(fs: Any, path: Path, prefix: str = "Camera") -> tuple[int, int]:
         h = _fs_real(fs, "LEFT.height", path, required=False)
     if w is None or h is None:
         raise FormatError(f"{path}: missing Camera.width/Camera.height (ORB-SLAM3 settings)")
+    if not all(math.isfinite(v) and v == int(v) and 1 <= v <= _MAX_SIDE for v in (w, h)):
+        raise FormatError(f"{path}: image size {w!r}x{h!r}: expected whole numbers of pixels in "
+                          f"[1, {_MAX_SIDE}] (Camera.width/Camera.height)")
     return int(w), int(h)
 
 
@@ -499,6 +514,8 @@ def orbslam3_calibration_from_storage(fs: Any, path: Path) -> StereoRig | Stereo
                     path)
     if not bf > 0:
         raise CalibrationError(f"{path}: Camera.bf must be > 0, got {bf}")
+    if not fx > 0:
+        raise CalibrationError(f"{path}: Camera.fx must be > 0, got {fx}")
     return StereoCamera(fx, fy, cx, cy, baseline=bf / fx, width=width, height=height)
 
 
