@@ -239,6 +239,8 @@ def run_slam(
     real time at that multiple of the camera's rate (:class:`~vslam.io.realtime.RealtimeReplay`):
     the tracker gets the newest released frame, older ones are dropped (no pose in
     frames.tum), and ``run.json``'s ``realtime`` records dropped frames and pose latency.
+    Frames are then read ahead, so ``strict`` stops at the first frame tracked after the
+    reader met the skipped one.
     """
     from vslam.io import write_trajectory
 
