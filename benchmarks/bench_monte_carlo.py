@@ -29,7 +29,7 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--out", default=None, help="write monte_carlo_<source>.json here")
     a = ap.parse_args()
-    console = Console(width=180)
+    console = Console(width=200)
     for source in a.sources.split(","):
         params = MonteCarloParams(n=a.n, seed=a.seed, terrains=TERRAINS, configs=CONFIGS,
                                   workers=a.workers)

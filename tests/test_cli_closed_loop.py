@@ -48,6 +48,7 @@ def test_closed_loop_writes_json_and_series(
     full = json.loads((out_dir / "closed_loop.json").read_text())
     assert full["runs"][0]["max_E"] == run["max_E"]
     assert full["rsdnn_ki"] == CLOSED_LOOP_GAINS.ki  # the default low level is recorded
+    assert full["runs"][0]["stop_explained"] is None  # completed: nothing to explain
     with np.load(out_dir / "asphalt_no-nmpc.npz") as z:
         assert {"t", "pose", "ref", "E", "state", "wheel_ref", "wheel_meas"} <= set(z.files)
         assert z["E"].max() == pytest.approx(run["max_E"], abs=0.01)

@@ -130,7 +130,7 @@ def run_closed_loop_cli(args: argparse.Namespace) -> int:
         TimeElapsedColumn(),
         console=console,
         transient=True,
-        disable=args.quiet,
+        disable=args.quiet or not console.is_terminal,
     ) as progress:
         for terrain in terrains:
             for config in configs:
@@ -303,8 +303,8 @@ def _monte_carlo_cli(args: argparse.Namespace, terrains: tuple[str, ...],
 
         result = run_monte_carlo(params, options, on_progress=on_progress)
     out_console = Console()
-    if not out_console.is_terminal:
-        out_console = Console(width=160)
+    if not out_console.is_terminal:  # pipes and captures: room for the whole table
+        out_console = Console(width=200)
     out_console.print(monte_carlo_table(result))
     if args.json:
         emit_json(args.json, result.to_json())
@@ -332,8 +332,8 @@ def monte_carlo_table(result: Any) -> Table:
     for col in ("terrain", "config", "max E (measured)", "max E (true)",
                 "max path dev. (true)", "P(barrier stop) [95 % CI]", "other stops",
                 "worst (seed: true E)"):
-        table.add_column(col, justify="left" if col in ("terrain", "config", "other stops")
-                         else "right")
+        left = col in ("terrain", "config", "other stops")
+        table.add_column(col, justify="left" if left else "right", no_wrap=not left)
     for c in result.cells:
         lo, hi = c.p_barrier_ci95
         others = ", ".join(f"{k} ×{v}" for k, v in c.other_stops.items()) or "–"
