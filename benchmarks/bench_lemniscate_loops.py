@@ -65,7 +65,7 @@ class KeyframeProbe:
 
     def __init__(self, gt_T: np.ndarray, gt_s: np.ndarray, old_gap: float, gap_m: float) -> None:
         from vslam.slam.geometry import invert
-        from vslam.slam.place_index import PlaceIndex, Vocabulary
+        from vslam.slam.places.place_index import PlaceIndex, Vocabulary
 
         self.gt_T = gt_T  # (N,4,4) truth camera poses, frame index aligned
         self.gt_s = gt_s  # (N,) truth path length at each frame
@@ -290,7 +290,7 @@ def _instrumented_run(args: argparse.Namespace) -> tuple[Any, KeyframeProbe]:
         return local, ref
 
     trk.Tracker._local_keyframes = local_keyframes  # type: ignore[method-assign]
-    import vslam.slam.loop_closing as lcm
+    import vslam.slam.places.loop_closing as lcm
 
     orig_detect = lcm.LoopCloser._detect
 

@@ -27,7 +27,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from vslam.slam.place_index import (
+from vslam.slam.places.place_index import (
     BowVector,
     PlaceIndex,
     Vocabulary,

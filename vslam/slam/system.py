@@ -32,7 +32,7 @@ from vslam.slam.settings import Settings
 from vslam.trajectory import Trajectory
 
 if TYPE_CHECKING:
-    from vslam.slam.loop_closing import LoopCloser
+    from vslam.slam.places.loop_closing import LoopCloser
 
 __all__ = ["Pose", "Slam"]
 
@@ -59,7 +59,7 @@ class Pose:
 def _make_loop_closer(camera: StereoCamera) -> LoopCloser | None:
     """The loop-closing hook, or None when its back-end (gtsam, vocabulary) is unavailable."""
     try:
-        from vslam.slam.loop_closing import LoopCloser
+        from vslam.slam.places.loop_closing import LoopCloser
     except ImportError as err:
         log.warning("loop closing unavailable: %s", err)
         return None

@@ -218,7 +218,7 @@ class KeyframeDatabase:
     grouped by covisibility."""
 
     def __init__(self, vocabulary: object) -> None:
-        from vslam.slam.place_index import PlaceIndex, Vocabulary
+        from vslam.slam.places.place_index import PlaceIndex, Vocabulary
 
         assert isinstance(vocabulary, Vocabulary)
         self.vocab = vocabulary
@@ -229,7 +229,7 @@ class KeyframeDatabase:
     def default(cls) -> KeyframeDatabase | None:
         """A database over the package's default vocabulary, or None when it cannot load."""
         try:
-            from vslam.slam.place_index import Vocabulary
+            from vslam.slam.places.place_index import Vocabulary
 
             return cls(Vocabulary.default())
         except Exception as err:  # no vocabulary: relocalisation falls back to brute force

@@ -18,8 +18,8 @@ from vslam.metrics import ape
 from vslam.slam.backend.global_ba import GlobalBAParams
 from vslam.slam.backend.map import KeyFrame, Map
 from vslam.slam.frontend.frame import Pyramid
-from vslam.slam.loop_closing import LoopCloser, LoopClosingParams
-from vslam.slam.place_index import PlaceIndex, Vocabulary
+from vslam.slam.places.loop_closing import LoopCloser, LoopClosingParams
+from vslam.slam.places.place_index import PlaceIndex, Vocabulary
 from vslam.slam.run import run_slam
 from vslam.slam.settings import Settings
 from vslam.slam.system import Slam
@@ -267,7 +267,7 @@ def test_kitti_clip_closes_no_loop(shared_data: Path) -> None:
 def test_loop_implying_more_drift_than_allowed_is_rejected() -> None:
     """The same verified revisit is refused when the drift bound is set below its correction."""
     from vslam.io import open_sequence
-    from vslam.slam.loop_closing import LoopCloser, LoopClosingParams
+    from vslam.slam.places.loop_closing import LoopCloser, LoopClosingParams
 
     with open_sequence(SQUARE) as seq:
         strict = LoopCloser(seq.camera, params=LoopClosingParams(max_drift_fraction=0.0,

@@ -11,7 +11,7 @@ from numpy.typing import NDArray
 
 from vslam.cli.main import main
 from vslam.errors import FormatError, InputFileError
-from vslam.slam.place_index import (
+from vslam.slam.places.place_index import (
     BowVector,
     PlaceIndex,
     PlaceIndexError,
@@ -303,7 +303,7 @@ def test_vocabulary_save_load_roundtrip(vocab: Vocabulary, tmp_path: Path) -> No
 
 
 def test_default_vocabulary_ships_and_is_small() -> None:
-    path = Path(__file__).resolve().parents[1] / "vslam" / "data" / "vocab_default.npz"
+    path = Path(__file__).resolve().parents[3] / "vslam" / "data" / "vocab_default.npz"
     assert path.stat().st_size < 2 * 1024 * 1024
     v = Vocabulary.default()
     assert 20_000 <= v.n_words <= 8**5  # k = 8, 5 levels (vslam/data/README.md)
@@ -388,7 +388,7 @@ def test_synthetic_revisited_views_rank_first() -> None:
     from scipy.spatial.transform import Rotation
 
     from vslam.io.synthetic import SyntheticWorld, lemniscate, preset
-    from vslam.slam.place_index import _extractor
+    from vslam.slam.places.place_index import _extractor
 
     path = lemniscate(laps=1.0, rate=1.0)
     world = SyntheticWorld(preset("default", seed=0), path_xy=path.xy)
@@ -423,7 +423,7 @@ def test_kitti_revisited_views_rank_first(shared_data: Path) -> None:
     next two left images (1.2-2.4 m on). With the default (synthetic) vocabulary the own
     keyframe ranks first and keyframes >= 20 frames (24 m) away score lower."""
     from vslam.io import open_sequence
-    from vslam.slam.place_index import _extractor
+    from vslam.slam.places.place_index import _extractor
 
     with open_sequence(KITTI.format(root=shared_data)) as seq:
         frames = list(seq)

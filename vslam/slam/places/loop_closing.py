@@ -61,14 +61,14 @@ from vslam.slam.backend.pose_graph import (
     relative_poses,
 )
 from vslam.slam.geometry import invert, orthonormalize, so3_log, transform
-from vslam.slam.loop_verify import (
+from vslam.slam.places.loop_verify import (
     LoopConsistency,
     LoopKeyframe,
     LoopVerification,
     LoopVerifyParams,
     verify_loop,
 )
-from vslam.slam.place_index import BowVector, PlaceIndex, Vocabulary
+from vslam.slam.places.place_index import BowVector, PlaceIndex, Vocabulary
 
 __all__ = ["EssentialGraph", "LoopClosedEvent", "LoopCloser", "LoopClosingParams"]
 

@@ -389,7 +389,7 @@ class Vocabulary:
     @classmethod
     def default(cls) -> Vocabulary:
         """The small vocabulary shipped with the package (trained on synthetic sequences)."""
-        return cls.load(Path(__file__).resolve().parents[1] / "data" / "vocab_default.npz")
+        return cls.load(Path(__file__).resolve().parents[2] / "data" / "vocab_default.npz")
 
 
 class PlaceIndex:

@@ -9,7 +9,7 @@ from scipy.spatial.transform import Rotation
 
 from vslam.camera import StereoCamera
 from vslam.slam.backend.local_ba import invert_poses
-from vslam.slam.loop_verify import (
+from vslam.slam.places.loop_verify import (
     LoopConsistency,
     LoopKeyframe,
     LoopVerifyError,
@@ -221,7 +221,7 @@ def test_synthetic_repetitive_world_revisits_accepted_lookalikes_rejected() -> N
     with 0.3 px disparity noise (the stereo matcher is tested elsewhere)."""
     from vslam.io.synthetic import SyntheticWorld, lemniscate, preset
     from vslam.slam.frontend.features import OrbExtractor, OrbParams
-    from vslam.slam.place_index import PlaceIndex, Vocabulary
+    from vslam.slam.places.place_index import PlaceIndex, Vocabulary
 
     rng = np.random.default_rng(0)
     path = lemniscate(laps=1.0, rate=1.0)
@@ -273,7 +273,7 @@ def test_synthetic_repetitive_world_revisits_accepted_lookalikes_rejected() -> N
 def test_guided_search_equals_dense_brute_force() -> None:
     """The k-d tree search picks, per projected point, the same keypoint as checking every
     keypoint: within the octave-scaled radius, lowest Hamming distance, then lowest index."""
-    from vslam.slam.loop_verify import _search
+    from vslam.slam.places.loop_verify import _search
 
     rng = np.random.default_rng(11)
     for trial in range(30):

@@ -1,0 +1,52 @@
+"""vslam.slam.places: recognising a place seen before — the ORB vocabulary, the
+bag-of-words place index, loop detection and geometric verification, and loop closing
+(pose-graph correction, then a global bundle adjustment).
+
+Names are exported lazily (see :mod:`vslam.slam._exports`): importing the package is cheap.
+"""
+
+from __future__ import annotations
+
+from vslam.slam._exports import lazy_getattr
+
+_LAZY = {
+    "EssentialGraph": "loop_closing",
+    "LoopClosedEvent": "loop_closing",
+    "LoopCloser": "loop_closing",
+    "LoopClosingParams": "loop_closing",
+    "LoopConsistency": "loop_verify",
+    "LoopKeyframe": "loop_verify",
+    "LoopVerification": "loop_verify",
+    "LoopVerifyError": "loop_verify",
+    "LoopVerifyParams": "loop_verify",
+    "estimate_se3_ransac": "loop_verify",
+    "verify_loop": "loop_verify",
+    "PlaceIndex": "place_index",
+    "PlaceIndexError": "place_index",
+    "BowVector": "place_index",
+    "Vocabulary": "place_index",
+    "bow_score": "place_index",
+    "descriptors_from_sequences": "place_index",
+}
+
+__all__ = [
+    "BowVector",
+    "EssentialGraph",
+    "LoopClosedEvent",
+    "LoopCloser",
+    "LoopClosingParams",
+    "LoopConsistency",
+    "LoopKeyframe",
+    "LoopVerification",
+    "LoopVerifyError",
+    "LoopVerifyParams",
+    "PlaceIndex",
+    "PlaceIndexError",
+    "Vocabulary",
+    "bow_score",
+    "descriptors_from_sequences",
+    "estimate_se3_ransac",
+    "verify_loop",
+]
+
+__getattr__ = lazy_getattr(__name__, _LAZY)
