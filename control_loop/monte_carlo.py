@@ -537,6 +537,12 @@ def run_monte_carlo(
     summarise them. ``on_progress`` is called in this process as runs advance and finish."""
     opts = options if options is not None else RunOptions()
     specs = make_specs(params, opts)
+    parallel = params.executor == "ray" or min(params.workers, len(specs)) > 1
+    if opts.pose_source == "slam" and parallel:
+        log.warning(
+            "monte carlo: the SLAM's delay is its processing time measured on this machine; "
+            "runs in parallel share the CPUs and lengthen it (more stale-pose stops than "
+            "one run alone would have): --workers 1 measures one SLAM at a time")
     notify = None
     if on_progress is not None:
         def notify(spec: McRunSpec, fraction: float) -> None:

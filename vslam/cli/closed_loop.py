@@ -306,6 +306,10 @@ def _monte_carlo_cli(args: argparse.Namespace, terrains: tuple[str, ...],
     if not out_console.is_terminal:  # pipes and captures: room for the whole table
         out_console = Console(width=200)
     out_console.print(monte_carlo_table(result))
+    for r in result.runs:
+        if r.stop_explained:
+            out_console.print(f"{r.terrain} / {r.config} seed {r.seed}: {r.stop_explained}",
+                              markup=False, highlight=False)
     if args.json:
         emit_json(args.json, result.to_json())
     if out is not None:
