@@ -196,6 +196,7 @@ def stop_kind(stopped_by: str) -> str:
 
 
 def _is_barrier(stopped_by: str | None) -> bool:
+    """Whether a stop reason is the barrier (E ≥ O) rather than a pose or sensor stop."""
     return bool(stopped_by) and "barrier crossed" in str(stopped_by)
 
 
@@ -245,6 +246,7 @@ def _jsonable(value: Any) -> Any:
 
 
 def _nan(v: Any) -> float:
+    """JSON null → NaN (``to_json`` wrote non-finite floats as null)."""
     return math.nan if v is None else float(v)
 
 
@@ -405,6 +407,7 @@ class _QueueReport:
 
 
 def _pool_task(runner: Runner, spec: McRunSpec, queue: Any) -> McRun:
+    """One run in a worker (pool or Ray), reporting progress to ``queue`` if given."""
     return runner(spec, None if queue is None else _QueueReport(queue, spec.index))
 
 
