@@ -104,7 +104,7 @@ class KeyframeProbe:
             return
         pids = frame.point_ids[frame.point_ids >= 0]
         pids = pids[mp.alive[pids]]
-        k1 = set(np.unique(mp.obs_kf[mp._rows_with_points(pids)]).tolist()) if pids.size else set()
+        k1 = set(np.unique(mp.obs_kf[mp.rows_with_points(pids)]).tolist()) if pids.size else set()
         n1 = sum(1 for k in old if k in k1)
         sf = round(float(self.gt_s[fi]), 2)
         self.local_old.append((int(fi), sf, n1, len(old) - n1, len(local)))
@@ -116,7 +116,7 @@ class KeyframeProbe:
     def _link_points(self, mp: Any, fi: int, pids: np.ndarray, old: set[int]) -> dict[str, Any]:
         """The frame's matched points observed by old keyframes: how many, and the largest
         unseen stretch (m of truth path) between consecutive observers of each."""
-        rows = mp._rows_with_points(pids)
+        rows = mp.rows_with_points(pids)
         rows = rows[mp.obs_alive[rows]] if rows.size else rows
         okf, opt = mp.obs_kf[rows], mp.obs_pt[rows]
         link = np.unique(opt[np.isin(okf, np.fromiter(old, np.int64, len(old)))])
@@ -173,7 +173,7 @@ class KeyframeProbe:
         # continuous vs gap: observer path lengths of each old point
         n_gap = 0
         if opts.size:
-            n = mp._obs_n
+            n = mp.n_obs_rows
             mask = np.zeros(len(mp.alive), bool)
             mask[opts] = True
             rows = np.flatnonzero(mp.obs_alive[:n] & mask[mp.obs_pt[:n]])

@@ -64,7 +64,7 @@ def test_snapshot_holds_every_live_observation_and_fixes_the_root() -> None:
     prob = snapshot_map(mp, loop_kf=5)
     assert prob.kf_ids.tolist() == list(range(6))
     assert prob.kf_fixed.tolist() == [True] + [False] * 5
-    n = mp._obs_n
+    n = mp.n_obs_rows
     assert len(prob.obs_row) == int(mp.obs_alive[:n].sum())
     # Each row's pixel is the observing keyframe's keypoint of that feature.
     for r, k, uvr in zip(prob.obs_row[::97], prob.obs_kf[::97], prob.obs_uvr[::97], strict=True):

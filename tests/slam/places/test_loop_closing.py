@@ -170,7 +170,7 @@ def test_replace_point_moves_observations_and_kills_the_old_point() -> None:
     assert a.point_ids[0] == -1 and a.point_ids[1] == new
     assert c.point_ids[0] == -1 and c.point_ids[3] == new
     assert mp.n_obs[new] == n_new + 2  # one stereo observation (weight 2) gained
-    rows = np.flatnonzero(mp.obs_alive[: mp._obs_n])
+    rows = np.flatnonzero(mp.obs_alive[: mp.n_obs_rows])
     assert not np.isin(old, mp.obs_pt[rows])
     assert sorted(mp.obs_kf[rows][mp.obs_pt[rows] == new].tolist()) == [0, 1, 2]
 
@@ -328,7 +328,7 @@ def _drive_loop(
 
 def _assert_map_consistent(mp: Map) -> None:
     """Observation table, keyframe feature slots, spanning tree and values agree."""
-    n = mp._obs_n
+    n = mp.n_obs_rows
     rows = np.flatnonzero(mp.obs_alive[:n])
     assert np.isin(mp.obs_kf[rows], list(mp.keyframes)).all()
     assert mp.alive[mp.obs_pt[rows]].all()

@@ -141,7 +141,7 @@ def snapshot_map(mp: Map, loop_kf: int, inv_level_sigma2: F64 | None = None) -> 
     ids = np.array(sorted(mp.keyframes), dtype=np.int64)
     if ids.size == 0:
         raise GlobalBAError("global BA: the map has no keyframes")
-    n = mp._obs_n
+    n = mp.n_obs_rows
     rows = np.flatnonzero(mp.obs_alive[:n])
     rows = rows[mp.alive[mp.obs_pt[rows]] & np.isin(mp.obs_kf[rows], ids)]
     pts = np.unique(mp.obs_pt[rows])
@@ -274,7 +274,7 @@ def merge_global_ba(
     # compacted meanwhile, which renumbers rows).
     bad = ~result.inlier_mask
     out_rows = problem.obs_row[bad]
-    in_table = out_rows < mp._obs_n
+    in_table = out_rows < mp.n_obs_rows
     r = np.where(in_table, out_rows, 0)
     same = (
         in_table

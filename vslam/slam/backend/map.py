@@ -187,8 +187,19 @@ class Map:
         m[np.asarray(pts, np.int64)] = True
         return m
 
-    def _rows_with_points(self, pts: I64) -> I64:
-        """Live observation rows of any of ``pts``."""
+    @property
+    def n_point_slots(self) -> int:
+        """Point ids allocated so far, live and dead: the used length of the per-point arrays."""
+        return self._n
+
+    @property
+    def n_obs_rows(self) -> int:
+        """Observation rows used so far, live and dead: the used length of the ``obs_*`` arrays
+        (global BA and loop closing snapshot them)."""
+        return self._obs_n
+
+    def rows_with_points(self, pts: I64) -> I64:
+        """Live observation rows of any of ``pts`` (tracking reads their keyframes)."""
         n = self._obs_n
         return np.flatnonzero(self.obs_alive[:n] & self.point_mask(pts)[self.obs_pt[:n]])
 
@@ -295,7 +306,7 @@ class Map:
         if pts.size == 0:
             return
         self.alive[pts] = False
-        rows = self._rows_with_points(pts)
+        rows = self.rows_with_points(pts)
         for kid in np.unique(self.obs_kf[rows]):
             kf = self.keyframes.get(int(kid))
             if kf is not None:
@@ -427,7 +438,7 @@ class Map:
         kf.point_ids[:] = -1
         orphan = pts[self.alive[pts] & (self.ref_kf[pts] == kf_id)]
         if orphan.size:
-            r = self._rows_with_points(orphan)
+            r = self.rows_with_points(orphan)
             p_u, first = np.unique(self.obs_pt[r], return_index=True)
             self.ref_kf[p_u] = self.obs_kf[r[first]]
         for other in self.covis.pop(kf_id, {}):
@@ -450,7 +461,7 @@ class Map:
         pts = kf.point_ids[f]
         own_oct = np.full(self._n, -1, np.int64)
         own_oct[pts] = kf.octave[f]
-        rows = self._rows_with_points(pts)
+        rows = self.rows_with_points(pts)
         rows = rows[self.obs_kf[rows] != kf_id]
         rp = self.obs_pt[rows]
         fine = self.obs_oct[rows] <= own_oct[rp] + 1

@@ -618,7 +618,7 @@ class Tracker:
         pids = pids[mp.alive[pids]]
         if pids.size == 0:
             return [], None
-        rows = mp._rows_with_points(pids)
+        rows = mp.rows_with_points(pids)
         ks, cnt = np.unique(mp.obs_kf[rows], return_counts=True)
         order = np.argsort(-cnt, kind="stable")
         ks = [int(k) for k in ks[order] if int(k) in mp.keyframes]
@@ -863,7 +863,7 @@ class Tracker:
         qi, ti = knn_match(frame.descriptors, mp.desc[live], ratio=0.9, th=TH_HIGH)
         if qi.size < 15:
             return []
-        rows = mp._rows_with_points(live[ti])
+        rows = mp.rows_with_points(live[ti])
         ks, cnt = np.unique(mp.obs_kf[rows], return_counts=True)
         order = np.argsort(-cnt, kind="stable")
         return [int(k) for k in ks[order][:5] if int(k) in mp.keyframes]

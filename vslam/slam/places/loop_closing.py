@@ -336,7 +336,7 @@ class LoopCloser:
         ids = np.array(sorted(k for k in mp.keyframes if k <= kf.id), dtype=np.int64)
         c = np.stack([mp.keyframes[int(k)].center for k in ids])
         cum = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(c, axis=0), axis=1))])
-        n = mp._obs_n
+        n = mp.n_obs_rows
         mask = np.zeros(len(mp.alive), dtype=bool)
         mask[pts] = True
         rows = np.flatnonzero(mp.obs_alive[:n] & mask[mp.obs_pt[:n]])
