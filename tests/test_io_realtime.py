@@ -182,9 +182,10 @@ def test_read_ahead_limit_exhausted_and_errors() -> None:
             got.append(item[0].index)
     assert got == [0, 1, 2, 3] and not feed.exhausted
     with ReadAhead(frames[:3], 5) as short:
-        replay = RealtimeReplay(short, 1000.0)
-        assert [f.index for f in replay.frames()] == [0, 1, 2]
-    assert short.exhausted
+        replay = RealtimeReplay(short, 1000.0)  # wall clock: which frames drop may vary
+        handed = [f.index for f in replay.frames()]
+    assert short.exhausted and handed[-1] == 2  # the last frame is always the newest
+    assert sorted(handed + replay.dropped) == [0, 1, 2]
 
     def broken() -> Iterator[Frame]:
         yield Frame(0.0, 0)
