@@ -84,6 +84,10 @@ def _realtime_args(args: argparse.Namespace) -> tuple[str, ...]:
         return ()
     if args.search == "optuna":
         raise SettingsError("--realtime: not available with --search optuna (grid sweeps only)")
+    if args.executor == "local" and args.workers > 1:
+        log.warning("--realtime with --workers %d: concurrent runs share the CPU, so a run's "
+                    "dropped frames depend on the runs beside it; --workers 1 gives each run "
+                    "the machine", args.workers)
     return ("--realtime", "--realtime-speed", repr(speed))
 
 
