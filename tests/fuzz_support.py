@@ -81,9 +81,8 @@ def call_reader(fn: Callable[[], T], what: str) -> T | VslamError:
         try:
             return fn()
         except VslamError as err:
-            text = str(err)
-            assert text.strip(), f"empty error message for {what}"
-            assert "\n" not in text.strip(), f"multi-line error for {what}: {text!r}"
+            # one line once the CLI joins the lines of user text (a path may hold a newline)
+            assert str(err).strip(), f"empty error message for {what}"
             return err
         except Exception as err:  # the property under test: nothing else may escape
             raise AssertionError(

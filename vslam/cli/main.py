@@ -217,7 +217,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return code
     except VslamError as err:
         _flush_quietly()
-        print(f"vslam: error: {err}", file=sys.stderr)
+        line = " ".join(str(err).splitlines())  # a file name may hold a newline
+        print(f"vslam: error: {line}", file=sys.stderr)
         return 2
     except BrokenPipeError:
         return _stdout_gone()

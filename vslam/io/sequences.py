@@ -240,7 +240,7 @@ class SequenceSpec:
 
     def path(self) -> Path:
         """The location as a path (``~`` expanded)."""
-        return Path(self.location).expanduser()
+        return _expanduser(self.location)
 
     def check_params(self, allowed: frozenset[str] | set[str]) -> None:
         """Raise SequenceError naming unknown query keys and the allowed ones."""
@@ -309,6 +309,15 @@ def detect_scheme(path: Path) -> str | None:
     return None
 
 
+def _expanduser(text: str) -> Path:
+    """``Path(text).expanduser()``, or the path as written when ``~user`` names no user (then
+    it does not exist and is reported as such, instead of a RuntimeError)."""
+    try:
+        return Path(text).expanduser()
+    except RuntimeError:
+        return Path(text)
+
+
 def parse_uri(uri: str) -> SequenceSpec:
     """Split ``scheme:location?query#fragment``; a bare path is auto-detected from disk."""
     text = uri.strip()
@@ -317,10 +326,10 @@ def parse_uri(uri: str) -> SequenceSpec:
     scheme, sep, rest = text.partition(":")
     if not sep or scheme not in _REGISTRY:
         bare = text.partition("?")[0]
-        path = Path(bare).expanduser()
+        path = _expanduser(bare)
         guessed = detect_scheme(path)
         if guessed is None and "#" in bare:
-            path = Path(bare.rpartition("#")[0]).expanduser()
+            path = _expanduser(bare.rpartition("#")[0])
             guessed = detect_scheme(path)
         if guessed is None:
             if sep and len(scheme) > 1 and "/" not in scheme:

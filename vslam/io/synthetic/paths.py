@@ -36,6 +36,9 @@ F64 = NDArray[np.float64]
 
 #: Names accepted by :func:`make_path` (and as ``synthetic:NAME`` URIs).
 PATH_NAMES = ("lemniscate", "square-loop", "straight")
+#: Most frames a path may have (about 28 h at 20 Hz): a URI like ``laps=1000&speed=0.01`` would
+#: otherwise allocate its billions of poses before anything is checked.
+MAX_PATH_SAMPLES = 2_000_000
 
 
 class Curve(Protocol):
@@ -172,6 +175,10 @@ class RobotPath:
             if not (math.isfinite(val) and val > 0):
                 raise SequenceError(f"path {self.name!r}: {what} must be > 0, got {val}")
         n = math.floor(self.duration * self.rate + 1e-9) + 1
+        if n > MAX_PATH_SAMPLES:  # each sample is a camera pose held in memory
+            raise SequenceError(
+                f"path {self.name!r}: {self.duration:.6g} s at {self.rate:g} Hz is {n} frames, "
+                f"expected at most {MAX_PATH_SAMPLES} (shorten laps/duration or lower the rate)")
         t = np.arange(n, dtype=np.float64) / self.rate
         object.__setattr__(self, "timestamps", t)
         x, y, yaw = self.at(t)

@@ -22,7 +22,13 @@ from vslam.camera import StereoFrame
 from vslam.errors import SequenceError
 from vslam.io.sequences import BaseSequence
 from vslam.io.synthetic.ins import InsNoise, ins_camera_trajectory
-from vslam.io.synthetic.paths import PATH_NAMES, RobotPath, make_path, site_xy
+from vslam.io.synthetic.paths import (
+    MAX_PATH_SAMPLES,
+    PATH_NAMES,
+    RobotPath,
+    make_path,
+    site_xy,
+)
 from vslam.io.synthetic.render import SensorModel, SyntheticWorld, default_camera
 from vslam.io.synthetic.rig import CameraMount, robot_poses
 from vslam.io.synthetic.world import PRESETS, WorldParams
@@ -225,6 +231,10 @@ class SyntheticSequence(BaseSequence):
         super().__init__(config.uri(), camera, gt)
         noise = ins_noise or InsNoise(tau=config.ins_tau)
         # The INS runs at its own 20 Hz clock (the paper's BD992), whatever the camera rate.
+        if float(self.path.timestamps[-1]) * config.ins_rate > MAX_PATH_SAMPLES:
+            raise SequenceError(f"{self.uri}: ins_rate={config.ins_rate:g} over "
+                                f"{float(self.path.timestamps[-1]):.6g} s is more than "
+                                f"{MAX_PATH_SAMPLES} INS samples; lower ins_rate or shorten it")
         t_ins = np.arange(0.0, float(self.path.timestamps[-1]) + 1e-9, 1.0 / config.ins_rate)
         bx, by, byaw = self.path.at(t_ins)
         self.ins = ins_camera_trajectory(robot_poses(bx, by, byaw), t_ins,
