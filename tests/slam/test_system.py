@@ -102,3 +102,26 @@ def test_static_euroc_clip_stays_put(shared_data: Path) -> None:
     p = slam.online_trajectory().positions
     assert len(p) >= 90
     assert np.linalg.norm(p - p[0], axis=1).max() < 0.02
+
+
+def test_loop_closing_is_wired_to_the_mappers_worker_and_tracking() -> None:
+    """The loop closer gets the mapper's BA worker (its large pose graphs run in the spawned
+    process) and the tracker's correction flag, at construction; it is called outside the
+    map lock, after the user's hooks."""
+    import os
+
+    seen: list[int] = []
+    slam = Slam(Settings(), PlanarCorridor(n=2).camera, hooks=[lambda mp, kf: seen.append(kf.id)])
+    try:
+        closer = slam.loop_closer
+        assert closer is not None
+        assert slam.mapper.hooks[0] is not closer and slam.mapper.locking_hooks == [closer]
+        assert closer.offload is not None and closer.offload(os.getpid) != os.getpid()
+        assert slam.mapper.worker.started
+        assert closer.on_correction is not None
+        assert not slam.tracker._map_corrected.is_set()
+        closer.on_correction()
+        assert slam.tracker._map_corrected.is_set()
+    finally:
+        slam.close()
+    assert not slam.mapper.worker.started  # closed with the system

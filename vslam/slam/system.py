@@ -12,21 +12,30 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import threading
 import time
 import weakref
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from vslam.camera import StereoCamera, StereoFrame
 from vslam.errors import SettingsError, VslamError
-from vslam.slam.backend.local_mapping import KeyframeDatabase, LocalMapper, LocalMappingOptions
+from vslam.slam.backend.ba_worker import BAWorker
+from vslam.slam.backend.keyframe_db import KeyframeDatabase
+from vslam.slam.backend.local_mapping import (
+    KeyframeHook,
+    LocalMapper,
+    LocalMappingOptions,
+    LockingKeyframeHook,
+)
 from vslam.slam.backend.map import KeyFrame, Map
 from vslam.slam.blas import single_threaded_blas
 from vslam.slam.frontend.frame import Frame, FrontEnd, Pyramid
-from vslam.slam.frontend.tracking import KeyframeHook, Tracker, TrackerOptions, TrackState
+from vslam.slam.frontend.tracking import Tracker, TrackerOptions, TrackState
 from vslam.slam.geometry import invert
 from vslam.slam.settings import Settings
 from vslam.trajectory import Trajectory
@@ -56,7 +65,9 @@ class Pose:
         return self.T_wc[:3, 3].copy()
 
 
-def _make_loop_closer(camera: StereoCamera) -> LoopCloser | None:
+def _make_loop_closer(
+    camera: StereoCamera, on_correction: Callable[[], None], offload: Callable[..., Any]
+) -> LoopCloser | None:
     """The loop-closing hook, or None when its back-end (gtsam, vocabulary) is unavailable."""
     try:
         from vslam.slam.places.loop_closing import LoopCloser
@@ -64,7 +75,7 @@ def _make_loop_closer(camera: StereoCamera) -> LoopCloser | None:
         log.warning("loop closing unavailable: %s", err)
         return None
     try:
-        return LoopCloser(camera)
+        return LoopCloser(camera, on_correction=on_correction, offload=offload)
     except VslamError as err:
         log.warning("loop closing unavailable: %s", err)
         return None
@@ -94,31 +105,38 @@ class Slam:
         self.camera = cam
         self.pyramid = Pyramid.from_settings(settings)
         self.front = FrontEnd(settings, cam)
-        all_hooks: list[KeyframeHook] = list(hooks or [])
-        self.loop_closer: LoopCloser | None = None
-        if settings.loop_closing:
-            self.loop_closer = _make_loop_closer(cam)
-            if self.loop_closer is not None:
-                all_hooks.append(self.loop_closer)
         topt = tracker_options or TrackerOptions()
         mopt = mapping_options or LocalMappingOptions(
             triangulate=topt.triangulate, triangulation_neighbours=topt.triangulation_neighbours
         )
         if not local_ba and mopt.local_ba:
             mopt = dataclasses.replace(mopt, local_ba=False)
+        # shared by the mapper (local BA), loop closing (large pose graphs) and tracking
+        worker = BAWorker(mopt.threaded and mopt.ba_process)
+        map_corrected = threading.Event()  # set by loop closing, read by tracking
+        self.loop_closer: LoopCloser | None = None
+        if settings.loop_closing:
+            self.loop_closer = _make_loop_closer(cam, map_corrected.set, worker.run)
+        locking: list[LockingKeyframeHook] = [] if self.loop_closer is None else [self.loop_closer]
         db: KeyframeDatabase | None = None
         if mopt.place_index:
-            vocab = getattr(self.loop_closer, "vocab", None)
+            vocab = None if self.loop_closer is None else self.loop_closer.vocab
             db = KeyframeDatabase(vocab) if vocab is not None else KeyframeDatabase.default()
         self.mapper = LocalMapper(
-            cam, self.pyramid, settings.depth_threshold(cam), all_hooks, mopt, database=db
+            cam,
+            self.pyramid,
+            settings.depth_threshold(cam),
+            list(hooks or []),
+            mopt,
+            database=db,
+            locking_hooks=locking,
+            worker=worker,
         )
-        self.tracker = Tracker(settings, cam, self.pyramid, None, topt, mapper=self.mapper)
+        self.tracker = Tracker(
+            settings, cam, self.pyramid, None, topt, mapper=self.mapper, map_corrected=map_corrected
+        )
         # an unclosed Slam must not leave the mapper thread or its BA worker process behind
         weakref.finalize(self, self.mapper.shutdown)
-        if self.loop_closer is not None:
-            self.loop_closer.on_correction = self.tracker.notify_map_corrected
-            self.loop_closer.offload = self.mapper.run_in_worker  # large pose graphs
         self._stamps: list[float] = []
         self._online: list[F64] = []
         self._refs: list[KeyFrame] = []
@@ -196,10 +214,9 @@ class Slam:
         """Finish local mapping, let the loop closer merge a finished (or, waiting up to
         ``global_ba_wait`` s, a running) global BA, and release worker threads/processes."""
         self.mapper.close()
-        closer = getattr(self.loop_closer, "close", None)
-        if callable(closer):
+        if self.loop_closer is not None:
             with self.tracker.lock:
-                closer(self.map, global_ba_wait)
+                self.loop_closer.close(self.map, global_ba_wait)
         self.front.close()
         self._blas_limit.restore_original_limits()
 

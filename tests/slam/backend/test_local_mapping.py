@@ -434,7 +434,7 @@ def test_threaded_mapper_starts_its_ba_worker_before_the_first_keyframe() -> Non
 
     mapper = LocalMapper(CAM, PYR, TH_DEPTH, options=LocalMappingOptions())
     try:
-        assert mapper._pool is not None  # exists before any keyframe was inserted
-        assert mapper.run_in_worker(os.getpid) != os.getpid()
+        assert mapper.worker.started  # exists before any keyframe was inserted
+        assert mapper.worker.run(os.getpid) != os.getpid()
     finally:
         mapper.shutdown()

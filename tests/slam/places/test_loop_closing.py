@@ -471,14 +471,13 @@ def test_large_pose_graph_goes_to_the_offload_and_matches_in_thread() -> None:
     """Above ``pose_graph_worker_keyframes`` the graph is handed to ``offload`` (the mapper's
     worker process in the system); the loop comes out as when solved in the thread."""
     params = LoopClosingParams(global_ba=GlobalBAParams(mode="off"), pose_graph_worker_keyframes=5)
-    closer = LoopCloser(CAM, params=params)
     calls: list[int] = []
 
     def offload(fn: object, *args: object) -> object:
         calls.append(len(args[0]))  # type: ignore[arg-type]
         return fn(*args)  # type: ignore[operator]
 
-    closer.offload = offload
+    closer = LoopCloser(CAM, params=params, offload=offload)
     mp, truth, _ = _drive_loop(closer)
     assert closer.loops_closed == 1 and len(calls) == 1 and calls[0] == mp.n_keyframes
     ev = closer.events[0]
@@ -507,8 +506,8 @@ def test_mapper_worker_process_solves_the_pose_graph() -> None:
     mapper = LocalMapper(CAM, Pyramid.from_settings(Settings()), 10.0,
                          options=LocalMappingOptions(threaded=True, ba_process=True))
     try:
-        out = mapper.run_in_worker(optimize_essential_graph, *args)
-        assert mapper._pool is not None  # it went to the spawned worker
+        out = mapper.worker.run(optimize_essential_graph, *args)
+        assert mapper.worker.started  # it went to the spawned worker
     finally:
         mapper.close()
     np.testing.assert_allclose(out, optimize_essential_graph(*args), atol=1e-9)

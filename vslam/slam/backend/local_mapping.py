@@ -7,11 +7,10 @@ index the keyframe for relocalisation and call the back-end hooks (loop closing)
 
 With ``threaded`` (the default) this runs in a background thread; the map lock is held only
 for short structural updates (one neighbour, one culling check, the write-back), and the
-bundle adjustment is optimised from a snapshot outside the lock, in a worker process: gtsam's
-Python binding holds the GIL for a whole ``optimize()`` call (measured: a 0.8 s call stalls
-every other thread for 0.8 s), so a BA in a thread would stall tracking. The worker is
-spawned on the first BA (scripts need the usual ``if __name__ == "__main__":`` guard; without
-it the BA falls back to the mapper thread) and stopped by :meth:`LocalMapper.close`.
+bundle adjustment is optimised from a snapshot outside the lock, in the worker process of
+:mod:`vslam.slam.backend.ba_worker` (gtsam holds the GIL while it optimises), stopped by
+:meth:`LocalMapper.close`. The relocalisation index is
+:mod:`vslam.slam.backend.keyframe_db`.
 Synchronous mode runs the same steps at the keyframe (BA in-process), for deterministic
 tests.
 """
@@ -19,29 +18,29 @@ tests.
 from __future__ import annotations
 
 import logging
-import multiprocessing
 import queue
 import threading
 import time
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor
-from concurrent.futures.process import BrokenProcessPool
 from contextlib import AbstractContextManager
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 
 from vslam.camera import StereoCamera
+from vslam.slam.backend.ba_worker import BAWorker
+from vslam.slam.backend.keyframe_db import KeyframeDatabase
 from vslam.slam.backend.map import KeyFrame, LocalWindow, Map
 from vslam.slam.frontend.frame import Pyramid
 from vslam.slam.frontend.matching import TH_LOW, search_by_projection
 
 __all__ = [
-    "KeyframeDatabase",
+    "KeyframeHook",
     "LocalMapper",
     "LocalMappingOptions",
+    "LockingKeyframeHook",
     "fuse_points",
     "fuse_with_neighbours",
 ]
@@ -51,10 +50,21 @@ log = logging.getLogger(__name__)
 F64 = NDArray[np.float64]
 I64 = NDArray[np.int64]
 
-#: Called after each new keyframe with (map, keyframe): the back-end hooks (loop closing).
-#: A hook with a true ``takes_map_lock`` attribute is called outside the map lock as
-#: ``hook(map, keyframe, lock)`` and takes the lock itself for short sections.
-KeyframeHook = Callable[[Map, KeyFrame], None]
+class KeyframeHook(Protocol):
+    """A back-end step local mapping calls after each processed keyframe, under the map
+    lock: ``hook(map, keyframe)``."""
+
+    def __call__(self, mp: Map, kf: KeyFrame, /) -> None:
+        """Act on the new keyframe (the map is consistent and locked)."""
+
+
+class LockingKeyframeHook(Protocol):
+    """A back-end step called after the :class:`KeyframeHook` ones, outside the map lock, as
+    ``hook(map, keyframe, lock)``: it takes the lock itself for short sections (loop
+    closing, whose pose graph must not stall tracking)."""
+
+    def __call__(self, mp: Map, kf: KeyFrame, lock: AbstractContextManager[Any], /) -> None:
+        """Act on the new keyframe, taking ``lock`` around each change of the map."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -211,113 +221,6 @@ def fuse_with_neighbours(
     return fused
 
 
-# ----------------------------------------------------------------------------- place index
-class KeyframeDatabase:
-    """Bag-of-words index of the live keyframes for relocalisation (ORB-SLAM's
-    KeyFrameDatabase): candidates are keyframes sharing words with the query, scored and
-    grouped by covisibility."""
-
-    def __init__(self, vocabulary: object) -> None:
-        from vslam.slam.places.place_index import PlaceIndex, Vocabulary
-
-        assert isinstance(vocabulary, Vocabulary)
-        self.vocab = vocabulary
-        self.index = PlaceIndex(vocabulary.n_words)
-        self.query_ms: list[float] = []
-
-    @classmethod
-    def default(cls) -> KeyframeDatabase | None:
-        """A database over the package's default vocabulary, or None when it cannot load."""
-        try:
-            from vslam.slam.places.place_index import Vocabulary
-
-            return cls(Vocabulary.default())
-        except Exception as err:  # no vocabulary: relocalisation falls back to brute force
-            log.warning("no vocabulary for relocalisation (%s): brute-force candidates", err)
-            return None
-
-    def __len__(self) -> int:
-        """Keyframes indexed."""
-        return len(self.index)
-
-    def add(self, kf: KeyFrame, bow: object | None = None) -> None:
-        """Index a keyframe's words (``bow`` from :meth:`words`, computed when omitted)."""
-        self.index.add(kf.id, bow if bow is not None else self.words(kf))  # type: ignore[arg-type]
-
-    def words(self, kf: KeyFrame) -> object:
-        """The keyframe's bag of words (no index state: callable outside the map lock)."""
-        return self.vocab.keyframe_bow(kf)
-
-    def remove(self, kf_id: int) -> None:
-        """Forget a culled keyframe."""
-        self.index.remove(kf_id)
-
-    def candidates(
-        self, mp: Map, descriptors: NDArray[np.uint8], top: int = 5, n_group: int = 10
-    ) -> list[int]:
-        """Keyframes of ``mp`` to try relocalising against, best first (DBoW2/ORB-SLAM rules:
-        common words ≥ 0.8 × the best, group score = own + covisible candidates' scores,
-        groups ≥ 0.75 × the best group, each group represented by its best keyframe), then
-        the other candidates by score, ``top`` in all."""
-        t0 = time.perf_counter()
-        try:
-            if len(self.index) == 0 or len(descriptors) == 0:
-                return []
-            bow, _ = self.vocab.transform(descriptors)
-            score, common = self.index.scores(bow)
-            row_kf, alive = self.index.row_keyframes()
-            ids = np.fromiter(mp.keyframes, np.int64, mp.n_keyframes)
-            ok = alive & np.isin(row_kf, ids) & (common > 0)
-            if not ok.any():
-                return []
-            ok &= common >= 0.8 * common[ok].max()
-            rows = np.flatnonzero(ok)
-            cand = dict(zip(row_kf[rows].tolist(), score[rows].tolist(), strict=True))
-            groups: dict[int, float] = {}
-            for c in cand:
-                members = [c, *[n for n in mp.covisible(c, n_group) if n in cand]]
-                acc = float(sum(cand[m] for m in members))
-                best = max(members, key=cand.__getitem__)
-                groups[best] = max(groups.get(best, 0.0), acc)
-            best_acc = max(groups.values())
-            keep = [(a, k) for k, a in groups.items() if a >= 0.75 * best_acc]
-            keep.sort(reverse=True)
-            out = [k for _, k in keep[:top]]
-            # repetitive texture flattens the scores: fill up with the best other candidates
-            rest = sorted((k for k in cand if k not in groups), key=lambda k: -cand[k])
-            return (out + rest)[:top]
-        finally:
-            self.query_ms.append((time.perf_counter() - t0) * 1e3)
-
-
-# ----------------------------------------------------------------------------- BA worker
-#: In the BA worker process only: the abort event shared with the mapper (set by tracking).
-_WORKER_ABORT: Any = None
-
-
-def _worker_init(abort: Any) -> None:
-    """Worker-process initialiser: remember the shared abort event; one BLAS thread (the
-    worker shares the cores with tracking, see :mod:`vslam.slam.blas`)."""
-    global _WORKER_ABORT
-    from vslam.slam.blas import single_threaded_blas
-
-    single_threaded_blas()
-    _WORKER_ABORT = abort
-
-
-def _worker_warm() -> None:
-    """Worker-process warm-up: import the bundle adjustment (and gtsam) before it is needed."""
-    import vslam.slam.backend.local_ba  # noqa: F401
-
-
-def _worker_ba(args: tuple[Any, ...], kwargs: dict[str, Any]) -> Any:
-    """Run one local BA in the worker; the abort event skips its second pass."""
-    from vslam.slam.backend.local_ba import local_bundle_adjust
-
-    stop = _WORKER_ABORT.is_set if _WORKER_ABORT is not None else None
-    return local_bundle_adjust(*args, should_stop=stop, **kwargs)
-
-
 # ----------------------------------------------------------------------------- the mapper
 class _TimedLock:
     """The map lock as a context manager that records the longest hold (ms)."""
@@ -361,14 +264,24 @@ class LocalMapper:
         options: LocalMappingOptions | None = None,
         lock: Any = None,
         database: KeyframeDatabase | None = None,
+        *,
+        locking_hooks: list[LockingKeyframeHook] | None = None,
+        worker: BAWorker | None = None,
     ) -> None:
+        """``hooks`` run under the map lock after each keyframe, then ``locking_hooks``
+        (loop closing) outside it; ``worker`` is the BA worker process, shared with the
+        hooks that offload solves to it (one of its own by default: in a process when
+        ``threaded`` and ``ba_process``)."""
         self.camera = camera
         self.pyramid = pyramid
         self.th_depth = th_depth
         self.hooks: list[KeyframeHook] = list(hooks or [])
+        self.locking_hooks: list[LockingKeyframeHook] = list(locking_hooks or [])
         self.options = options or LocalMappingOptions()
         self.lock = lock if lock is not None else threading.RLock()
         self.database = database
+        opt = self.options
+        self.worker = worker if worker is not None else BAWorker(opt.threaded and opt.ba_process)
         self._ba: Callable[..., Any] | None = None
         if self.options.local_ba:
             try:
@@ -382,9 +295,6 @@ class LocalMapper:
         self._abort = False
         self._error: BaseException | None = None
         self._thread: threading.Thread | None = None
-        self._pool: ProcessPoolExecutor | None = None
-        self._pool_failed = False
-        self._abort_event: Any = None
         # figures
         self.ba_ms: list[float] = []
         self.process_ms: list[float] = []
@@ -400,7 +310,7 @@ class LocalMapper:
             self._thread = threading.Thread(target=self._run, name="local-mapping", daemon=True)
             self._thread.start()
             if self._ba is not None:
-                self._warm_worker()
+                self.worker.warm()
 
     # ----------------------------------------------------------------- tracking side
     @property
@@ -416,8 +326,7 @@ class LocalMapper:
     def interrupt_ba(self) -> None:
         """Tracking has a new keyframe: skip the rest of the running bundle adjustment."""
         self._abort = True
-        if self._abort_event is not None:
-            self._abort_event.set()
+        self.worker.set_abort()
 
     def insert(self, mp: Map, kf: KeyFrame) -> None:
         """A new keyframe (already in ``mp`` with its tracked and stereo points)."""
@@ -458,52 +367,7 @@ class LocalMapper:
         """Stop without waiting for queued keyframes (also the owner's finaliser)."""
         if self._thread is not None and self._thread.is_alive():
             self._queue.put(None)
-        self.shutdown_worker()
-
-    def shutdown_worker(self) -> None:
-        """Stop the BA worker process, if any."""
-        if self._pool is not None:
-            self._pool.shutdown(wait=False, cancel_futures=True)
-            self._pool = None
-
-    def run_in_worker(self, fn: Callable[..., Any], *args: Any) -> Any:
-        """``fn(*args)`` in the BA worker process when there is one (call from the mapper
-        thread, e.g. a hook's gtsam solve, which would hold the GIL here), else in this
-        thread. ``fn`` and its arguments must pickle."""
-        pool = self._worker()
-        if pool is not None:
-            try:
-                return pool.submit(fn, *args).result()
-            except (BrokenProcessPool, OSError) as err:
-                log.warning("worker process unavailable (%s): running in-process", err)
-                self._pool_failed = True
-                self.shutdown_worker()
-        return fn(*args)
-
-    def _warm_worker(self) -> None:
-        """Start the BA worker now, importing gtsam there in the background: spawned on the
-        first BA instead, its ~0.5 s start-up stalled tracking once per run (KITTI clip: a
-        211 ms backpressure wait at frame 5)."""
-        pool = self._worker()
-        if pool is not None:
-            try:
-                pool.submit(_worker_warm)
-            except (BrokenProcessPool, OSError, RuntimeError) as err:
-                log.warning("worker process unavailable (%s): running in-process", err)
-                self._pool_failed = True
-                self.shutdown_worker()
-
-    def _worker(self) -> ProcessPoolExecutor | None:
-        """The BA worker process (spawned on first use), or None when BA runs in-process."""
-        if not (self.options.threaded and self.options.ba_process) or self._pool_failed:
-            return None
-        if self._pool is None:
-            ctx = multiprocessing.get_context("spawn")
-            self._abort_event = ctx.Event()
-            self._pool = ProcessPoolExecutor(
-                1, mp_context=ctx, initializer=_worker_init, initargs=(self._abort_event,)
-            )
-        return self._pool
+        self.worker.shutdown()
 
     # ----------------------------------------------------------------- mapper side
     def _run(self) -> None:
@@ -527,8 +391,7 @@ class LocalMapper:
         t_start = time.perf_counter()
         guard = _TimedLock(self.lock, self.lock_ms_by_stage)
         self._abort = False
-        if self._abort_event is not None:
-            self._abort_event.clear()
+        self.worker.clear_abort()
         guard.stage = "cull_points"
         with guard:
             if kf.bad or kf.id not in mp.keyframes:
@@ -591,12 +454,11 @@ class LocalMapper:
                 if self.database is not None:
                     self.database.add(kf, bow)
                 for hook in self.hooks:
-                    if not getattr(hook, "takes_map_lock", False):
-                        hook(mp, kf)
+                    hook(mp, kf)
         # hooks that take the lock themselves for short sections (loop closing) get it
-        for hook in self.hooks:
-            if getattr(hook, "takes_map_lock", False) and not kf.bad:
-                hook(mp, kf, guard)  # type: ignore[call-arg]
+        for locking_hook in self.locking_hooks:
+            if not kf.bad:
+                locking_hook(mp, kf, guard)
         guard.stage = "compact"
         with guard:
             mp.compact_observations()
@@ -628,16 +490,7 @@ class LocalMapper:
         )
         kwargs = {"iterations": self.options.ba_iterations}
         try:
-            pool = self._worker()
-            res = None
-            if pool is not None:
-                try:
-                    res = pool.submit(_worker_ba, args, kwargs).result()
-                except (BrokenProcessPool, OSError, RuntimeError) as err:
-                    # e.g. a script without ``if __name__ == "__main__":`` cannot spawn
-                    log.warning("local BA worker process unavailable (%s): BA in-process", err)
-                    self._pool_failed = True
-                    self.shutdown_worker()
+            res = self.worker.local_ba(args, kwargs)
             if res is None:
                 res = self._ba(*args, should_stop=lambda: self._abort, **kwargs)
         except Exception as err:  # a failed BA must never stop mapping

@@ -21,8 +21,8 @@ fails the frame is lost rather than given a confident wrong pose.
 from __future__ import annotations
 
 import logging
+import threading
 import time
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import Enum
 
@@ -31,7 +31,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from vslam.camera import StereoCamera
-from vslam.slam.backend.local_mapping import KeyframeDatabase, LocalMapper, LocalMappingOptions
+from vslam.slam.backend.keyframe_db import KeyframeDatabase
+from vslam.slam.backend.local_mapping import KeyframeHook, LocalMapper, LocalMappingOptions
 from vslam.slam.backend.map import KeyFrame, Map
 from vslam.slam.frontend.frame import Frame, Pyramid
 from vslam.slam.frontend.matching import (
@@ -45,15 +46,13 @@ from vslam.slam.frontend.pose_opt import optimize_pose
 from vslam.slam.geometry import invert, orthonormalize, se3_exp, se3_log, transform
 from vslam.slam.settings import Settings
 
-__all__ = ["KeyframeHook", "TrackResult", "TrackState", "Tracker", "TrackerOptions"]
+__all__ = ["TrackResult", "TrackState", "Tracker", "TrackerOptions"]
 
 log = logging.getLogger(__name__)
 
 F64 = NDArray[np.float64]
 I64 = NDArray[np.int64]
 
-#: Called after each new keyframe with (map, keyframe): the local-mapping / back-end hook.
-KeyframeHook = Callable[[Map, KeyFrame], None]
 
 #: ORB-SLAM's minimum keypoints to initialise a stereo map.
 MIN_INIT_FEATURES = 500
@@ -121,9 +120,12 @@ class Tracker:
         hooks: list[KeyframeHook] | None = None,
         options: TrackerOptions | None = None,
         mapper: LocalMapper | None = None,
+        map_corrected: threading.Event | None = None,
     ) -> None:
         """Without ``mapper`` an inline one runs ``hooks`` (no BA, no culling of keyframes);
-        with one, ``hooks`` must be empty (the mapper calls its own)."""
+        with one, ``hooks`` must be empty (the mapper calls its own). ``map_corrected`` is
+        set by the back-end after it moved keyframes and points (loop closing's
+        ``on_correction``; :meth:`notify_map_corrected` sets it too)."""
         self.settings = settings
         self.camera = camera
         self.pyramid = pyramid
@@ -186,7 +188,7 @@ class Tracker:
         self._held_velocity: F64 | None = None  # the velocity when the freeze began
         self._velocity_dt = 0.0  # seconds the velocity spans
         self._last_ref: KeyFrame | None = None
-        self._map_corrected = False
+        self._map_corrected = map_corrected if map_corrected is not None else threading.Event()
         #: Per frame: ms waited for the map lock (local mapping's structural updates).
         self.lock_wait_ms: list[float] = []
         #: Per keyframe: ms waited for room in the mapper's queue (backpressure).
@@ -208,7 +210,7 @@ class Tracker:
         """The back-end moved keyframes and points (a loop closure) inside a keyframe hook:
         the frame being made a keyframe (inline mapping), or the last frame (threaded), takes
         the corrected pose and point positions."""
-        self._map_corrected = True
+        self._map_corrected.set()
 
     # ================================================================ public entry
     def track(self, frame: Frame) -> TrackResult:
@@ -216,7 +218,7 @@ class Tracker:
         t0 = time.perf_counter()
         with self.lock:
             self.lock_wait_ms.append((time.perf_counter() - t0) * 1e3)
-            if self._map_corrected:
+            if self._map_corrected.is_set():
                 self._refresh_after_correction()
             res = self._track(frame)
         if res.keyframe:
@@ -226,7 +228,7 @@ class Tracker:
     def _refresh_after_correction(self) -> None:
         """A loop correction happened in the mapper thread: the last frame's matched points
         take their corrected positions (its pose follows its reference keyframe already)."""
-        self._map_corrected = False
+        self._map_corrected.clear()
         last = self.last_frame
         if last is None:
             return
@@ -819,8 +821,8 @@ class Tracker:
             frame.point_xyz[new] = xyz_w
         mp.update_connections(kf.id)
         self.mapper.insert(mp, kf)
-        if self._map_corrected and self.mapper.options.threaded is False:
-            self._map_corrected = False
+        if self._map_corrected.is_set() and self.mapper.options.threaded is False:
+            self._map_corrected.clear()
             frame.T_cw = kf.T_cw.copy()
             pid = frame.point_ids
             m = pid >= 0

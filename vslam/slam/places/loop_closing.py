@@ -183,8 +183,12 @@ class LoopCloser:
         vocabulary: Vocabulary | None = None,
         params: LoopClosingParams | None = None,
         on_correction: Callable[[], None] | None = None,
+        offload: Callable[..., Any] | None = None,
     ) -> None:
-        """``on_correction`` is called after the map was corrected (tracking refreshes poses)."""
+        """``on_correction`` is called after the map was corrected (tracking refreshes poses);
+        ``offload(fn, *args)`` runs a pose graph of >= ``pose_graph_worker_keyframes``
+        keyframes in a worker process (the system passes the mapper's BA worker's ``run``;
+        None: in this thread)."""
         self.camera = camera
         self.vocab = vocabulary if vocabulary is not None else Vocabulary.default()
         self.params = params or LoopClosingParams()
@@ -202,10 +206,7 @@ class LoopCloser:
         self.unlocked_ms: dict[str, list[float]] = {}
         #: Called between the snapshot and the write-back, lock released (tests).
         self.unlocked_hook: UnlockedHook | None = None
-        #: ``offload(fn, *args)`` runs a pose graph of >= ``pose_graph_worker_keyframes``
-        #: keyframes in a worker process (the system passes the mapper's BA worker); None:
-        #: in this thread.
-        self.offload: Callable[..., Any] | None = None
+        self.offload = offload
         self._last_loop_kf = -(10**9)
         self._reassoc_streak = 0
         self._reassoc_armed = True
@@ -214,9 +215,6 @@ class LoopCloser:
         self.reassociations: list[tuple[int, int]] = []
         self.gba = GlobalBundleAdjuster(camera, self.params.global_ba)
         self._gba_map: Map | None = None
-
-    #: Local mapping calls this hook outside its map lock, passing the lock (see ``__call__``).
-    takes_map_lock = True
 
     @contextlib.contextmanager
     def _locked(self, lock: AbstractContextManager[Any], stage: str) -> Iterator[None]:
