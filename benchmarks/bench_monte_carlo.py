@@ -9,12 +9,13 @@ and true, P(barrier stop) with its Wilson 95 % interval, other stops, worst seed
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from pathlib import Path
 
 from rich.console import Console
 
-from control_loop.monte_carlo import MonteCarloParams, RunOptions, run_monte_carlo
+from control_loop.monte_carlo import McProgress, MonteCarloParams, RunOptions, run_monte_carlo
 from control_loop.scenarios import CONFIGS, TERRAINS
 from vslam.cli.closed_loop import monte_carlo_table
 
@@ -34,7 +35,20 @@ def main() -> None:
         params = MonteCarloParams(n=a.n, seed=a.seed, terrains=TERRAINS, configs=CONFIGS,
                                   workers=a.workers)
         t0 = time.perf_counter()
-        res = run_monte_carlo(params, RunOptions(pose_source=source, laps=a.laps))
+        total = len(TERRAINS) * len(CONFIGS) * a.n
+        done = 0
+
+        def finished(ev: McProgress, source: str = source, total: int = total) -> None:
+            nonlocal done
+            if ev.run is not None:
+                done += 1
+                r = ev.run
+                print(f"{source} {done}/{total}: {r.terrain} / {r.config} seed {r.seed} "
+                      f"max E {r.max_E:.3f} m, true {r.max_E_true:.3f} m, {r.wall_s:.0f} s",
+                      file=sys.stderr, flush=True)
+
+        res = run_monte_carlo(params, RunOptions(pose_source=source, laps=a.laps),
+                              on_progress=finished)
         wall = time.perf_counter() - t0
         console.print(monte_carlo_table(res))
         per_run = sum(r.wall_s for r in res.runs) / len(res.runs)
