@@ -31,7 +31,8 @@ from vslam.slam.backend.pose_graph import (
     relative_poses,
 )
 from vslam.slam.places.loop_verify import LoopKeyframe, verify_loop
-from vslam.slam.places.place_index import PlaceIndex, Vocabulary
+from vslam.slam.places.place_index import PlaceIndex
+from vslam.slam.places.vocabulary import Vocabulary
 
 CAM = StereoCamera(fx=450.0, fy=450.0, cx=376.0, cy=240.0, baseline=0.32, width=752, height=480)
 SIGMA2 = 1.2 ** (2 * np.arange(8))

@@ -65,7 +65,8 @@ class KeyframeProbe:
 
     def __init__(self, gt_T: np.ndarray, gt_s: np.ndarray, old_gap: float, gap_m: float) -> None:
         from vslam.slam.geometry import invert
-        from vslam.slam.places.place_index import PlaceIndex, Vocabulary
+        from vslam.slam.places.place_index import PlaceIndex
+        from vslam.slam.places.vocabulary import Vocabulary
 
         self.gt_T = gt_T  # (N,4,4) truth camera poses, frame index aligned
         self.gt_s = gt_s  # (N,) truth path length at each frame

@@ -27,12 +27,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from vslam.slam.places.place_index import (
-    BowVector,
-    PlaceIndex,
-    Vocabulary,
-    descriptors_from_sequences,
-)
+from vslam.slam.places.place_index import PlaceIndex
+from vslam.slam.places.vocabulary import BowVector, Vocabulary, descriptors_from_sequences
 
 ROOT = Path(__file__).resolve().parents[1]
 KITTI = ROOT.parent / "shared" / "data" / "kitti_clip"

@@ -59,7 +59,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
 
 def run_train(args: argparse.Namespace) -> int:
     """Collect descriptors, train, save; print a one-line JSON summary."""
-    from vslam.slam.places.place_index import Vocabulary, descriptors_from_sequences
+    from vslam.slam.places.vocabulary import Vocabulary, descriptors_from_sequences
 
     for name, val, lo in (
         ("--k", args.k, 2),
@@ -104,7 +104,7 @@ def run_train(args: argparse.Namespace) -> int:
 
 def run_info(args: argparse.Namespace) -> int:
     """Print k, levels and word count of a vocabulary file."""
-    from vslam.slam.places.place_index import Vocabulary
+    from vslam.slam.places.vocabulary import Vocabulary
 
     vocab = Vocabulary.load(args.vocab)
     info = {

@@ -19,7 +19,8 @@ from vslam.slam.backend.global_ba import GlobalBAParams
 from vslam.slam.backend.map import KeyFrame, Map
 from vslam.slam.frontend.frame import Pyramid
 from vslam.slam.places.loop_closing import LoopCloser, LoopClosingParams
-from vslam.slam.places.place_index import PlaceIndex, Vocabulary
+from vslam.slam.places.place_index import PlaceIndex
+from vslam.slam.places.vocabulary import Vocabulary
 from vslam.slam.run import run_slam
 from vslam.slam.settings import Settings
 from vslam.slam.system import Slam

@@ -221,7 +221,8 @@ def test_synthetic_repetitive_world_revisits_accepted_lookalikes_rejected() -> N
     with 0.3 px disparity noise (the stereo matcher is tested elsewhere)."""
     from vslam.io.synthetic import SyntheticWorld, lemniscate, preset
     from vslam.slam.frontend.features import OrbExtractor, OrbParams
-    from vslam.slam.places.place_index import PlaceIndex, Vocabulary
+    from vslam.slam.places.place_index import PlaceIndex
+    from vslam.slam.places.vocabulary import Vocabulary
 
     rng = np.random.default_rng(0)
     path = lemniscate(laps=1.0, rate=1.0)

@@ -11,9 +11,9 @@ from numpy.typing import NDArray
 
 from vslam.cli.main import main
 from vslam.errors import FormatError, InputFileError
-from vslam.slam.places.place_index import (
+from vslam.slam.places.place_index import PlaceIndex
+from vslam.slam.places.vocabulary import (
     BowVector,
-    PlaceIndex,
     PlaceIndexError,
     Vocabulary,
     bow_score,
@@ -388,7 +388,7 @@ def test_synthetic_revisited_views_rank_first() -> None:
     from scipy.spatial.transform import Rotation
 
     from vslam.io.synthetic import SyntheticWorld, lemniscate, preset
-    from vslam.slam.places.place_index import _extractor
+    from vslam.slam.places.vocabulary import _extractor
 
     path = lemniscate(laps=1.0, rate=1.0)
     world = SyntheticWorld(preset("default", seed=0), path_xy=path.xy)
@@ -423,7 +423,7 @@ def test_kitti_revisited_views_rank_first(shared_data: Path) -> None:
     next two left images (1.2-2.4 m on). With the default (synthetic) vocabulary the own
     keyframe ranks first and keyframes >= 20 frames (24 m) away score lower."""
     from vslam.io import open_sequence
-    from vslam.slam.places.place_index import _extractor
+    from vslam.slam.places.vocabulary import _extractor
 
     with open_sequence(KITTI.format(root=shared_data)) as seq:
         frames = list(seq)

@@ -23,7 +23,8 @@ class KeyframeDatabase:
     grouped by covisibility."""
 
     def __init__(self, vocabulary: object) -> None:
-        from vslam.slam.places.place_index import PlaceIndex, Vocabulary
+        from vslam.slam.places.place_index import PlaceIndex
+        from vslam.slam.places.vocabulary import Vocabulary
 
         assert isinstance(vocabulary, Vocabulary)
         self.vocab = vocabulary
@@ -34,7 +35,7 @@ class KeyframeDatabase:
     def default(cls) -> KeyframeDatabase | None:
         """A database over the package's default vocabulary, or None when it cannot load."""
         try:
-            from vslam.slam.places.place_index import Vocabulary
+            from vslam.slam.places.vocabulary import Vocabulary
 
             return cls(Vocabulary.default())
         except Exception as err:  # no vocabulary: relocalisation falls back to brute force

@@ -22,11 +22,11 @@ _LAZY = {
     "estimate_se3_ransac": "loop_verify",
     "verify_loop": "loop_verify",
     "PlaceIndex": "place_index",
-    "PlaceIndexError": "place_index",
-    "BowVector": "place_index",
-    "Vocabulary": "place_index",
-    "bow_score": "place_index",
-    "descriptors_from_sequences": "place_index",
+    "PlaceIndexError": "vocabulary",
+    "BowVector": "vocabulary",
+    "Vocabulary": "vocabulary",
+    "bow_score": "vocabulary",
+    "descriptors_from_sequences": "vocabulary",
 }
 
 __all__ = [

@@ -68,7 +68,8 @@ from vslam.slam.places.loop_verify import (
     LoopVerifyParams,
     verify_loop,
 )
-from vslam.slam.places.place_index import BowVector, PlaceIndex, Vocabulary
+from vslam.slam.places.place_index import PlaceIndex
+from vslam.slam.places.vocabulary import BowVector, Vocabulary
 
 __all__ = ["EssentialGraph", "LoopClosedEvent", "LoopCloser", "LoopClosingParams"]
 

@@ -24,7 +24,7 @@ from scipy.spatial.transform import Rotation
 
 from vslam.camera import StereoCamera
 from vslam.errors import VslamError
-from vslam.slam.places.place_index import hamming_matrix
+from vslam.slam.places.vocabulary import hamming_matrix
 
 __all__ = [
     "LoopConsistency",
