@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-fast lint bench clean venv
+.PHONY: demo test test-fast fuzz lint bench clean venv
 
 # (Re)install only when the venv is missing or pyproject.toml is newer than the last install.
 $(STAMP): pyproject.toml
@@ -23,6 +23,10 @@ test: $(STAMP)
 
 test-fast: $(STAMP)
 	$(BIN)/python -m pytest -m "not slow"
+
+# The reader fuzz suite with 20x the cases `make test` runs (tests/fuzz_support.py: BUDGET).
+fuzz: $(STAMP)
+	HYPOTHESIS_PROFILE=fuzz $(BIN)/python -m pytest tests/test_fuzz_*.py -q
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

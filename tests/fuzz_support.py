@@ -43,15 +43,14 @@ T = TypeVar("T")
 
 #: Generated cases per reader test under the default profile (``make test``).
 BUDGET: dict[str, int] = {
-    "tum": 150,
-    "kitti": 150,
-    "euroc": 150,
-    "facade": 100,
-    "bag": 40,
-    "bag_bytes": 40,
-    "uri": 150,
-    "settings": 150,
-    "grid": 150,
+    "tum": 250,
+    "kitti": 250,
+    "euroc": 250,
+    "bag": 50,
+    "bag_bytes": 50,
+    "uri": 250,
+    "settings": 250,
+    "grid": 250,
 }
 #: ``make fuzz`` (profile ``fuzz``) runs this many times more cases per test.
 FUZZ_FACTOR = 20
