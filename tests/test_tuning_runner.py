@@ -30,7 +30,7 @@ from tuning.runner import (
     run_jobs,
     variant_of,
 )
-from tuning.store import ClaimResult, Owner, ResultsStore, RunKey
+from tuning.store import SCHEMA_VERSION, ClaimResult, Owner, ResultsStore, RunKey
 from tuning.sweep import SweepConfig, run_sweep
 
 FAKE = str(Path(__file__).with_name("tuning_fake_run.py"))
@@ -228,7 +228,7 @@ def test_database_of_the_old_schema_still_resumes(tmp_path: Path) -> None:
     assert (res.ran, res.skipped) == (2, 2)  # cells 0, 1 reused; 2 (25 frames), 3 (running)
     with ResultsStore(db) as store:
         rows = store.rows()
-        assert int(store._conn.execute("PRAGMA user_version").fetchone()[0]) == 2
+        assert int(store._conn.execute("PRAGMA user_version").fetchone()[0]) == SCHEMA_VERSION == 3
     variant = variant_of(None, ())[0]
     current = {r.key.settings_hash: r for r in rows if r.key.variant == variant}
     assert set(current) == {settings_hash(c) for c in cells}

@@ -10,7 +10,9 @@ on one database never execute the same run; a sweep that stops releases its in-f
 
 Schema history (``PRAGMA user_version``): 0/1 — key (settings hash by sha1 of the cell,
 sequence, repetition), no owner; 2 — variant column, owner lease, ``interrupted`` status,
-settings hash of ``vslam.slam.settings``. Opening an old database migrates it in place.
+settings hash of ``vslam.slam.settings``; 3 — ``attempts`` (how many times the stored result's
+run was started, > 1 when a Ray node died under it; NULL for rows from before). Opening an old
+database migrates it in place.
 """
 
 from __future__ import annotations
@@ -45,7 +47,7 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 #: The schema this code writes (``PRAGMA user_version``).
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
 #: Variant given to rows migrated from schema 1, whose other arguments were never recorded.
 LEGACY_VARIANT = "legacy"
 #: A lease whose heartbeat is older than this is expired even if its owner looks alive.
@@ -72,12 +74,13 @@ CREATE TABLE IF NOT EXISTS runs (
     owner_pid     INTEGER,
     owner_token   TEXT,
     heartbeat_at  REAL,
+    attempts      INTEGER,
     PRIMARY KEY (settings_hash, sequence, repetition, variant)
 );
 """
 
 _COLS = ("settings_hash, sequence, repetition, variant, settings_json, seed, status, error,"
-         " metrics_json, wall_s, out_dir, owner_host, owner_pid")
+         " metrics_json, wall_s, out_dir, owner_host, owner_pid, attempts")
 
 
 @dataclass(frozen=True, order=True)
@@ -103,6 +106,7 @@ class RunRow:
     wall_s: float | None
     out_dir: str | None
     owner: str | None = None
+    attempts: int | None = None
 
 
 @dataclass(frozen=True)
@@ -184,6 +188,8 @@ class ResultsStore:
                 cols = {r[1] for r in c.execute("PRAGMA table_info(runs)")}
                 if "variant" not in cols:
                     self._migrate_v1(c)
+                elif "attempts" not in cols:
+                    self._migrate_v2(c)
             c.execute(_SCHEMA)
             c.execute(f"PRAGMA user_version={SCHEMA_VERSION}")
 
@@ -210,6 +216,12 @@ class ResultsStore:
         c.execute("DROP TABLE runs_v1")
         log.warning("%s: migrated %d results rows from schema 1 (%d merged duplicates)",
                     self.path, kept, len(old) - kept)
+
+    def _migrate_v2(self, c: sqlite3.Connection) -> None:
+        """Schema 2 → 3: an ``attempts`` column, NULL (not recorded) for the existing rows."""
+        c.execute("ALTER TABLE runs ADD COLUMN attempts INTEGER")
+        n = int(c.execute("SELECT COUNT(*) FROM runs").fetchone()[0])
+        log.info("%s: results schema 2 -> 3 (attempts column; %d rows kept)", self.path, n)
 
     def close(self) -> None:
         """Close the connection."""
@@ -337,18 +349,20 @@ class ResultsStore:
             )
 
     def mark_finished(self, key: RunKey, *, ok: bool, metrics: Mapping[str, Any] | None,
-                      error: str | None, wall_s: float, owner: Owner | None = None) -> bool:
-        """Record a run's outcome: its figures when ``ok``, its error text otherwise.
+                      error: str | None, wall_s: float, owner: Owner | None = None,
+                      attempts: int | None = 1) -> bool:
+        """Record a run's outcome: its figures when ``ok``, its error text otherwise, and
+        how many times it was started (``attempts``).
 
         With ``owner``, only while that owner still holds the lease; returns False (and logs)
         when the lease was lost to another sweep, whose own result then stands.
         """
         q = ("UPDATE runs SET status=?, error=?, metrics_json=?, finished_at=?, wall_s=?,"
-             " owner_token=NULL WHERE settings_hash=? AND sequence=? AND repetition=?"
+             " attempts=?, owner_token=NULL WHERE settings_hash=? AND sequence=? AND repetition=?"
              " AND variant=?")
         args: list[Any] = ["ok" if ok else "failed", error,
                            json.dumps(dict(metrics)) if metrics is not None else None,
-                           time.time(), wall_s, key.settings_hash, key.sequence,
+                           time.time(), wall_s, attempts, key.settings_hash, key.sequence,
                            key.repetition, key.variant]
         if owner is not None:
             q += " AND owner_token=? AND status='running'"
@@ -376,8 +390,9 @@ class ResultsStore:
         return [
             RunRow(RunKey(h, s, int(r), v), json.loads(sj), int(seed), st, err,
                    json.loads(mj) if mj else {}, w, od,
-                   f"{host}:{pid}" if host is not None else None)
-            for h, s, r, v, sj, seed, st, err, mj, w, od, host, pid in found
+                   f"{host}:{pid}" if host is not None else None,
+                   int(att) if att is not None else None)
+            for h, s, r, v, sj, seed, st, err, mj, w, od, host, pid, att in found
         ]
 
     def finished_keys(self, include_failed: bool = True) -> set[RunKey]:

@@ -27,10 +27,21 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.add_argument("sequences", nargs="+", metavar="SEQUENCE", help="sequence URIs")
     p.add_argument("--grid", default="paper", help="'paper' (12 cells) or a grid YAML file")
     p.add_argument("--repeat", type=int, default=1, help="repetitions per cell (default 1)")
-    p.add_argument("--workers", type=int, default=max(1, (os.cpu_count() or 2) // 2),
-                   help="concurrent runs for the local executor")
+    p.add_argument("--workers", type=int, default=None,
+                   help="concurrent runs for the local executor (default: floor(CPUs / "
+                   "--cpus-per-run); when given, --workers wins over --cpus-per-run)")
+    p.add_argument("--cpus-per-run", type=int, default=2, metavar="N",
+                   help="CPUs one run uses (default 2: tracking + mapping + BA); each Ray task "
+                   "reserves N CPUs, the local pool runs floor(CPUs / N) at once")
     p.add_argument("--executor", choices=("local", "ray"), default="local")
-    p.add_argument("--ray-address", default=None, help="Ray cluster address (default: local)")
+    p.add_argument("--ray-address", default=None,
+                   help="Ray cluster address, e.g. HEAD:6379 (default: a local Ray)")
+    p.add_argument("--ship-data", action="store_true",
+                   help="with --executor ray: put each non-synthetic sequence folder into "
+                   "Ray's object store once (else it must exist at the same path on every "
+                   "node)")
+    p.add_argument("--ship-data-max-mb", type=float, default=2048.0, metavar="MB",
+                   help="--ship-data refuses a sequence larger than this (default 2048 MiB)")
     p.add_argument("--db", type=Path, default=None,
                    help="results store (default OUT/results.sqlite)")
     p.add_argument("--out", type=Path, default=Path("sweep_out"))
@@ -56,8 +67,27 @@ def _executor(args: argparse.Namespace):
     from tuning.runner import LocalExecutor, RayExecutor
 
     if args.executor == "ray":
-        return RayExecutor(address=args.ray_address)
+        return RayExecutor(address=args.ray_address, cpus_per_run=args.cpus_per_run,
+                           ship_data=args.ship_data,
+                           ship_max_bytes=int(args.ship_data_max_mb * 2**20))
     return LocalExecutor(workers=args.workers)
+
+
+def _check_cluster_args(args: argparse.Namespace) -> None:
+    """``--cpus-per-run`` and ``--ship-data`` checked (sizes included) before any run; the
+    local pool's workers resolved from the CPUs (``--workers`` wins)."""
+    from tuning.runner import check_ship_sizes, local_workers
+
+    if args.ship_data and args.executor != "ray":
+        raise SettingsError("--ship-data: only with --executor ray (local runs read the "
+                            "sequence in place)")
+    if not (args.ship_data_max_mb > 0 and args.ship_data_max_mb < float("inf")):
+        raise SettingsError(f"--ship-data-max-mb: expected a finite number > 0, got "
+                            f"{args.ship_data_max_mb!r}")
+    if args.ship_data:
+        check_ship_sizes(args.sequences, int(args.ship_data_max_mb * 2**20))
+    if args.executor == "local":
+        args.workers = local_workers(args.cpus_per_run, args.workers, os.cpu_count())
 
 
 def _launcher(text: str | None) -> tuple[str, ...] | None:
@@ -111,7 +141,9 @@ def run(args: argparse.Namespace) -> int:
     console = Console(stderr=True)
     check_counts(repeat=args.repeat, max_frames=args.max_frames, timeout_s=args.timeout,
                  workers=args.workers if args.executor == "local" else None,
-                 trials=args.trials if args.search == "optuna" else None)
+                 trials=args.trials if args.search == "optuna" else None,
+                 cpus_per_run=args.cpus_per_run)
+    _check_cluster_args(args)
     launcher = _launcher(args.launcher)
     extra_args = _realtime_args(args)
     spec = load_grid(args.grid)
