@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from functools import partial
+from pathlib import Path
 
 import numpy as np
 from hypothesis import event, given, settings
@@ -23,6 +24,7 @@ from tests.fuzz_support import (
     text_case,
     unit_quaternions,
 )
+from vslam.errors import FormatError
 from vslam.io.euroc_gt import read_euroc_gt
 from vslam.io.trajectories import read_trajectory
 from vslam.trajectory import Trajectory
@@ -88,3 +90,23 @@ def test_fuzz_euroc_gt(case: tuple[list[int], np.ndarray, bytes, str, str], entr
         with LogRecorder() as log:
             result = call_reader(fn, what)
         check_outcome(result, expect, log, what, _same(ns, truth), len(truth))
+
+
+def test_regression_inputs_the_fuzzing_found(tmp_path: Path) -> None:
+    """A whitespace-only line in a CSV (numpy reads it as a one-field row; once refused with
+    'cannot parse') is skipped; numbers Python's float() takes but numpy's parser does not
+    (``1_0``, non-ASCII digits) are refused naming line and column; a changed column count
+    is named at its line."""
+    row = "1000000000,1.5,0.0,0.0,1.0,0.0,0.0,0.0\n"
+    path = tmp_path / "gt.csv"
+    path.write_text(HEADER + row + "   \n" + row.replace("1000000000", "2000000000", 1))
+    traj = read_euroc_gt(path)
+    np.testing.assert_array_equal(traj.timestamps, [1.0, 2.0])
+    np.testing.assert_array_equal(traj.positions[:, 0], [1.5, 1.5])
+    for bad, where in ((row.replace("1.5", "1_5"), "line 3: column 2"),
+                       (row.replace("1.5", "١٫٥"), "line 3: column 2"),
+                       (row.rstrip("\n") + ",0.5\n", "line 3: 9 columns")):
+        path.write_text(HEADER + "  \n" + bad + row.replace("1000000000", "2000000000", 1)
+                        if "columns" not in where else HEADER + row + bad)
+        result = call_reader(partial(read_euroc_gt, path), bad)
+        assert isinstance(result, FormatError) and where in str(result), (bad, result)

@@ -8,6 +8,7 @@ reads back as the axes and fixed values written.
 from __future__ import annotations
 
 import math
+from pathlib import Path
 from typing import Any
 
 import yaml
@@ -16,7 +17,7 @@ from hypothesis import strategies as st
 
 from tests.fuzz_support import call_reader, examples, fresh_dir
 from tuning.grid import Grid, SearchSpace, load_grid
-from vslam.errors import VslamError
+from vslam.errors import SettingsError, VslamError
 
 KEYS = ["ORBextractor.nFeatures", "ORBextractor.iniThFAST", "Stereo.ThDepth", "ThDepth",
         "ORBextractor.scaleFactor", "Camera.fps"]
@@ -133,3 +134,23 @@ def test_fuzz_load_grid(case: tuple[bytes, Any, str]) -> None:
         assert not isinstance(result, VslamError), f"valid grid refused ({result}): {what}"
     if not isinstance(result, VslamError):
         _check_value(result, doc, what)
+
+
+def test_regression_inputs_the_fuzzing_found(tmp_path: Path) -> None:
+    """Grid files that once escaped as UnicodeDecodeError/ValueError/TypeError, or gave an
+    infinite optuna range, are one SettingsError naming the file; ``low: 1e3`` (a string to
+    PyYAML) still reads as 1000."""
+    path = tmp_path / "g.yaml"
+    bad = [b"\x80", b"grid:\n  Stereo.ThDepth: {low: abc, high: 2}\n",
+           b"grid:\n  Stereo.ThDepth: {low: [1], high: 2}\n",
+           b"grid:\n  Stereo.ThDepth: {low: -.inf, high: 2}\n",
+           b"grid:\n  Stereo.ThDepth: {low: 1, high: .inf}\n",
+           b"grid:\n  Stereo.ThDepth: []\n"]
+    for data in bad:
+        path.write_bytes(data)
+        result = call_reader(lambda: load_grid(str(path)), repr(data))
+        assert isinstance(result, SettingsError) and str(path) in str(result), (data, result)
+    path.write_bytes(b"grid:\n  Stereo.ThDepth: {low: 1e1, high: 1e3}\n")
+    space = load_grid(str(path))
+    assert isinstance(space, SearchSpace)
+    assert space.ranges == (("Stereo.ThDepth", 10.0, 1000.0, False),)

@@ -14,7 +14,7 @@ from hypothesis import event, given, settings
 from hypothesis import strategies as st
 
 from tests.fuzz_support import call_reader, examples, fresh_dir
-from vslam.errors import VslamError
+from vslam.errors import SequenceError, VslamError
 from vslam.io.sequences import SequenceSpec, open_sequence, parse_uri
 from vslam.io.synthetic.sequence import COMMON_KEYS, PATH_KEYS
 
@@ -124,3 +124,18 @@ def test_fuzz_sequence_uri(case: tuple[str, str, list[tuple[str, str]], str | No
                 assert len(seq) >= 0 and seq.camera.width > 0, uri
             finally:
                 seq.close()
+
+
+def test_regression_inputs_the_fuzzing_found() -> None:
+    """``~user`` naming no user (once a RuntimeError) and sizes of billions of poses (once
+    allocated before any check) are one SequenceError."""
+    for uri in ("~&", "~nosuchuser_vslam/x", "kitti:~nosuchuser_vslam/x#00"):
+        result = call_reader(lambda: open_sequence(uri), uri)  # noqa: B023 - called at once
+        assert isinstance(result, VslamError), result
+        assert "does not exist" in str(result) or "not found" in str(result), result
+    for pairs in HUGE:
+        uri = "synthetic:lemniscate?" + "&".join(f"{k}={v}" for k, v in pairs)
+        if ("distance", "99999") in pairs:
+            uri = uri.replace("lemniscate", "straight")
+        result = call_reader(lambda: open_sequence(uri), uri)  # noqa: B023 - called at once
+        assert isinstance(result, SequenceError) and "2000000" in str(result), result

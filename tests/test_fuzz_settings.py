@@ -9,6 +9,7 @@ values written.
 from __future__ import annotations
 
 import math
+from pathlib import Path
 from typing import Any
 
 from hypothesis import event, given, settings
@@ -153,3 +154,41 @@ def test_fuzz_load_settings(case: tuple[bytes, Any, str], strict: bool) -> None:
         assert not isinstance(result, VslamError), f"valid file refused ({result}): {what}"
     if not isinstance(result, VslamError):
         _check(result, expect, what)
+
+
+LEGACY = ("%YAML:1.0\n---\nCamera.fx: 500.0\nCamera.fy: 500.0\nCamera.cx: 320.0\n"
+          "Camera.cy: 240.0\nCamera.bf: 50.0\nCamera.width: 640\nCamera.height: 480\n")
+PINHOLE = ("%YAML:1.0\n---\nFile.version: \"1.0\"\nCamera.type: \"PinHole\"\n"
+           + "".join(f"Camera{i}.{k}: {v}\n" for i in (1, 2)
+                     for k, v in (("fx", "500.0"), ("fy", "500.0"), ("cx", "320.0"),
+                                  ("cy", "240.0"), ("k1", "0.0"), ("k2", "0.0"), ("p1", "0.0"),
+                                  ("p2", "0.0")))
+           + "Stereo.T_c1_c2: " + T_C1_C2.format(b="0.1") + "\n"
+           + "Camera.width: 640\nCamera.height: 480\n")
+
+
+def _set(text: str, key: str, value: str) -> str:
+    """``text`` with the value of top-level ``key`` replaced (matrices: up to the next key)."""
+    lines = text.splitlines(keepends=True)
+    i = next(i for i, ln in enumerate(lines) if ln.startswith(f"{key}:"))
+    j = next((j for j in range(i + 1, len(lines)) if not lines[j].startswith(" ")), len(lines))
+    return "".join([*lines[:i], f"{key}: {value}\n", *lines[j:]])
+
+
+def test_regression_inputs_the_fuzzing_found(tmp_path: Path) -> None:
+    """Inputs that once escaped as other exceptions (or read a list as 1.8e308) are one error;
+    the unmutated files read (independent check of the two camera blocks)."""
+    path = tmp_path / "s.yaml"
+    for base in (LEGACY, PINHOLE):
+        path.write_text(base)
+        cam = load_settings(path).camera
+        assert cam is not None and (cam.width, cam.height) == (640, 480)
+    cases = [(LEGACY, "Camera.width", v) for v in (".nan", ".inf", "2147483648", "640.5")]
+    cases += [(LEGACY, "Camera.fx", "0.0"), (LEGACY, "Camera.cx", "[1, 2]"),
+              (LEGACY, "Camera.cy", "{a: 1}"), (PINHOLE, "Stereo.T_c1_c2", ".nan"),
+              (PINHOLE, "Stereo.T_c1_c2", "[1, 2]"), (PINHOLE, "Camera1.k1", "[0, 0]")]
+    for base, key, value in cases:
+        path.write_text(_set(base, key, value))
+        result = call_reader(lambda: load_settings(path), f"{key}: {value}")
+        assert isinstance(result, VslamError), f"{key}: {value} accepted"
+        assert key.split(".")[-1] in str(result) or "Camera" in str(result), str(result)

@@ -296,7 +296,7 @@ def _fs_real(fs: Any, key: str, path: Path, required: bool = True) -> float | No
             return float(node.string())
         except ValueError as err:
             raise FormatError(f"{path}: {key} must be a number, got {node.string()!r}") from err
-    if not (node.isInt() or node.isReal()):  # real() of a list or mapping is a silent 0
+    if not (node.isInt() or node.isReal()):  # real() of a list or mapping is DBL_MAX
         raise FormatError(f"{path}: {key} must be a number, got a list or mapping")
     return float(node.real())
 
