@@ -319,3 +319,16 @@ def test_real_slam_too_slow_stops_on_stale_poses_and_says_why(tmp_path: Path) ->
     took = float(text.split("took ")[1].split(" s")[0])
     assert took >= 20 * run["slam"]["proc_ms_p50"] / 1e3 * 0.99 - 0.005
     assert "--slam-time-scale 20" in text and "rerun with --slam-time-scale" in text
+
+
+def test_cli_monte_carlo_json_on_stdout_is_the_only_stdout(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    rc = main(["closed-loop", "--quiet", "--pose-source", "truth", "--terrain", "asphalt",
+               "--config", "no-nmpc", "--laps", "0.01", "--monte-carlo", "1", "--json", "-"])
+    assert rc == 0
+    cap = capsys.readouterr()
+    doc = json.loads(cap.out)  # nothing but the JSON document
+    assert doc["settings"]["n"] == 1 and len(doc["runs"]) == 1
+    assert doc["cells"][0]["n"] == 1 and doc["cells"][0]["max_E"]["max"] == doc["runs"][0]["max_E"]
+    assert "P(barrier stop)" in cap.err  # the table went to stderr

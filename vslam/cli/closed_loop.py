@@ -302,9 +302,9 @@ def _monte_carlo_cli(args: argparse.Namespace, terrains: tuple[str, ...],
             progress.update(tasks[s.index], completed=ev.fraction)
 
         result = run_monte_carlo(params, options, on_progress=on_progress)
-    out_console = Console()
+    out_console = console if args.json == "-" else Console()  # JSON on stdout: table on stderr
     if not out_console.is_terminal:  # pipes and captures: room for the whole table
-        out_console = Console(width=200)
+        out_console = Console(width=200, stderr=out_console.stderr)
     out_console.print(monte_carlo_table(result))
     for r in result.runs:
         if r.stop_explained:
