@@ -21,6 +21,7 @@ from numpy.typing import NDArray
 
 from vslam.camera import StereoCamera
 from vslam.errors import SequenceError
+from vslam.io.synthetic.light import Lighting
 from vslam.io.synthetic.rig import CameraMount, camera_pose_from_robot
 from vslam.io.synthetic.world import (
     GroundLevel,
@@ -423,6 +424,28 @@ class ViewRenderer:
         np.copyto(dep[ya:yb, xa:xb], zq, where=(cover >= 128) & (zq > 0))
 
 
+def _line_blur(img: F32, motion_px: tuple[float, float]) -> F32:
+    """Average of the image along a straight motion of (dx, dy) px (the exposure's smear)."""
+    dx, dy = float(motion_px[0]), float(motion_px[1])
+    length = math.hypot(dx, dy)
+    if length < 0.25:
+        return img
+    r = math.ceil(0.5 * length) + 1
+    k = np.zeros((2 * r + 1, 2 * r + 1), np.float32)
+    n = max(3, math.ceil(2 * length) + 1)
+    for s in np.linspace(-0.5, 0.5, n):
+        x, y = r + s * dx, r + s * dy
+        x0, y0 = math.floor(x), math.floor(y)
+        fx, fy = x - x0, y - y0
+        # Bilinear splat of each sample keeps sub-pixel smear lengths.
+        k[y0, x0] += (1 - fx) * (1 - fy)
+        k[y0, x0 + 1] += fx * (1 - fy)
+        k[y0 + 1, x0] += (1 - fx) * fy
+        k[y0 + 1, x0 + 1] += fx * fy
+    k /= k.sum()
+    return cv2.filter2D(img, -1, k, borderType=cv2.BORDER_REPLICATE)
+
+
 class SyntheticWorld:
     """A procedural work site with a rectified stereo rig: render a pair at any camera pose.
 
@@ -444,6 +467,8 @@ class SyntheticWorld:
         scene: Scene | None = None,
         cache: bool = False,
         threads: bool | None = None,
+        T_cleft_cright: F64 | None = None,
+        lighting: Lighting | None = None,
     ) -> None:
         self.params = params or WorldParams()
         self.mount = mount or CameraMount()
@@ -462,7 +487,10 @@ class SyntheticWorld:
         use_threads = (os.cpu_count() or 1) > 1 if threads is None else threads
         self._pool = ThreadPoolExecutor(1, thread_name_prefix="synth-right") if use_threads \
             else None
-        self._T_lr = self.mount.T_cleft_cright()
+        # The true right camera (a mis-rectified rig differs from the mount's pure shift).
+        self._T_lr = (self.mount.T_cleft_cright() if T_cleft_cright is None
+                      else np.asarray(T_cleft_cright, dtype=np.float64))
+        self.lighting = lighting
         self._vignette = self._vignette_map()
         rng = np.random.default_rng([self.sensor.seed, 991])
         m = 24
@@ -487,42 +515,51 @@ class SyntheticWorld:
 
     def render(
         self, T_w_cleft: F64, *, index: int = 0, depth: bool = False, clean: bool = False,
-        exposure_poses: F64 | None = None,
+        exposure_poses: F64 | None = None, time: float = 0.0,
+        motion_px: tuple[float, float] | None = None,
     ) -> tuple[U8, U8] | tuple[U8, U8, F32]:
         """Stereo pair at left-camera pose ``T_w_cleft`` (4×4); frame ``index`` seeds noise.
 
         ``clean=True`` skips all sensor effects. ``exposure_poses`` ((k,4,4) left poses over
         the exposure) averages k renders for motion blur. Left and right are rendered
-        concurrently when the world was made with ``threads=True``.
+        concurrently when the world was made with ``threads=True``. ``time`` (s) drives the
+        world's lighting (if any); ``motion_px`` (dx, dy) is the image motion over the exposure
+        (vibration), applied as an analytic line blur.
         """
         T = np.asarray(T_w_cleft, dtype=np.float64)
         if T.shape != (4, 4) or not np.isfinite(T).all():
             raise SequenceError(f"camera pose must be a finite 4x4 matrix, got shape {T.shape}")
         poses = [T] if exposure_poses is None else list(np.asarray(exposure_poses, float))
         if self._pool is not None:
-            fut = self._pool.submit(self._render_side, 1, poses, index, False, clean)
-            left, depth_img = self._render_side(0, poses, index, depth, clean)
+            fut = self._pool.submit(self._render_side, 1, poses, index, False, clean, time,
+                                    motion_px)
+            left, depth_img = self._render_side(0, poses, index, depth, clean, time, motion_px)
             right, _ = fut.result()
         else:
-            left, depth_img = self._render_side(0, poses, index, depth, clean)
-            right, _ = self._render_side(1, poses, index, False, clean)
+            left, depth_img = self._render_side(0, poses, index, depth, clean, time, motion_px)
+            right, _ = self._render_side(1, poses, index, False, clean, time, motion_px)
         if depth:
             assert depth_img is not None
             return left, right, depth_img
         return left, right
 
-    def _render_side(self, side: int, poses: list[F64], index: int, depth: bool, clean: bool
+    def _render_side(self, side: int, poses: list[F64], index: int, depth: bool, clean: bool,
+                     time: float = 0.0, motion_px: tuple[float, float] | None = None
                      ) -> tuple[U8, F32 | None]:
         """One camera of the pair: render (averaging exposure poses), then sensor effects."""
         view = self._views[side]
         acc: F32 | None = None
         depth_img: F32 | None = None
+        lit = self.lighting is not None and not clean
+        light_depth: F32 | None = None
         for j, P in enumerate(poses):
             pose = P if side == 0 else P @ self._T_lr
-            want_depth = depth and j == len(poses) // 2
+            mid = j == len(poses) // 2
+            want_depth = (depth or lit) and mid
             img, dep = view.render(pose, want_depth)
             if want_depth and dep is not None:
-                depth_img = dep.copy()
+                depth_img = dep.copy() if depth else None
+                light_depth = dep.copy() if lit else None
             if len(poses) == 1 and clean:
                 return img.copy(), depth_img
             if acc is None:
@@ -534,6 +571,18 @@ class SyntheticWorld:
             acc *= np.float32(1.0 / len(poses))
         if clean:
             return cv2.convertScaleAbs(acc), depth_img
+        if lit:
+            assert self.lighting is not None
+            P = poses[len(poses) // 2]
+            pose = P if side == 0 else P @ self._T_lr
+            gain, trans, add = self.lighting.maps(pose, light_depth, time)
+            # Scene light, then haze toward the airlight, then the lens's glare veil; the
+            # auto-exposure gain multiplies the whole (it is the sensor's gain).
+            air = np.float32(self.lighting.params.airlight)
+            acc = (acc * gain - air) * trans + (air + add)
+            acc *= np.float32(self.lighting.exposure(index))
+        if motion_px is not None:
+            acc = _line_blur(acc, motion_px)
         return self._sensor(acc, index, side), depth_img
 
     def close(self) -> None:

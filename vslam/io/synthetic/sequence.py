@@ -21,7 +21,9 @@ from numpy.typing import NDArray
 from vslam.camera import StereoFrame
 from vslam.errors import SequenceError
 from vslam.io.sequences import BaseSequence
+from vslam.io.synthetic.calib import CalibErrors
 from vslam.io.synthetic.ins import InsNoise, ins_camera_trajectory
+from vslam.io.synthetic.light import Lighting, LightParams
 from vslam.io.synthetic.paths import (
     MAX_PATH_SAMPLES,
     PATH_NAMES,
@@ -31,12 +33,20 @@ from vslam.io.synthetic.paths import (
 )
 from vslam.io.synthetic.render import SensorModel, SyntheticWorld, default_camera
 from vslam.io.synthetic.rig import CameraMount, robot_poses
+from vslam.io.synthetic.terrain import (
+    HeightField,
+    TerrainParams,
+    VibrationParams,
+    body_poses,
+    vibration,
+)
 from vslam.io.synthetic.world import PRESETS, WorldParams
 from vslam.trajectory import Trajectory
 
 __all__ = [
     "COMMON_KEYS",
     "PATH_KEYS",
+    "SITE_DEFAULTS",
     "SyntheticConfig",
     "SyntheticSequence",
     "load_preset_file",
@@ -73,6 +83,65 @@ class SyntheticConfig:
     max_distance: float | None = None
     ins_tau: float = 0.0
     ins_rate: float = 20.0
+    # Work-site keys (None: the preset's value, else SITE_DEFAULTS): terrain, vibration,
+    # calibration errors, light and air.
+    terrain: float | None = None
+    terrain_wl_min: float | None = None
+    terrain_wl_max: float | None = None
+    stones: float | None = None
+    stone_height: float | None = None
+    ruts: float | None = None
+    vibration: float | None = None
+    vibration_m: float | None = None
+    shutter: float | None = None
+    calib_baseline_scale: float | None = None
+    calib_rot_deg: float | None = None
+    calib_fx_scale: float | None = None
+    calib_cx_px: float | None = None
+    clouds: float | None = None
+    cloud_scale: float | None = None
+    wind: float | None = None
+    shade: float | None = None
+    ae_tau: float | None = None
+    glare: float | None = None
+    sun_az: float | None = None
+    sun_el: float | None = None
+    haze: float | None = None
+
+    def site(self, key: str) -> float:
+        """Effective work-site value of ``key``: the URI's, else the preset's, else default."""
+        val = getattr(self, key)
+        if val is not None:
+            return float(val)
+        base = (PRESET_SITE.get(self.preset, {}) if self.preset in PRESETS
+                else load_preset_file(Path(self.preset), site=True))
+        return float(base.get(key, SITE_DEFAULTS[key]))
+
+    def terrain_params(self) -> TerrainParams:
+        """Ground roughness of this sequence."""
+        return TerrainParams(rms=self.site("terrain"), wl_min=self.site("terrain_wl_min"),
+                             wl_max=self.site("terrain_wl_max"), stones=self.site("stones"),
+                             stone_height=self.site("stone_height"),
+                             rut_depth=self.site("ruts"), seed=self.seed)
+
+    def vibration_params(self) -> VibrationParams:
+        """Rig vibration of this sequence."""
+        return VibrationParams(amp_deg=self.site("vibration"), amp_m=self.site("vibration_m"),
+                               seed=self.seed)
+
+    def calib_errors(self) -> CalibErrors:
+        """Errors of the calibration handed to SLAM."""
+        return CalibErrors(baseline_scale=self.site("calib_baseline_scale"),
+                           rot_deg=self.site("calib_rot_deg"),
+                           fx_scale=self.site("calib_fx_scale"), cx_px=self.site("calib_cx_px"))
+
+    def light_params(self) -> LightParams:
+        """Light and air of this sequence."""
+        return LightParams(clouds=self.site("clouds"), cloud_scale=self.site("cloud_scale"),
+                           wind=self.site("wind"), shade=self.site("shade"),
+                           ae_tau=self.site("ae_tau"), glare=self.site("glare"),
+                           sun_az_deg=self.site("sun_az"), sun_el_deg=self.site("sun_el"),
+                           haze=self.site("haze"), seed=self.seed)
 
     def world_params(self) -> WorldParams:
         """World parameters: the preset (a built-in name or a YAML file) plus overrides."""
@@ -89,6 +158,7 @@ class SyntheticConfig:
             over["max_distance"] = self.max_distance
         base: dict[str, Any] = (dict(PRESETS[self.preset]) if self.preset in PRESETS
                                 else load_preset_file(Path(self.preset)))
+        base = {k: v for k, v in base.items() if k not in SITE_DEFAULTS}
         merged = {**base, **over}
         far = float(merged.get("max_distance", WorldParams.max_distance))
         radius = float(merged.get("backdrop_radius", WorldParams.backdrop_radius))
@@ -160,6 +230,49 @@ COMMON_KEYS: dict[str, Callable[[str, str], Any]] = {
     "max_distance": _num(float, 1.0, 1000.0),
     "ins_tau": _num(float, 0.0, 3600.0),
     "ins_rate": _num(float, 1.0, 1000.0),
+    "terrain": _num(float, 0.0, 0.5),
+    "terrain_wl_min": _num(float, 0.05, 100.0),
+    "terrain_wl_max": _num(float, 0.05, 100.0),
+    "stones": _num(float, 0.0, 10.0),
+    "stone_height": _num(float, 0.0, 0.5),
+    "ruts": _num(float, 0.0, 0.5),
+    "vibration": _num(float, 0.0, 2.0),
+    "vibration_m": _num(float, 0.0, 0.05),
+    "shutter": _num(float, 0.0, 0.1),
+    "calib_baseline_scale": _num(float, 0.9, 1.1),
+    "calib_rot_deg": _num(float, -2.0, 2.0),
+    "calib_fx_scale": _num(float, 0.9, 1.1),
+    "calib_cx_px": _num(float, -50.0, 50.0),
+    "clouds": _num(float, 0.0, 0.9),
+    "cloud_scale": _num(float, 1.0, 10000.0),
+    "wind": _num(float, 0.0, 50.0),
+    "shade": _num(float, 0.0, 0.9),
+    "ae_tau": _num(float, 0.0, 60.0),
+    "glare": _num(float, 0.0, 1.0),
+    "sun_az": _num(float, -360.0, 360.0),
+    "sun_el": _num(float, 1.0, 89.0),
+    "haze": _num(float, 0.0, 0.1),
+}
+
+#: Defaults of the work-site keys (all effects off, exact calibration).
+SITE_DEFAULTS: dict[str, float] = {
+    "terrain": 0.0, "terrain_wl_min": 0.5, "terrain_wl_max": 5.0, "stones": 0.0,
+    "stone_height": 0.04, "ruts": 0.0, "vibration": 0.0, "vibration_m": 0.0, "shutter": 0.008,
+    "calib_baseline_scale": 1.0, "calib_rot_deg": 0.0, "calib_fx_scale": 1.0,
+    "calib_cx_px": 0.0, "clouds": 0.0, "cloud_scale": 30.0, "wind": 3.0, "shade": 0.0,
+    "ae_tau": 0.5, "glare": 0.0, "sun_az": 30.0, "sun_el": 25.0, "haze": 0.0,
+}
+
+#: Work-site keys of the built-in presets (their world keys are in ``world.PRESETS``);
+#: ``datasets/presets/<name>.yaml`` holds both.
+PRESET_SITE: dict[str, dict[str, float]] = {
+    "rough-site": {
+        "terrain": 0.03, "terrain_wl_min": 0.5, "terrain_wl_max": 5.0, "stones": 0.05,
+        "stone_height": 0.05, "ruts": 0.04, "vibration": 0.08, "vibration_m": 0.002,
+        "shutter": 0.01, "calib_baseline_scale": 1.003, "calib_rot_deg": 0.05,
+        "calib_fx_scale": 1.002, "calib_cx_px": 0.5, "clouds": 0.5, "shade": 0.45,
+        "ae_tau": 0.6, "glare": 0.35, "haze": 0.004,
+    },
 }
 
 #: Path-specific options per sequence name.
@@ -190,8 +303,10 @@ def parse_synthetic_params(name: str, params: Mapping[str, str]) -> SyntheticCon
     return cfg
 
 
-def load_preset_file(path: Path) -> dict[str, Any]:
-    """World parameters from a preset YAML file (a mapping of ``WorldParams`` fields)."""
+def load_preset_file(path: Path, site: bool = False) -> dict[str, Any]:
+    """World parameters from a preset YAML file (a mapping of ``WorldParams`` fields and
+    work-site keys); ``site=True`` returns the work-site keys (terrain, calibration, light)
+    instead of the world parameters."""
     import yaml
 
     try:
@@ -203,12 +318,14 @@ def load_preset_file(path: Path) -> dict[str, Any]:
     if not isinstance(data, dict):
         raise SequenceError(f"{path}: world preset must be a mapping of parameter: value")
     data = {k: v for k, v in data.items() if k not in ("name", "description")}
-    allowed = set(WorldParams.field_names())
+    allowed = set(WorldParams.field_names()) | set(SITE_DEFAULTS)
     bad = sorted(set(data) - allowed)
     if bad:
         raise SequenceError(f"{path}: unknown world parameter(s) {', '.join(bad)}: expected "
                             f"some of {', '.join(sorted(allowed))}")
-    return data
+    if site:
+        return {k: COMMON_KEYS[k](k, str(v)) for k, v in data.items() if k in SITE_DEFAULTS}
+    return {k: v for k, v in data.items() if k not in SITE_DEFAULTS}
 
 
 class SyntheticSequence(BaseSequence):
@@ -224,9 +341,18 @@ class SyntheticSequence(BaseSequence):
                  ins_noise: InsNoise | None = None) -> None:
         self.config = config
         self.mount = mount or CameraMount()
-        camera = default_camera(config.width, config.height, config.hfov, self.mount.baseline)
+        #: The calibration the world renders with; ``camera`` is the one handed to SLAM.
+        self.true_camera = default_camera(config.width, config.height, config.hfov,
+                                          self.mount.baseline)
+        self.calib_errors = config.calib_errors()
+        camera = self.calib_errors.given_camera(self.true_camera)
         self.path = config.path()
-        self._cam_mats = self.path.camera_matrices(self.mount)
+        tp = config.terrain_params()
+        self.height_field = HeightField(tp) if tp.active else None
+        self.vibration = config.vibration_params()
+        self._rough = self.height_field is not None or self.vibration.active
+        self._cam_mats = (self._body(self.path.timestamps) @ self.mount.T_base_cleft()
+                          if self._rough else self.path.camera_matrices(self.mount))
         gt = Trajectory.from_matrices(self.path.timestamps, self._cam_mats, name="ground_truth")
         super().__init__(config.uri(), camera, gt)
         noise = ins_noise or InsNoise(tau=config.ins_tau)
@@ -237,7 +363,8 @@ class SyntheticSequence(BaseSequence):
                                 f"{MAX_PATH_SAMPLES} INS samples; lower ins_rate or shorten it")
         t_ins = np.arange(0.0, float(self.path.timestamps[-1]) + 1e-9, 1.0 / config.ins_rate)
         bx, by, byaw = self.path.at(t_ins)
-        self.ins = ins_camera_trajectory(robot_poses(bx, by, byaw), t_ins,
+        ins_base = self._body(t_ins) if self._rough else robot_poses(bx, by, byaw)
+        self.ins = ins_camera_trajectory(ins_base, t_ins,
                                          self.mount.T_base_cleft(), noise, config.seed,
                                          config.ins_rate)
         self._world: SyntheticWorld | None = None
@@ -248,9 +375,34 @@ class SyntheticSequence(BaseSequence):
         if self._world is None:
             c = self.config
             sensor = SensorModel(noise=c.noise, exposure=c.exposure, blur=c.blur, seed=c.seed)
-            self._world = SyntheticWorld(c.world_params(), self.camera, self.mount, sensor,
-                                         path_xy=self.site_path(), cache=True)
+            light = c.light_params()
+            lighting = None
+            if light.active:
+                lighting = Lighting(light, self.true_camera)
+                lighting.set_exposure(self._cam_mats, self.path.timestamps)
+            t_lr = (None if self.calib_errors.rot_deg == 0
+                    else self.calib_errors.true_right(self.mount.T_cleft_cright()))
+            self._world = SyntheticWorld(c.world_params(), self.true_camera, self.mount, sensor,
+                                         path_xy=self.site_path(), cache=True,
+                                         T_cleft_cright=t_lr, lighting=lighting)
         return self._world
+
+    def _body(self, t: NDArray[np.float64]) -> NDArray[np.float64]:
+        """(N,4,4) 6-DoF base poses at times ``t`` on the rough ground, with vibration."""
+        x, y, yaw = self.path.at(t)
+        vib = vibration(t, self.vibration) if self.vibration.active else None
+        return body_poses(x, y, yaw, self.height_field, vib=vib)
+
+    def _motion_px(self, index: int) -> tuple[float, float] | None:
+        """Image motion (px) of the optical axis over the shutter (vibration blur)."""
+        if not self.vibration.active:
+            return None
+        sh = self.config.site("shutter")
+        t0 = float(self.path.timestamps[index])
+        a, b = self._body(np.array([t0 - 0.5 * sh, t0 + 0.5 * sh])) @ self.mount.T_base_cleft()
+        d = a[:3, :3].T @ b[:3, :3] @ np.array([0.0, 0.0, 1.0])
+        c = self.true_camera
+        return (c.fx * d[0] / d[2], c.fy * d[1] / d[2])
 
     def __len__(self) -> int:
         return len(self.path)
@@ -272,8 +424,13 @@ class SyntheticSequence(BaseSequence):
         """Render frame ``index`` (deterministic: same seed and index → same images)."""
         if not 0 <= index < len(self):
             raise SequenceError(f"{self.uri}: frame index {index} out of range [0, {len(self)})")
-        left, right = self.world.render(self._cam_mats[index], index=index,
-                                        exposure_poses=self._exposure(index))  # type: ignore
+        if self._rough or self.world.lighting is not None:
+            left, right = self.world.render(  # type: ignore[misc]
+                self._cam_mats[index], index=index, exposure_poses=self._exposure(index),
+                time=float(self.path.timestamps[index]), motion_px=self._motion_px(index))
+        else:
+            left, right = self.world.render(self._cam_mats[index], index=index,
+                                            exposure_poses=self._exposure(index))  # type: ignore
         return StereoFrame(float(self.path.timestamps[index]), left, right, index)
 
     def _exposure(self, index: int) -> NDArray[np.float64] | None:
@@ -282,6 +439,8 @@ class SyntheticSequence(BaseSequence):
         if blur <= 0:
             return None
         t = self.path.timestamps[index] + np.linspace(-0.5, 0.5, 3) * blur / self.config.rate
+        if self._rough:
+            return self._body(t) @ self.mount.T_base_cleft()
         x, y, yaw = self.path.at(t)
         from vslam.io.synthetic.rig import camera_poses_from_robot
 

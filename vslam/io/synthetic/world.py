@@ -94,6 +94,8 @@ PRESETS: dict[str, dict[str, float | int]] = {
     "repetitive": {
         "repetition": 1.0, "soil": 0.25, "gravel": 0.25, "asphalt": 0.5, "density": 1.2,
     },
+    # Its terrain, calibration and light keys are in sequence.PRESET_SITE.
+    "rough-site": {"soil": 0.55, "gravel": 0.35, "asphalt": 0.10},
 }
 
 
