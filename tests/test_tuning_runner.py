@@ -9,6 +9,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import pickle
 import re
 import signal
 import socket
@@ -402,3 +403,135 @@ def test_a_running_sweep_keeps_its_leases_fresh(tmp_path: Path) -> None:
         assert [r.status for r in store.rows()] == ["ok"]
     assert (counts.ran, counts.skipped, counts.elsewhere) == (1, 0, 0)
     assert beats[1] - beats[0] > 0.4
+
+
+_V2_SCHEMA = """
+CREATE TABLE runs (
+    settings_hash TEXT NOT NULL, sequence TEXT NOT NULL, repetition INTEGER NOT NULL,
+    variant TEXT NOT NULL, variant_json TEXT NOT NULL, settings_json TEXT NOT NULL,
+    seed INTEGER NOT NULL,
+    status TEXT NOT NULL CHECK (status IN ('running', 'ok', 'failed', 'interrupted')),
+    error TEXT, metrics_json TEXT, started_at REAL, finished_at REAL, wall_s REAL,
+    out_dir TEXT, owner_host TEXT, owner_pid INTEGER, owner_token TEXT, heartbeat_at REAL,
+    PRIMARY KEY (settings_hash, sequence, repetition, variant));
+"""
+
+
+def test_database_of_schema_2_gains_attempts_and_resumes(tmp_path: Path) -> None:
+    """Schema 2 → 3: the rows stay (attempts NULL: not recorded), finished ones are not run
+    again, the rest run and store attempts = 1."""
+    db, out = tmp_path / "v2.sqlite", tmp_path / "out"
+    cells = GRID.cells()
+    variant, spec = variant_of(None, ())
+    con = sqlite3.connect(db)
+    con.executescript(_V2_SCHEMA)
+    con.execute("PRAGMA user_version=2")
+    for i, cell in enumerate(cells[:2]):
+        con.execute("INSERT INTO runs (settings_hash, sequence, repetition, variant,"
+                    " variant_json, settings_json, seed, status, metrics_json, wall_s, out_dir)"
+                    " VALUES (?,?,?,?,?,?,?,?,?,?,?)",
+                    (settings_hash(cell), "synthetic:a", 0, variant, json.dumps(spec),
+                     json.dumps(cell), 7, "ok", json.dumps({"ape_kf_rmse": 0.5 + i}), 1.0,
+                     str(tmp_path / f"old{i}")))
+    con.commit()
+    con.close()
+    cfg = SweepConfig(("synthetic:a",), GRID, db=db, out=out)
+    res = run_sweep(cfg, LocalExecutor(2, FAKE_CMD), validate=None, check_sequence=None)
+    assert (res.ran, res.skipped) == (2, 2)
+    with ResultsStore(db) as store:
+        assert int(store._conn.execute("PRAGMA user_version").fetchone()[0]) == 3
+        rows = {r.key.settings_hash: r for r in store.rows()}
+    assert len(rows) == 4
+    for i, cell in enumerate(cells):
+        row = rows[settings_hash(cell)]
+        assert row.status == "ok"
+        if i < 2:
+            assert row.attempts is None and row.metrics["ape_kf_rmse"] == 0.5 + i
+        else:
+            assert row.attempts == 1
+
+
+def test_default_launcher_is_the_interpreter_where_the_command_is_built(
+    monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A Ray node builds the command with its own ``sys.executable`` (not the driver's path,
+    which a pickled default would carry); an explicit launcher is kept as given."""
+    job = make_jobs(["synthetic:a"], GRID.cells()[:1], 1, Path("/x"))[0]
+    cmd = pickle.loads(pickle.dumps(RunCommand()))  # what a Ray task receives
+    monkeypatch.setattr(sys, "executable", "/node/venv/bin/python")
+    assert cmd(job)[:4] == ["/node/venv/bin/python", "-m", "vslam.cli", "run"]
+    assert RunCommand(("docker", "run", "img"))(job)[:4] == ["docker", "run", "img", "run"]
+
+
+def test_local_workers_follow_cpus_per_run_unless_workers_given(
+    caplog: pytest.LogCaptureFixture
+) -> None:
+    from tuning.runner import local_workers
+    from vslam.errors import SettingsError
+
+    assert [local_workers(2, None, n) for n in (2, 3, 8)] == [1, 1, 4]
+    assert local_workers(1, None, 8) == 8 and local_workers(3, None, 8) == 2
+    assert not caplog.records
+    assert local_workers(2, 3, 8) == 3 and not caplog.records  # --workers wins
+    assert local_workers(2, 3, 4) == 3
+    assert "3 workers x 2 CPUs per run = 6 CPUs > the 4" in caplog.text
+    caplog.clear()
+    assert local_workers(2, None, 1) == 1  # at least one run, even oversubscribed...
+    assert "1 workers x 2 CPUs per run = 2 CPUs > the 1" in caplog.text  # ...and said so
+    for bad in (0, -1, 1.5, True):
+        with pytest.raises(SettingsError, match="--cpus-per-run: expected an integer >= 1"):
+            local_workers(bad, None, 8)  # type: ignore[arg-type]
+
+
+def test_returned_files_are_capped_and_written_atomically(tmp_path: Path) -> None:
+    from tuning.runner import STDERR_MAX_BYTES, _collect, write_run_files
+
+    node = tmp_path / "node"
+    node.mkdir()
+    (node / "run.json").write_text('{"frames": 3}')
+    (node / "frames.tum").write_text("0 0 0 0 0 0 0 1\n")
+    (node / "stderr.log").write_bytes(b"a" * (STDERR_MAX_BYTES + 10) + b"LAST")
+    (node / "rec.rrd").write_bytes(b"r" * 100)
+    (node / "scratch.bin").write_bytes(b"x" * 10)  # not a result file: stays on the node
+    files, err = _collect(node, include_rerun=False, max_bytes=10 * STDERR_MAX_BYTES)
+    assert err is None and set(files) == {"run.json", "frames.tum", "stderr.log"}
+    log_bytes = files["stderr.log"]
+    assert log_bytes.startswith(b"[first 14 bytes cut on the node]\n")
+    assert log_bytes.endswith(b"LAST") and len(log_bytes.split(b"\n", 1)[1]) == STDERR_MAX_BYTES
+    files, err = _collect(node, include_rerun=True, max_bytes=10 * STDERR_MAX_BYTES)
+    assert err is None and files["rec.rrd"] == b"r" * 100
+    files, err = _collect(node, include_rerun=False, max_bytes=100)
+    assert err is not None and "over the 0.0 MiB that may return" in err
+    assert set(files) == {"stderr.log"}  # the reason still travels
+    out = tmp_path / "driver" / "run0"
+    write_run_files(out, {"run.json": b"old", "frames.tum": b"old"})
+    write_run_files(out, {"run.json": b'{"frames": 3}'})
+    assert sorted(p.name for p in out.iterdir()) == ["run.json"]  # replaced whole
+    assert (out / "run.json").read_bytes() == b'{"frames": 3}'
+    assert [p.name for p in out.parent.iterdir()] == ["run0"]  # no staging left behind
+
+
+@pytest.mark.slow
+def test_ray_ship_data_runs_on_the_node_local_copy(tmp_path: Path) -> None:
+    """--ship-data: each run reads the sequence from a copy extracted on its node (the URI
+    the run saw points there), identical to the driver's folder; the key keeps the driver's
+    URI."""
+    pytest.importorskip("ray", reason="ray is in the [cluster] extra")
+    seq_dir = tmp_path / "my_seq"
+    (seq_dir / "mav0").mkdir(parents=True)
+    (seq_dir / "mav0" / "data.csv").write_text("1,2,3\n")
+    uri = f"euroc:{seq_dir}"
+    jobs = make_jobs([uri], GRID.cells()[:2], 1, tmp_path / "runs")
+    seen: list[str] = []
+    with ResultsStore(tmp_path / "r.sqlite") as store:
+        ex = RayExecutor(num_cpus=2, argv_builder=FAKE_CMD, cpus_per_run=1, ship_data=True,
+                         on_node_result=lambda res: seen.append(res.node_dir))
+        run_jobs(jobs, store, ex)
+        rows = store.rows()
+    assert [r.status for r in rows] == ["ok", "ok"] and {r.key.sequence for r in rows} == {uri}
+    assert len(seen) == 2
+    for r in rows:
+        ran_on = json.loads((Path(r.out_dir or "") / "run.json").read_text())["sequence"]
+        assert ran_on.startswith("euroc:") and "vslam-shipped-" in ran_on
+        assert Path(ran_on[len("euroc:"):]).name == "my_seq" and ran_on != uri
+        assert r.attempts == 1
