@@ -13,24 +13,26 @@ import itertools
 import time
 from concurrent.futures import ProcessPoolExecutor
 
+from control_loop.safety import SafetyParams
 from control_loop.scenarios import CONFIGS, TERRAINS, ScenarioResult, run_scenario
 
 
-def _source(name: str, seed: int) -> object:
+def _source(name: str, seed: int, time_scale: float) -> object:
     if name != "slam":
         return name
-    from control_loop.slam_source import make_slam_pose_source
+    from control_loop.slam_source import SlamSourceParams, make_slam_pose_source
     from vslam.slam.settings import Settings
 
-    return make_slam_pose_source(Settings())
+    return make_slam_pose_source(Settings(), params=SlamSourceParams(time_scale=time_scale))
 
 
-def _one(args: tuple[str, str, str, float, int]) -> tuple[str, ScenarioResult]:
-    terrain, config, source, laps, seed = args
-    ps = _source(source, seed)
+def _one(args: tuple[str, str, str, float, int, float, float]) -> tuple[str, ScenarioResult]:
+    terrain, config, source, laps, seed, timeout, time_scale = args
+    ps = _source(source, seed, time_scale)
     try:
         res = run_scenario(terrain, config, pose_source=ps,  # type: ignore[arg-type]
-                           laps=laps, seed=seed)
+                           laps=laps, seed=seed,
+                           safety_params=SafetyParams(pose_timeout_s=timeout))
     finally:
         close = getattr(ps, "close", None)
         if close is not None:
@@ -45,15 +47,20 @@ def main() -> None:
     ap.add_argument("--laps", type=float, default=1.0)
     ap.add_argument("--seeds", default="0")
     ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--pose-timeout-s", type=float, default=0.5,
+                    help="stale-pose timeout (vslam closed-loop's default 0.5 s)")
+    ap.add_argument("--slam-time-scale", type=float, default=1.0)
     a = ap.parse_args()
     seeds = [int(s) for s in a.seeds.split(",")]
-    cases = [(tr, cf, src, a.laps, sd) for src, tr, cf, sd in
+    cases = [(tr, cf, src, a.laps, sd, a.pose_timeout_s, a.slam_time_scale)
+             for src, tr, cf, sd in
              itertools.product(a.sources.split(","), TERRAINS, CONFIGS, seeds)]
     t0 = time.perf_counter()
     jobs = 1 if "slam" in a.sources else a.jobs  # SLAM runs use both cores themselves
     with ProcessPoolExecutor(jobs) as ex:
         rows = list(ex.map(_one, cases))
-    print(f"laps {a.laps}, seeds {a.seeds}\n")
+    print(f"laps {a.laps}, seeds {a.seeds}, pose timeout {a.pose_timeout_s} s, "
+          f"SLAM time scale {a.slam_time_scale}\n")
     print("| source | terrain | config | seed | outcome | max E (m) | max true E (m) | poses "
           "rejected | max accepted d² | false stop |")
     print("|---|---|---|---|---|---|---|---|---|---|")
