@@ -56,6 +56,12 @@ def _grid(text: str, name: str = "g.yaml") -> Callable[[Path], None]:
     return setup
 
 
+def _small_euroc(tmp: Path) -> None:
+    """A 20 KiB folder shaped like a EuRoC sequence (only its size matters to --ship-data)."""
+    (tmp / "seq" / "mav0").mkdir(parents=True)
+    (tmp / "seq" / "mav0" / "blob.bin").write_bytes(b"\0" * 20480)
+
+
 #: Rows each case's database holds before (and so must hold after) the refused sweep.
 ROWS_BEFORE = {"max_frames_negative_on_a_used_db": 1, "timeout_negative_on_a_used_db": 1}
 
@@ -113,6 +119,23 @@ CASES: list[Case] = [
          ("--max-frames", ">= 1"), setup=_seed_row),
     Case("timeout_negative_on_a_used_db", _sweep(SEQ, "--timeout", "-1"),
          ("--timeout", "> 0"), setup=_seed_row),
+    Case("cpus_per_run_zero", _sweep(SEQ, "--cpus-per-run", "0"),
+         ("--cpus-per-run", "expected an integer >= 1", "got 0")),
+    Case("cpus_per_run_negative", _sweep(SEQ, "--cpus-per-run", "-1"),
+         ("--cpus-per-run", "expected an integer >= 1", "-1")),
+    Case("cpus_per_run_zero_on_ray", _sweep(SEQ, "--cpus-per-run", "0", "--executor", "ray"),
+         ("--cpus-per-run", ">= 1")),
+    Case("ship_data_over_the_cap",
+         _sweep("euroc:{tmp}/seq", "--executor", "ray", "--ship-data", "--ship-data-max-mb",
+                "0.01"),
+         ("euroc:", "--ship-data", "0.0195 MiB, over the 0.01 MiB cap", "every node"),
+         setup=_small_euroc),
+    Case("ship_data_max_mb_zero",
+         _sweep("euroc:{tmp}/seq", "--executor", "ray", "--ship-data", "--ship-data-max-mb",
+                "0"),
+         ("--ship-data-max-mb", "expected a finite number > 0"), setup=_small_euroc),
+    Case("ship_data_without_ray", _sweep("euroc:{tmp}/seq", "--ship-data"),
+         ("--ship-data", "only with --executor ray"), setup=_small_euroc),
 ]
 
 

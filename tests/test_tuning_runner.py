@@ -501,7 +501,7 @@ def test_returned_files_are_capped_and_written_atomically(tmp_path: Path) -> Non
     files, err = _collect(node, include_rerun=True, max_bytes=10 * STDERR_MAX_BYTES)
     assert err is None and files["rec.rrd"] == b"r" * 100
     files, err = _collect(node, include_rerun=False, max_bytes=100)
-    assert err is not None and "over the 0.0 MiB that may return" in err
+    assert err is not None and "over the 9.54e-05 MiB that may return" in err
     assert set(files) == {"stderr.log"}  # the reason still travels
     out = tmp_path / "driver" / "run0"
     write_run_files(out, {"run.json": b"old", "frames.tum": b"old"})

@@ -346,8 +346,8 @@ def check_ship_sizes(sequences: Iterable[str], max_bytes: int) -> dict[str, int]
         n = _dir_bytes(path)
         if n > max_bytes:
             raise SettingsError(
-                f"{uri}: --ship-data: the sequence is {n / 2**20:.1f} MiB, over the "
-                f"{max_bytes / 2**20:.1f} MiB cap (--ship-data-max-mb); put it on every node "
+                f"{uri}: --ship-data: the sequence is {n / 2**20:.3g} MiB, over the "
+                f"{max_bytes / 2**20:.3g} MiB cap (--ship-data-max-mb); put it on every node "
                 f"at the same path instead")
         sizes[uri] = n
     return sizes
@@ -395,7 +395,7 @@ def _collect(node_dir: Path, include_rerun: bool, max_bytes: int) -> tuple[dict[
     total = sum(len(b) for b in files.values())
     if total > max_bytes:
         return {"stderr.log": files.get("stderr.log", b"")}, (
-            f"the run wrote {total / 2**20:.1f} MiB, over the {max_bytes / 2**20:.1f} MiB "
+            f"the run wrote {total / 2**20:.3g} MiB, over the {max_bytes / 2**20:.3g} MiB "
             f"that may return from a Ray node")
     return files, None
 
