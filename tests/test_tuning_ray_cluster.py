@@ -178,3 +178,30 @@ def test_sweep_on_two_nodes_returns_files_and_survives_a_dead_node(
         else:  # retried: its delivered run was not on the killed node
             assert any(e[0] != worker_node for e in mine), mine
     assert any((r.attempts or 0) > 1 for r in rows), "the killed node held no run"
+
+
+EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "ray-cluster-onprem.yaml"
+
+
+def test_example_ray_up_yaml_is_valid_for_the_installed_ray() -> None:
+    """``examples/ray-cluster-onprem.yaml`` as written, and as ``ray up`` prepares it, passes
+    the installed Ray's ``autoscaler/ray-schema.json``; a misspelt field would not."""
+    pytest.importorskip("ray", reason="ray is in the [cluster] extra")
+    pytest.importorskip("jsonschema", reason="ray[default] brings jsonschema")
+    import copy
+    import json
+
+    import jsonschema
+    import ray.autoscaler
+    import yaml
+    from ray.autoscaler._private.util import prepare_config, validate_config
+
+    schema = json.loads((Path(ray.autoscaler.__file__).parent / "ray-schema.json").read_text())
+    config = yaml.safe_load(EXAMPLE.read_text())
+    jsonschema.validate(config, schema)
+    validate_config(prepare_config(copy.deepcopy(config)))
+    assert config["provider"]["type"] == "local"
+    assert any("vslam-workbench[cluster]" in c for c in config["setup_commands"])
+    misspelt = {**config, "setup_comands": config["setup_commands"]}
+    with pytest.raises(jsonschema.ValidationError, match="setup_comands"):
+        jsonschema.validate(misspelt, schema)
