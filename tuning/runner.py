@@ -63,9 +63,11 @@ log = logging.getLogger(__name__)
 DEFAULT_LAUNCHER: tuple[str, ...] = (sys.executable, "-m", "vslam.cli")
 #: CPUs one SLAM run uses (tracking thread + mapping thread + BA worker process).
 DEFAULT_CPUS_PER_RUN = 2
-#: The files a run writes that travel back from a Ray node (``*.rrd`` only when asked).
+#: The files a run writes that travel back from a Ray node (``*.rrd`` only when asked);
+#: ``ground_truth.tum`` / ``ins.tum`` (when the sequence has them) so ``vslam report`` works
+#: on the driver's copy as on a local run folder.
 RESULT_FILES: tuple[str, ...] = ("run.json", "frames.tum", "keyframes.tum", "frames_final.tum",
-                                 "stderr.log")
+                                 "stderr.log", "ground_truth.tum", "ins.tum")
 #: A run whose files exceed this many bytes is refused (stored failed), not truncated.
 DEFAULT_RETURN_MAX_BYTES = 256 * 2**20
 #: ``stderr.log`` keeps its last this many bytes when it travels back (a marked cut).
