@@ -186,7 +186,8 @@ class SafetySupervisor:
             self._last = (0.0, 0.0)
             return 0.0, 0.0
         if st != SupervisorState.BRAKE:
-            reason = self._brake_reason(right, left, err, pose_age_s, sensors_ok, pose_fault)
+            reason = self._brake_reason(right, left, err, pose_age_s, sensors_ok, pose_fault,
+                                        pose_suspect)
             if reason is not None:
                 self._start_brake(t, reason)
                 st = self.state
@@ -197,8 +198,10 @@ class SafetySupervisor:
         return self._run_output(right, left, err, st)
 
     def _brake_reason(self, right: float, left: float, err: float, age: float,
-                      sensors_ok: bool, pose_fault: str | None) -> str | None:
-        """Why braking must start now, or None."""
+                      sensors_ok: bool, pose_fault: str | None,
+                      pose_suspect: str | None = None) -> str | None:
+        """Why braking must start now, or None (a stale pose says why the newer ones were
+        rejected, when they were)."""
         p = self.params
         if not sensors_ok:
             return "sensor dropout"
@@ -207,7 +210,8 @@ class SafetySupervisor:
         if not math.isfinite(err):
             return "non-finite pose error"
         if not (age <= p.pose_timeout_s):  # also catches NaN ages
-            return f"stale pose ({age:.3f} s > {p.pose_timeout_s:.3f} s)"
+            why = f"stale pose ({age:.3f} s > {p.pose_timeout_s:.3f} s)"
+            return why if pose_suspect is None else f"{why}; newer poses rejected: {pose_suspect}"
         if age < -p.clock_tolerance_s:
             return f"pose stamped in the future ({-age:.3g} s ahead of the clock)"
         if err >= p.barrier:
