@@ -535,3 +535,25 @@ def test_ray_ship_data_runs_on_the_node_local_copy(tmp_path: Path) -> None:
         assert ran_on.startswith("euroc:") and "vslam-shipped-" in ran_on
         assert Path(ran_on[len("euroc:"):]).name == "my_seq" and ran_on != uri
         assert r.attempts == 1
+
+
+@pytest.mark.slow
+def test_ray_run_lost_twice_is_stored_failed_and_the_sweep_goes_on(tmp_path: Path) -> None:
+    """A run whose Ray worker dies under it (its command kills its parent, the worker
+    process) is submitted again, then stored failed with the reason and 2 attempts; the other
+    run of the sweep is stored ok after 1 attempt."""
+    pytest.importorskip("ray", reason="ray is in the [cluster] extra")
+    killer = ("sh", "-c", "kill -9 $PPID; sleep 5", "sh")
+    jobs = [*make_jobs(["synthetic:a"], GRID.cells()[:1], 1, tmp_path / "runs",
+                       launcher=killer),
+            *make_jobs(["synthetic:a"], GRID.cells()[1:2], 1, tmp_path / "runs")]
+    with ResultsStore(tmp_path / "r.sqlite") as store:
+        ran, _ = run_jobs(jobs, store, RayExecutor(num_cpus=2, argv_builder=FAKE_CMD,
+                                                   cpus_per_run=1))
+        rows = {r.key: r for r in store.rows()}
+    assert ran == 2 and len(rows) == 2
+    lost, fine = rows[jobs[0].key], rows[jobs[1].key]
+    assert lost.status == "failed" and lost.attempts == 2
+    assert "lost with its Ray worker or node 2 times" in (lost.error or "")
+    assert fine.status == "ok" and fine.attempts == 1
+    assert (Path(fine.out_dir or "") / "run.json").is_file()

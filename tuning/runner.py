@@ -567,7 +567,8 @@ class RayExecutor:
                                 pending[submit(job)] = (job, attempt + 1, t0)
                                 continue
                             yield JobOutcome(job, False, None,
-                                             f"lost with its Ray node {attempt} times: "
+                                             f"lost with its Ray worker or node "
+                                             f"{attempt} times: "
                                              f"{type(err).__name__}: {reason}",
                                              time.perf_counter() - t0, attempt)
                             continue
