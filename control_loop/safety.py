@@ -23,7 +23,11 @@ import numpy as np
 from control_loop.plant import FloatArray
 from vslam.errors import ControlError
 
-__all__ = ["SafetyParams", "SafetySupervisor", "SupervisorState", "Transition"]
+__all__ = ["MARGIN_SIGMAS", "SafetyParams", "SafetySupervisor", "SupervisorState", "Transition"]
+
+#: The automatic barrier margin in σ_xy of the pose source: a 2-D Gaussian error exceeds
+#: 2.45 σ with probability exp(−2.45²/2) = 5 %.
+MARGIN_SIGMAS = 2.45
 
 _LOG = logging.getLogger(__name__)
 
@@ -45,7 +49,12 @@ class SafetyParams:
     A pose older than ``pose_timeout_s`` (5 pose periods at 20 Hz) counts as stale, one
     stamped more than ``clock_tolerance_s`` after the loop's clock as invalid (a negative
     age must not pass as fresh). Braking decelerates at ``theta_ddot_max`` (the NMPC's |θ̈|
-    bound, rad/s²)."""
+    bound, rad/s²). ``measurement_margin`` (m) tightens the barrier for a noisy pose: the
+    supervisor brakes at E ≥ O − margin, so that the *true* error stays below O when the
+    measured one is off by up to the margin (0 = the paper's barrier on the measured E;
+    None, the default, = :func:`control_loop.scenarios.run_scenario` derives it from the pose
+    source's declared noise, :data:`MARGIN_SIGMAS` × σ_xy; a bare supervisor reads None as
+    0)."""
 
     barrier: float = 0.4
     cap_start: float = 0.8
@@ -55,6 +64,7 @@ class SafetyParams:
     theta_ddot_max: float = 0.2
     pose_timeout_s: float = 0.25
     clock_tolerance_s: float = 0.02
+    measurement_margin: float | None = None
 
     def __post_init__(self) -> None:
         for name in ("barrier", "theta_dot_max", "theta_ddot_max", "pose_timeout_s",
@@ -68,6 +78,11 @@ class SafetyParams:
             raise ControlError(
                 f"SafetyParams.cap_hysteresis: expected in [0, cap_start), got "
                 f"{self.cap_hysteresis}"
+            )
+        m = self.measurement_margin
+        if m is not None and not (math.isfinite(m) and 0.0 <= m < 0.5 * self.barrier):
+            raise ControlError(
+                f"SafetyParams.measurement_margin: expected in [0, O/2), got {m}"
             )
         if not (0.0 <= self.cap_min_scale <= 1.0):
             raise ControlError(
@@ -103,8 +118,9 @@ class SafetySupervisor:
         self._env = self.params.theta_dot_max  # speed envelope while the pose is suspect
         self._suspect = False
         p = self.params
-        self._e_cap = p.cap_start * p.barrier
-        self._e_uncap = (p.cap_start - p.cap_hysteresis) * p.barrier
+        self._o = p.barrier - (p.measurement_margin or 0.0)  # the barrier E is held to
+        self._e_cap = p.cap_start * self._o
+        self._e_uncap = (p.cap_start - p.cap_hysteresis) * self._o
 
     # ------------------------------------------------------------------ transitions
     def _go(self, t: float, target: SupervisorState, reason: str) -> None:
@@ -214,7 +230,10 @@ class SafetySupervisor:
             return why if pose_suspect is None else f"{why}; newer poses rejected: {pose_suspect}"
         if age < -p.clock_tolerance_s:
             return f"pose stamped in the future ({-age:.3g} s ahead of the clock)"
-        if err >= p.barrier:
+        if err >= self._o:
+            if self._o < p.barrier:
+                return (f"barrier crossed (E = {err:.3f} m >= O - margin = {self._o:.3f} m, "
+                        f"O = {p.barrier:.3f} m)")
             return f"barrier crossed (E = {err:.3f} m >= O = {p.barrier:.3f} m)"
         if not (math.isfinite(right) and math.isfinite(left)):
             return "non-finite command"
@@ -284,7 +303,7 @@ class SafetySupervisor:
         lo_l = 0.0 if left < 0.0 else left
         limit = p.theta_dot_max
         if st == SupervisorState.CAP:
-            span = p.barrier - self._e_cap
+            span = self._o - self._e_cap
             x = (err - self._e_cap) / span if span > 0.0 else 1.0
             x = 0.0 if x < 0.0 else (1.0 if x > 1.0 else x)
             limit = p.theta_dot_max * (1.0 - (1.0 - p.cap_min_scale) * x)

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Literal
 
 import numpy as np
@@ -16,12 +16,12 @@ from scipy.spatial import cKDTree
 from control_loop.actuator import DrivePair, DriveParams
 from control_loop.nmpc import NmpcParams, make_solver
 from control_loop.plant import FloatArray
-from control_loop.pose_monitor import PoseGateParams
+from control_loop.pose_monitor import PoseGateParams, source_noise
 from control_loop.pose_source import PoseSource, make_pose_source
 from control_loop.reference import LemniscateParams, lemniscate_path
 from control_loop.robot import RobotParams, SkidSteerRobot
 from control_loop.rsdnn import RSDNN, RsdnnGains, estimate_d_star
-from control_loop.safety import SafetyParams, SafetySupervisor
+from control_loop.safety import MARGIN_SIGMAS, SafetyParams, SafetySupervisor
 from control_loop.scheduler import SchedulerParams, run_closed_loop
 from control_loop.sdnn import default_sdnn
 from control_loop.terrain import Terrain, make_terrain
@@ -83,7 +83,9 @@ class ScenarioResult:
     accepted pose (how near the gate came to a false alarm). ``max_path_dev_true`` is the
     true pose's largest distance to the reference *path* (nearest point) over the whole run,
     braking included: once braking starts the time-indexed reference runs away from a robot
-    that is stopping, so only the distance to the path says whether it left its corridor."""
+    that is stopping, so only the distance to the path says whether it left its corridor.
+    ``barrier_margin`` is the supervisor's measurement margin (it brakes at E ≥ O − margin;
+    0 with exact poses)."""
 
     terrain: str
     config: str
@@ -112,6 +114,7 @@ class ScenarioResult:
     gate_max_d2: float = 0.0
     brake_s: float | None = None
     max_path_dev_true: float = math.nan
+    barrier_margin: float = 0.0
     transitions: tuple[tuple[float, str, str, str], ...] = ()
     t: FloatArray = field(default_factory=lambda: np.zeros(0), repr=False)
     pose: FloatArray = field(default_factory=lambda: np.zeros((0, 3)), repr=False)
@@ -204,8 +207,11 @@ def run_scenario(
             barrier=low.gains.barrier_O,
             theta_dot_max=np_.theta_dot_max,
             theta_ddot_max=np_.theta_ddot_max,
+            measurement_margin=None,
         )
     )
+    if sp.measurement_margin is None:  # from the pose source's declared noise
+        sp = replace(sp, measurement_margin=MARGIN_SIGMAS * source_noise(ps).sigma_xy)
     sup = SafetySupervisor(sp)
     lyap = None
     bound = None
@@ -266,6 +272,7 @@ def run_scenario(
         gate_max_d2=log.gate_max_d2,
         brake_s=log.brake_s,
         max_path_dev_true=float(dev.max()) if dev.size else 0.0,
+        barrier_margin=float(sp.measurement_margin or 0.0),
         transitions=tuple(
             (tr.t, tr.source.name, tr.target.name, tr.reason) for tr in sup.transitions
         ),

@@ -15,6 +15,16 @@ BASE = ["closed-loop", "--quiet", "--pose-source", "truth", "--terrain", "asphal
         "--config", "no-nmpc", "--laps", "0.02", "--out", "{tmp}/out"]
 
 CASES: list[Case] = [
+    Case("barrier_margin_negative", [*BASE, "--barrier-margin", "-0.1"],
+         ("--barrier-margin", "expected a value in [0, 0.2) m", "-0.1")),
+    Case("barrier_margin_nan", [*BASE, "--barrier-margin", "nan"],
+         ("--barrier-margin", "nan")),
+    Case("barrier_margin_too_large", [*BASE, "--barrier-margin", "0.5"],
+         ("--barrier-margin", "0.5")),
+    Case("fault_unknown_kind", [*BASE, "--fault", "melt@3"],
+         ("fault kind", "melt")),
+    Case("fault_without_time", [*BASE, "--fault", "frozen"],
+         ("--fault", "KIND@T")),
     Case("monte_carlo_zero", [*BASE, "--monte-carlo", "0"],
          ("--monte-carlo", "expected an integer >= 1", "got 0")),
     Case("monte_carlo_negative", [*BASE, "--monte-carlo", "-3"],

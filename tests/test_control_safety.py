@@ -224,3 +224,35 @@ def test_braking_follows_the_command_inside_the_envelope_rate_limited() -> None:
     assert np.all(np.abs(np.diff(o, axis=0)) <= p.theta_ddot_max * DT + 1e-12)
     assert o[200, 1] > 0.3  # the slower wheel did follow the command up
     assert t == pytest.approx(DT + 0.6 / p.theta_ddot_max, abs=3 * DT)
+
+
+def test_measurement_margin_tightens_the_barrier_for_a_noisy_pose() -> None:
+    # Issue 15: the barrier must hold on the TRUE error; with a pose off by up to m metres
+    # the supervisor brakes at E >= O - m (and caps from cap_start·(O - m)).
+    p = SafetyParams(measurement_margin=0.1)
+    sup = SafetySupervisor(p)
+    sup.filter(np.array([0.5, 0.5]), 0.29, 0.0, 0.0)
+    assert sup.state == S.CAP  # 0.29 >= 0.8 · 0.3
+    sup.filter(np.array([0.5, 0.5]), 0.3001, 0.0, DT)
+    assert sup.state == S.BRAKE and "O - margin = 0.300" in sup.transitions[-1].reason
+    assert SafetySupervisor(SafetyParams())._o == 0.4  # None on a bare supervisor: 0
+    with pytest.raises(ControlError, match="measurement_margin"):
+        SafetyParams(measurement_margin=0.3)
+
+
+def test_scenario_derives_the_margin_from_the_pose_source() -> None:
+    from control_loop.pose_source import make_pose_source
+    from control_loop.safety import MARGIN_SIGMAS
+    from control_loop.scenarios import run_scenario
+
+    ins = make_pose_source("ins", 0)
+    res = run_scenario("asphalt", "no-nmpc", pose_source=ins, laps=0.01, check_lyapunov=False)
+    assert res.completed
+    sigma = ins.noise_sigma[0]
+    assert sigma == pytest.approx(0.05 / math.sqrt(2))
+    assert res.barrier_margin == pytest.approx(MARGIN_SIGMAS * sigma)
+    exact = run_scenario("asphalt", "no-nmpc", pose_source="truth", laps=0.01,
+                         check_lyapunov=False)
+    assert exact.barrier_margin == 0.0  # exact poses: the paper's barrier
+    # exp(-k²/2) = 5 %: a 2-D Gaussian error exceeds k σ one time in twenty
+    assert math.exp(-MARGIN_SIGMAS**2 / 2) == pytest.approx(0.05, abs=0.001)

@@ -98,6 +98,10 @@ def run_closed_loop_cli(args: argparse.Namespace) -> int:
     nmpc_params = NmpcParams(horizon_s=horizon, dt_ocp=dt_ocp, period_s=period_s)
     slam_settings = _slam_settings(args) if args.pose_source == "slam" else None
     pose_timeout = _positive("pose-timeout-s", float(args.pose_timeout_s))
+    margin = None if args.barrier_margin is None else float(args.barrier_margin)
+    if margin is not None and not (math.isfinite(margin) and 0.0 <= margin < 0.2):
+        raise SettingsError(f"--barrier-margin: expected a value in [0, 0.2) m, got "
+                            f"{args.barrier_margin}")
     ki = CLOSED_LOOP_GAINS.ki if args.rsdnn_ki is None else float(args.rsdnn_ki)
     if not (math.isfinite(ki) and ki >= 0.0):
         raise SettingsError(f"--rsdnn-ki: expected a finite value >= 0, got {args.rsdnn_ki}")
@@ -160,7 +164,8 @@ def run_closed_loop_cli(args: argparse.Namespace) -> int:
                         nmpc_params=nmpc_params,
                         solver=args.solver,
                         scheduler_params=sched,
-                        safety_params=SafetyParams(pose_timeout_s=pose_timeout),
+                        safety_params=SafetyParams(pose_timeout_s=pose_timeout,
+                                                   measurement_margin=margin),
                         gains=gains,
                         progress=tick,
                     )
@@ -210,6 +215,7 @@ def run_closed_loop_cli(args: argparse.Namespace) -> int:
                     "lyapunov_ell": r.lyapunov_ell,
                     "realtime_factor": r.realtime_factor,
                     "max_path_dev_true": r.max_path_dev_true,
+                    "barrier_margin": r.barrier_margin,
                     "gate_max_d2": r.gate_max_d2,
                     "transitions": [list(tr) for tr in r.transitions],
                     "stop_explained": None,
@@ -430,6 +436,10 @@ def register(subparsers: Any) -> None:
     p.add_argument("--slam-time-scale", type=float, default=1.0,
                    help="scale the SLAM's measured processing delay (1 = this machine's real "
                    "delay; 0.5 emulates a computer twice as fast)")
+    p.add_argument("--barrier-margin", type=float, default=None, metavar="M",
+                   help="brake at E >= O - M so the true error stays below O when the pose is "
+                   "off by up to M m (default: 2.45 x the pose source's declared sigma: truth 0, "
+                   "INS 0.087 m, SLAM 0.073 m; 0 = the paper's barrier on the measured E)")
     p.add_argument("--pose-timeout-s", type=float, default=0.5,
                    help="supervisor brakes when the newest pose is older than this (default "
                    "0.5 s = 10 missed 20 Hz updates; SLAM poses arrive 0.05-0.25 s late here)")
