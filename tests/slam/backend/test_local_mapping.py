@@ -360,6 +360,7 @@ def test_backpressure_waits_for_a_stuck_mapper_instead_of_dropping_keyframes(
     tracking waits while the queue is full, and more keyframes are made than with ORB-SLAM's
     drop rule behind the same stuck mapper."""
     import threading
+    import time
 
     seq, frames = corridor
     made = {}
@@ -375,15 +376,34 @@ def test_backpressure_waits_for_a_stuck_mapper_instead_of_dropping_keyframes(
 
         slam = Slam(Settings(loop_closing=0), seq.camera, local_ba=False, hooks=[stuck],
                     mapping_options=LocalMappingOptions(backpressure=backpressure))
-        timer = threading.Timer(1.5, gate.set)
-        timer.start()
+        done = threading.Event()
+
+        def unstick(slam: Slam = slam, gate: threading.Event = gate,
+                    done: threading.Event = done) -> None:
+            # Free the mapper once its queue has been full for 0.3 s (tracking is then
+            # blocked, with backpressure): by events, not by a wall-clock guess, so a
+            # loaded machine gives the same verdict.
+            full_since = None
+            while not done.is_set() and not gate.is_set():
+                full = slam.mapper.queue_len >= slam.mapper.options.max_queue
+                now = time.perf_counter()
+                full_since = (full_since or now) if full else None
+                if full_since is not None and now - full_since > 0.3:
+                    gate.set()
+                time.sleep(0.01)
+
+        watcher = threading.Thread(target=unstick, daemon=True)
+        if backpressure:
+            watcher.start()
         queue_lens = []
         for f in frames[:24]:
             slam.track(f)
             queue_lens.append(slam.mapper.queue_len)
+        done.set()
         gate.set()
         slam.close()
-        timer.cancel()
+        if backpressure:
+            watcher.join(timeout=5)
         assert max(queue_lens) <= slam.mapper.options.max_queue
         assert slam.lost_frames == 0
         if backpressure:
