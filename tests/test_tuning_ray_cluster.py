@@ -10,7 +10,7 @@ mid-sweep and the sweep must still store every cell exactly once, with the lost 
 
 from __future__ import annotations
 
-import os
+import contextlib
 import re
 import shutil
 import subprocess
@@ -85,13 +85,13 @@ def _sweep(tmp: Path, name: str, address: str, sleep: float) -> tuple[subprocess
     count.mkdir()
     grid = tmp / "g.yaml"
     grid.write_text(GRID_YAML)
-    launcher = f"{sys.executable} {FAKE} --count-dir {count}"
+    # the sleep is an argument: the driver's environment does not reach a Ray node's runs
+    launcher = f"{sys.executable} {FAKE} --count-dir {count} --sleep {sleep}"
     proc = subprocess.Popen(
         [sys.executable, "-m", "vslam.cli", "sweep", SEQ, "--grid", str(grid), "--executor",
          "ray", "--ray-address", address, "--cpus-per-run", "1", "--out", str(out),
          "--launcher", launcher, "--no-plot"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-        env={**os.environ, "TUNING_FAKE_SLEEP": str(sleep)})
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     return proc, out, out / "results.sqlite", count
 
 
@@ -104,6 +104,20 @@ def _executions(count: Path) -> list[tuple[str, str, int, Path]]:
         assert m, f"run folder not made by a Ray task: {node_dir}"
         found.append((m[1], m[2], int(m[3]), node_dir))
     return found
+
+
+def _kill_node(nodes: TwoNodes) -> None:
+    """The worker machine dies: SIGKILL its raylet and every process under it (Ray workers and
+    the runs they started), then let the cluster forget the node."""
+    import psutil
+
+    raylet = psutil.Process(nodes.worker.all_processes["raylet"][0].process.pid)
+    victims = [*raylet.children(recursive=True), raylet]
+    for proc in victims:
+        with contextlib.suppress(psutil.NoSuchProcess):
+            proc.kill()
+    psutil.wait_procs(victims, timeout=10)
+    nodes.cluster.remove_node(nodes.worker, allow_graceful=False)
 
 
 @pytest.fixture
@@ -156,7 +170,7 @@ def test_sweep_on_two_nodes_returns_files_and_survives_a_dead_node(
     else:
         pytest.fail("no run started on the worker node within 60 s")
     time.sleep(0.5)
-    two_nodes.cluster.remove_node(two_nodes.worker, allow_graceful=False)
+    _kill_node(two_nodes)
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 0, err
     with ResultsStore(db) as store:
@@ -177,7 +191,7 @@ def test_sweep_on_two_nodes_returns_files_and_survives_a_dead_node(
             assert len(mine) == 1
         else:  # retried: its delivered run was not on the killed node
             assert any(e[0] != worker_node for e in mine), mine
-    assert any((r.attempts or 0) > 1 for r in rows), "the killed node held no run"
+    assert any((r.attempts or 0) > 1 for r in rows), ("the killed node held no run", execs)
 
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "ray-cluster-onprem.yaml"
