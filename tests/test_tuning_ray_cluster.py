@@ -4,13 +4,17 @@ A head node (1 CPU) and a worker node (2 CPUs) start with their own Ray temp dir
 ``TMPDIR`` (the node-local folders runs write into). ``vslam sweep --executor ray`` runs as a
 separate driver process, with ``tests/tuning_fake_run.py`` as the run (``--launcher``): it
 writes into the folder the Ray task gives it, so the node-local folder and the return of the
-files through Ray are exercised exactly as for ``vslam run``. Then the worker node is killed
-mid-sweep and the sweep must still store every cell exactly once, with the lost runs' attempts.
+files through Ray are exercised exactly as for ``vslam run``. In order: ``--cpus-per-run``
+larger than any node is refused; with 2 CPUs a run only the worker node fits and runs one at a
+time; then the worker node is killed mid-sweep and the sweep must still store every cell
+exactly once, with the lost runs' attempts; finally the driver is killed and the same command
+resumes with nothing lost or duplicated.
 """
 
 from __future__ import annotations
 
 import contextlib
+import itertools
 import re
 import shutil
 import subprocess
@@ -78,18 +82,20 @@ def two_nodes() -> Iterator[TwoNodes]:
         shutil.rmtree(root, ignore_errors=True)
 
 
-def _sweep(tmp: Path, name: str, address: str, sleep: float) -> tuple[subprocess.Popen[str],
-                                                                        Path, Path, Path]:
-    """Start ``vslam sweep --executor ray`` as its own driver process."""
+def _sweep(tmp: Path, name: str, address: str, sleep: float, cpus_per_run: int = 1,
+           ) -> tuple[subprocess.Popen[str], Path, Path, Path]:
+    """Start ``vslam sweep --executor ray`` as its own driver process (the same ``name``: the
+    same command, so a rerun resumes)."""
     out, count = tmp / f"out_{name}", tmp / f"count_{name}"
-    count.mkdir()
+    count.mkdir(exist_ok=True)
     grid = tmp / "g.yaml"
     grid.write_text(GRID_YAML)
     # the sleep is an argument: the driver's environment does not reach a Ray node's runs
     launcher = f"{sys.executable} {FAKE} --count-dir {count} --sleep {sleep}"
     proc = subprocess.Popen(
         [sys.executable, "-m", "vslam.cli", "sweep", SEQ, "--grid", str(grid), "--executor",
-         "ray", "--ray-address", address, "--cpus-per-run", "1", "--out", str(out),
+         "ray", "--ray-address", address, "--cpus-per-run", str(cpus_per_run), "--out",
+         str(out),
          "--launcher", launcher, "--no-plot"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     return proc, out, out / "results.sqlite", count
@@ -136,7 +142,20 @@ def test_sweep_on_two_nodes_returns_files_and_survives_a_dead_node(
     two_nodes: TwoNodes, tmp_path: Path, drivers: list[subprocess.Popen[str]]
 ) -> None:
     expected = {(settings_hash(c)[:12], 0) for c in GRID.cells()}
-    proc, out, db, count = _sweep(tmp_path, "a", two_nodes.address, 0.5)
+    # no node has 3 CPUs: refused in one line before any run, instead of waiting forever
+    proc, out, db, count = _sweep(tmp_path, "big", two_nodes.address, 0.5, cpus_per_run=3)
+    drivers.append(proc)
+    _, err = proc.communicate(timeout=60)
+    lines = [ln for ln in err.splitlines() if ln.startswith("vslam: error:")]
+    assert proc.returncode == 2 and "Traceback" not in err, err
+    assert lines == ["vslam: error: --cpus-per-run 3: the largest Ray node has 2 CPUs, so no "
+                     "run could ever start"], err
+    assert not list(count.iterdir())
+    with ResultsStore(db) as store:
+        assert store.count() == 0
+
+    # 2 CPUs a run: only the worker node (2 CPUs) fits one, so the 4 runs go there one by one
+    proc, out, db, count = _sweep(tmp_path, "a", two_nodes.address, 0.5, cpus_per_run=2)
     drivers.append(proc)
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 0, err
@@ -156,8 +175,10 @@ def test_sweep_on_two_nodes_returns_files_and_survives_a_dead_node(
         assert node_dir.is_relative_to(two_nodes.head_tmp) or \
             node_dir.is_relative_to(two_nodes.worker_tmp)
         assert not node_dir.exists()  # the node-local folder is removed after the return
-    on_worker = [e for e in execs if e[3].is_relative_to(two_nodes.worker_tmp)]
-    assert on_worker, "no run went to the worker node"
+    assert all(e[3].is_relative_to(two_nodes.worker_tmp) for e in execs), execs
+    spans = sorted((f.stat().st_mtime_ns, f.with_suffix(".end").stat().st_mtime_ns)
+                   for f in count.glob("*.start"))
+    assert all(a[1] <= b[0] for a, b in itertools.pairwise(spans)), spans
 
     # kill the worker node while its runs are in flight
     proc, out, db, count = _sweep(tmp_path, "b", two_nodes.address, 3.0)
@@ -192,6 +213,31 @@ def test_sweep_on_two_nodes_returns_files_and_survives_a_dead_node(
         else:  # retried: its delivered run was not on the killed node
             assert any(e[0] != worker_node for e in mine), mine
     assert any((r.attempts or 0) > 1 for r in rows), ("the killed node held no run", execs)
+
+    # the driver killed mid-sweep (only the head is left): the same command resumes it
+    proc, out, db, count = _sweep(tmp_path, "c", two_nodes.address, 1.0)
+    drivers.append(proc)
+    deadline = time.time() + 60
+    done_before: set[Any] = set()
+    while time.time() < deadline and not done_before:
+        time.sleep(0.1)
+        if db.exists():
+            with ResultsStore(db) as store:
+                done_before = {r.key for r in store.rows("ok")}
+    proc.kill()
+    proc.wait()
+    with ResultsStore(db) as store:
+        done_before = {r.key for r in store.rows("ok")}
+    assert 1 <= len(done_before) < 4
+    proc, out, db, count = _sweep(tmp_path, "c", two_nodes.address, 1.0)  # the same command
+    drivers.append(proc)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 0, err
+    assert f"ran {4 - len(done_before)}, skipped {len(done_before)} finished" in err, err
+    with ResultsStore(db) as store:
+        rows = store.rows()
+    assert len(rows) == 4 and {r.status for r in rows} == {"ok"}
+    assert done_before <= {r.key for r in rows}
 
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "ray-cluster-onprem.yaml"
