@@ -557,3 +557,35 @@ def test_ray_run_lost_twice_is_stored_failed_and_the_sweep_goes_on(tmp_path: Pat
     assert "lost with its Ray worker or node 2 times" in (lost.error or "")
     assert fine.status == "ok" and fine.attempts == 1
     assert (Path(fine.out_dir or "") / "run.json").is_file()
+
+
+@pytest.mark.parametrize(("cpus", "cpus_per_run", "workers", "expected"),
+                         [(4, 2, None, 2), (4, 1, None, 4), (4, 2, 1, 1)],
+                         ids=["4cpu-2per", "4cpu-1per", "workers-wins"])
+def test_cli_local_pool_runs_cpus_over_cpus_per_run_at_once(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, cpus: int, cpus_per_run: int,
+    workers: int | None, expected: int
+) -> None:
+    """``vslam sweep --cpus-per-run N`` on a machine of C CPUs keeps floor(C / N) runs in
+    flight (counted from the runs' own start/end marks), ``--workers`` overriding it."""
+    from vslam.cli.main import main
+
+    monkeypatch.setattr(os, "cpu_count", lambda: cpus)
+    count = tmp_path / "count"
+    count.mkdir()
+    grid = tmp_path / "g.yaml"
+    grid.write_text("ORBextractor.nFeatures: [1000, 1500, 2000, 2500]\n")
+    argv = ["sweep", CLI_SEQ, "--grid", str(grid), "--cpus-per-run", str(cpus_per_run),
+            "--out", str(tmp_path / "out"), "--no-plot", "--launcher",
+            f"{sys.executable} {FAKE} --count-dir {count} --sleep 1.5"]
+    if workers is not None:
+        argv += ["--workers", str(workers)]
+    assert main(argv) == 0
+    marks = sorted([(f.stat().st_mtime_ns, 1) for f in count.glob("*.start")]
+                   + [(f.stat().st_mtime_ns, -1) for f in count.glob("*.end")])
+    assert len(marks) == 8
+    in_flight = peak = 0
+    for _, step in marks:
+        in_flight += step
+        peak = max(peak, in_flight)
+    assert peak == expected

@@ -88,6 +88,9 @@ def _check_cluster_args(args: argparse.Namespace) -> None:
         check_ship_sizes(args.sequences, int(args.ship_data_max_mb * 2**20))
     if args.executor == "local":
         args.workers = local_workers(args.cpus_per_run, args.workers, os.cpu_count())
+    elif args.workers is not None:
+        log.warning("--workers %d is for --executor local; on Ray each node takes as many "
+                    "runs as its CPUs / --cpus-per-run", args.workers)
 
 
 def _launcher(text: str | None) -> tuple[str, ...] | None:
