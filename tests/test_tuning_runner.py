@@ -6,6 +6,7 @@ seconds; the real SLAM sweep is exercised end to end in ``test_cli_sweep.py``.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
@@ -589,3 +590,45 @@ def test_cli_local_pool_runs_cpus_over_cpus_per_run_at_once(
         in_flight += step
         peak = max(peak, in_flight)
     assert peak == expected
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG is Linux")
+@pytest.mark.parametrize("die_with_parent", [True, False], ids=["dies", "control-survives"])
+def test_a_node_run_dies_with_the_process_that_started_it(
+    tmp_path: Path, die_with_parent: bool
+) -> None:
+    """On a Ray node the run is started with ``die_with_parent``: SIGKILL the process that
+    started it (a Ray worker, here a stand-in) and the run dies too; without it (the
+    control) the run is orphaned and lives on."""
+    import psutil
+
+    count = tmp_path / "count"
+    count.mkdir()
+    script = textwrap.dedent(f"""
+        import sys
+        from pathlib import Path
+        from tuning.runner import RunCommand, execute_job, make_jobs
+        from tuning.grid import Grid
+        cmd = RunCommand((sys.executable, {FAKE!r}, "--count-dir", {str(count)!r},
+                          "--sleep", "30"))
+        job = make_jobs(["synthetic:a"], Grid({GRID.axes!r}).cells()[:1], 1,
+                        Path({str(tmp_path / "runs")!r}))[0]
+        execute_job(job, cmd, die_with_parent={die_with_parent!r})
+    """)
+    parent = subprocess.Popen([sys.executable, "-c", script])
+    try:
+        deadline = time.time() + 30
+        while time.time() < deadline and not list(count.glob("*.start")):
+            time.sleep(0.05)
+        (start,) = list(count.glob("*.start"))
+        run = psutil.Process(int(start.stem.split("-")[0]))  # the fake's token is PID-TIME
+        assert run.ppid() == parent.pid
+        parent.kill()
+        parent.wait()
+        gone, _ = psutil.wait_procs([run], timeout=5)
+        assert bool(gone) == die_with_parent
+    finally:
+        parent.kill()
+        for leftover in list(count.glob("*.start")):
+            with contextlib.suppress(psutil.NoSuchProcess, ValueError):
+                psutil.Process(int(leftover.stem.split("-")[0])).kill()

@@ -205,16 +205,28 @@ class _Children:
                 p.kill()
 
 
+def _die_with_parent() -> None:
+    """In a run process before exec (Linux): SIGKILL it when the process that started it dies,
+    so a cancelled or killed Ray worker leaves no orphan run eating its node's CPUs."""
+    import ctypes
+
+    ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+
+
 def execute_job(job: RunJob, argv_builder: ArgvBuilder = vslam_run_argv,
-                children: _Children | None = None) -> JobOutcome:
-    """Run one job in a subprocess and read its ``run.json``; never raises for a failed run."""
+                children: _Children | None = None,
+                die_with_parent: bool = False) -> JobOutcome:
+    """Run one job in a subprocess and read its ``run.json``; never raises for a failed run.
+    ``die_with_parent`` (Linux): the run is killed if this process dies."""
     start = time.perf_counter()
     out = Path(job.out_dir)
     out.mkdir(parents=True, exist_ok=True)
     (out / "run.json").unlink(missing_ok=True)
     try:
+        pre = _die_with_parent if die_with_parent and sys.platform.startswith("linux") \
+            else None
         proc = subprocess.Popen(argv_builder(job), stdout=subprocess.PIPE,
-                                stderr=subprocess.PIPE, text=True)
+                                stderr=subprocess.PIPE, text=True, preexec_fn=pre)
     except OSError as err:
         return JobOutcome(job, False, None, f"could not start run: {err}",
                           time.perf_counter() - start)
@@ -420,7 +432,7 @@ def run_on_node(job: RunJob, argv_builder: ArgvBuilder, include_rerun: bool, max
             ref, digest, name, location = shipped
             here = _unpack_cached(ref, digest, name)
             local = replace(local, sequence=job.sequence.replace(location, str(here), 1))
-        outcome = execute_job(local, argv_builder)
+        outcome = execute_job(local, argv_builder, die_with_parent=True)
         files, too_big = _collect(node_dir, include_rerun, max_bytes)
         if too_big is not None:
             outcome = JobOutcome(job, False, None, too_big, outcome.wall_s)
