@@ -288,7 +288,7 @@ def test_version_verbosity_and_defaults_in_help(capsys: pytest.CaptureFixture[st
                                                                          "-q"]):
         parser.parse_args(argv)  # no SystemExit
     # defaults the subcommand modules do not spell out themselves, added by main's formatter
-    shown = {"run": "(default: auto)", "synth": "(default: euroc)", "sweep": "(default: 1)",
+    shown = {"run": "(default: auto)", "synth": "(default: euroc)", "sweep": "(default: 3600.0)",
              "report": "(default: auto)", "demo": "(default: 2)"}
     for cmd, text in shown.items():
         with pytest.raises(SystemExit):
