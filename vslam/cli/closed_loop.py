@@ -73,6 +73,19 @@ def _pose_metrics(source: Any) -> dict[str, Any]:
     return out
 
 
+def _progress(console: Console, quiet: bool) -> Progress:
+    """The runs' progress bars: on stderr, only on a terminal, gone when done."""
+    return Progress(
+        TextColumn("{task.description}"),
+        BarColumn(),
+        TextColumn("{task.percentage:>3.0f}%"),
+        TimeElapsedColumn(),
+        console=console,
+        transient=True,
+        disable=quiet or not console.is_terminal,
+    )
+
+
 def run_closed_loop_cli(args: argparse.Namespace) -> int:
     """Run the selected scenarios, print the table, write JSON / time series."""
     from control_loop.nmpc import NmpcParams
@@ -127,15 +140,7 @@ def run_closed_loop_cli(args: argparse.Namespace) -> int:
         from reports.rerun_log import ClosedLoopRecording
 
         recording = ClosedLoopRecording(Path(args.rerun))
-    with Progress(
-        TextColumn("{task.description}"),
-        BarColumn(),
-        TextColumn("{task.percentage:>3.0f}%"),
-        TimeElapsedColumn(),
-        console=console,
-        transient=True,
-        disable=args.quiet or not console.is_terminal,
-    ) as progress:
+    with _progress(console, args.quiet) as progress:
         for terrain in terrains:
             for config in configs:
                 task = progress.add_task(f"{terrain} / {config}", total=1.0)
@@ -279,15 +284,7 @@ def _monte_carlo_cli(args: argparse.Namespace, terrains: tuple[str, ...],
     )
     console = Console(stderr=True)
     total = len(terrains) * len(configs) * params.n
-    with Progress(
-        TextColumn("{task.description}"),
-        BarColumn(),
-        TextColumn("{task.percentage:>3.0f}%"),
-        TimeElapsedColumn(),
-        console=console,
-        transient=True,
-        disable=args.quiet or not console.is_terminal,
-    ) as progress:
+    with _progress(console, args.quiet) as progress:
         overall = progress.add_task(f"monte carlo: 0/{total} runs", total=total)
         tasks: dict[int, Any] = {}
         finished = 0
