@@ -164,3 +164,21 @@ def test_closed_stdout_exits_quietly() -> None:
     err = proc.stderr.read().decode()
     assert proc.wait(timeout=120) == 141
     assert err == ""
+
+
+def test_info_shows_the_true_and_the_given_calibration(tmp_path: Path,
+                                                       capsys: pytest.CaptureFixture[str]
+                                                       ) -> None:
+    # Issue 14: SLAM is handed a calibration with Kalibr-sized errors; info shows both.
+    out = tmp_path / "i.json"
+    uri = "synthetic:straight?duration=1&calib_baseline_scale=1.004&calib_fx_scale=0.998"
+    assert main(["info", uri, "--json", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "calibration true" in text and "calibration given" in text
+    doc = json.loads(out.read_text())
+    t, g = doc["true_camera"], doc["given_camera"]
+    assert g["baseline"] == pytest.approx(1.004 * t["baseline"], rel=1e-12)
+    assert g["fx"] == pytest.approx(0.998 * t["fx"], rel=1e-12)
+    assert main(["info", "synthetic:straight?duration=1", "--json", str(out)]) == 0
+    assert "calibration true" not in capsys.readouterr().out
+    assert "true_camera" not in json.loads(out.read_text())

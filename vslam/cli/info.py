@@ -66,6 +66,32 @@ def _print_bag_topics_then_raise(uri: str, err: VslamError) -> None:
     raise err
 
 
+def _calibration_lines(seq: Any) -> tuple[list[str], dict[str, Any]]:
+    """For a synthetic sequence with calibration errors: the true rig next to the one SLAM
+    is given (lines, JSON keys); nothing for a sequence whose calibration is all we know."""
+    true = getattr(seq, "true_camera", None)
+    errors = getattr(seq, "calib_errors", None)
+    if true is None or errors is None or getattr(errors, "exact", True):
+        return [], {}
+    given = seq.camera
+
+    def cam(c: Any) -> str:
+        return (f"fx {c.fx:.3f}  fy {c.fy:.3f}  cx {c.cx:.3f}  cy {c.cy:.3f}  "
+                f"baseline {c.baseline:.5f} m")
+
+    lines = [f"calibration true   {cam(true)}  (renders the images)",
+             f"calibration given  {cam(given)}  (what SLAM uses)",
+             f"calibration error  baseline x{errors.baseline_scale:g}, left-right rotation "
+             f"{errors.rot_deg:g} deg, fx x{errors.fx_scale:g}, cx {errors.cx_px:+g} px"]
+    keys = ("fx", "fy", "cx", "cy", "baseline")
+    payload = {"true_camera": {k: float(getattr(true, k)) for k in keys},
+               "given_camera": {k: float(getattr(given, k)) for k in keys},
+               "calib_errors": {"baseline_scale": errors.baseline_scale,
+                                "rot_deg": errors.rot_deg, "fx_scale": errors.fx_scale,
+                                "cx_px": errors.cx_px}}
+    return lines, payload
+
+
 def run_info(args: argparse.Namespace) -> int:
     """Open the sequence, print its summary (and JSON if asked); 0 on success."""
     from vslam.io.sequences import describe_sequence, open_sequence
@@ -81,8 +107,9 @@ def run_info(args: argparse.Namespace) -> int:
         topics: list[tuple[str, str, int]] | None = getattr(seq, "topics", None)
         picks = (getattr(seq, "left_topic", None), getattr(seq, "right_topic", None),
                  getattr(seq, "gt_topic", None))
-    lines = info.lines()
-    payload = info.as_dict()
+        calib = _calibration_lines(seq)
+    lines = info.lines() + calib[0]
+    payload = {**info.as_dict(), **calib[1]}
     if topics is not None:
         lines += bag_lines(topics, *picks)
         payload = {**payload,
