@@ -15,6 +15,11 @@ keys:
     blur (shutter fraction), preset (default | sparse | repetitive | FILE.yaml), density,
     contrast, repetition, min_distance, max_distance (object distance band from the path, m),
     ins_tau (INS error correlation time, s), ins_rate (Hz, default 20)
+  rough_site: >-
+    terrain (height RMS, m), terrain_wl_min, terrain_wl_max, stones, stone_height, ruts,
+    vibration (deg), vibration_m, shutter, calib_baseline_scale, calib_rot_deg, calib_fx_scale,
+    calib_cx_px, clouds, cloud_scale, wind, shade, ae_tau, glare, sun_az, sun_el, haze
+    (all off by default; preset=rough-site sets them)
   lemniscate: laps
   square-loop: laps, side
   straight: distance
@@ -26,5 +31,5 @@ ground_truth: >-
   Exact left-camera poses; `ins` channel emulates the paper's GNSS/INS (20 Hz, 1 sigma 0.05 m per
   horizontal axis, 0.03 m vertical, 0.10 deg roll/pitch, 0.09 deg heading).
 how_to_obtain: nothing to download; write files with `vslam synth NAME --out DIR [--format euroc|rosbag1|rosbag2]`
-presets: datasets/presets/*.yaml
+presets: datasets/presets/*.yaml (default, sparse, repetitive, rough-site)
 example: "vslam info 'synthetic:lemniscate?laps=0.5&seed=3'"
