@@ -487,6 +487,7 @@ class RayExecutor:
     return_max_bytes: int = DEFAULT_RETURN_MAX_BYTES
     include_rerun: bool = False
     on_node_result: Callable[[NodeResult], None] | None = None
+    max_in_flight: int | None = None  # None: submit every job at once; N: pull lazily
 
     def __post_init__(self) -> None:
         if isinstance(self.cpus_per_run, bool) or not isinstance(self.cpus_per_run, (int, float)) \
@@ -559,8 +560,16 @@ class RayExecutor:
                                    self.return_max_bytes, ship(job))
 
             pending: dict[Any, tuple[RunJob, int, float]] = {}
-            for job in jobs:
-                pending[submit(job)] = (job, 1, time.perf_counter())
+            todo = iter(jobs)
+
+            def fill() -> None:
+                while self.max_in_flight is None or len(pending) < self.max_in_flight:
+                    job = next(todo, None)
+                    if job is None:
+                        return
+                    pending[submit(job)] = (job, 1, time.perf_counter())
+
+            fill()
             try:
                 while pending:
                     ready, _ = ray.wait(list(pending), num_returns=1)
@@ -592,6 +601,7 @@ class RayExecutor:
                         if self.on_node_result is not None:
                             self.on_node_result(res)
                         yield replace(res.outcome, attempts=attempt)
+                    fill()
             except BaseException:
                 for ref in pending:
                     ray.cancel(ref, force=True)
@@ -680,15 +690,17 @@ def run_jobs_counted(
     holds is left to it. If this call is interrupted (Ctrl-C, SIGTERM, an error), the runs it
     holds are stopped and stored as 'interrupted'.
     """
-    unique: dict[RunKey, RunJob] = {}
-    for job in jobs:
-        unique.setdefault(job.key, job)
+    seen: set[RunKey] = set()  # deduplicated lazily: ``jobs`` may be a generator (search)
     owner = Owner.here()
     skipped = elsewhere = ran = 0
 
     def claimed() -> Iterator[RunJob]:
         nonlocal skipped, elsewhere
-        for key, job in unique.items():
+        for job in jobs:
+            key = job.key
+            if key in seen:
+                continue
+            seen.add(key)
             spec = job.variant[1]
             got = store.claim(key, settings=job.settings_dict, seed=job.seed,
                               out_dir=job.out_dir, owner=owner, variant_json=spec,

@@ -1,36 +1,110 @@
-"""Beyond the paper's grid: an optuna TPE search over continuous/integer ranges.
+"""Beyond the paper's grid: an optuna search over continuous/integer ranges.
 
 Each trial is a settings cell run through the same runner and results store as a grid sweep,
-so trials are resumable rows like any other and appear in the same tables.
+so trials are resumable rows like any other and appear in the same tables. The study itself
+lives in an optuna SQLite storage next to the results store (``optuna.sqlite``), so a killed
+search resumes: trials that were in flight are re-asked with the same settings (their finished
+runs are found in the results store, not rerun). ``parallel`` trials are kept in flight with
+optuna's ask/tell; two or more objectives run NSGA-II and the Pareto front is written.
 """
 
 from __future__ import annotations
 
+import csv
+import hashlib
+import json
 import logging
 import math
-from collections.abc import Callable, Mapping
-from dataclasses import dataclass
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from tuning.grid import SearchSpace, Value
-from tuning.runner import Executor, JobOutcome, make_jobs, run_jobs
-from tuning.store import ResultsStore
+from tuning.runner import Executor, JobOutcome, RunJob, make_jobs, run_jobs_counted
+from tuning.store import ResultsStore, RunKey
 from tuning.sweep import check_counts, validate_sequences
 from tuning.tables import COLUMNS, CellSummary, summarize
 from vslam.errors import SettingsError
 
-__all__ = ["SearchResult", "run_search"]
+__all__ = ["OBJECTIVE_ALIASES", "SearchResult", "Trial", "non_dominated", "parse_objectives",
+           "run_search", "write_front"]
 
 log = logging.getLogger(__name__)
+
+#: Short objective names accepted by ``--objectives`` (any summary column key works too).
+OBJECTIVE_ALIASES: dict[str, str] = {"ape": "ape_odom_mm", "cpu": "cpu_percent", "fps": "fps"}
+_BETTER = {c.summary_key: c.better for c in COLUMNS}
+
+
+@dataclass(frozen=True)
+class Trial:
+    """One finished trial: its number, settings and objective values (means over sequences)."""
+
+    number: int
+    settings: dict[str, Any]
+    values: tuple[float, ...]
 
 
 @dataclass(frozen=True)
 class SearchResult:
-    """Every trial's cell summary and the best one by the objective."""
+    """Every trial's cell summary, the best one by the first objective, and (for several
+    objectives) the Pareto front optuna computed."""
 
     cells: list[CellSummary]
     best: CellSummary | None
     objective: str
+    objectives: tuple[str, ...] = ()
+    directions: tuple[str, ...] = ()
+    trials: list[Trial] = field(default_factory=list)
+    front: list[Trial] = field(default_factory=list)
+
+
+def parse_objectives(text: str, flag: str = "--objectives") -> tuple[str, ...]:
+    """``ape,cpu`` → summary keys; unknown, direction-less or repeated names are refused."""
+    names = [t.strip() for t in text.split(",")]
+    keys: list[str] = []
+    valid = ", ".join([*OBJECTIVE_ALIASES, *(k for k, b in _BETTER.items() if b != "none")])
+    for name in names:
+        key = OBJECTIVE_ALIASES.get(name, name)
+        if not name or _BETTER.get(key, "none") == "none":
+            raise SettingsError(f"{flag}: {name!r} is not one of: {valid}")
+        if key in keys:
+            raise SettingsError(f"{flag}: {name!r} given twice (as {key})")
+        keys.append(key)
+    return tuple(keys)
+
+
+def _direction(key: str) -> str:
+    """optuna direction of a summary column (``fps`` up, errors and load down)."""
+    return "maximize" if _BETTER.get(key) == "high" else "minimize"
+
+
+def non_dominated(points: Sequence[Sequence[float]], directions: Sequence[str]) -> list[int]:
+    """Indices of the points no other point dominates (plain O(n²) filter, numpy-free)."""
+    sign = [1.0 if d == "minimize" else -1.0 for d in directions]
+    pts = [[s * v for s, v in zip(sign, p, strict=True)] for p in points]
+    keep = []
+    for i, p in enumerate(pts):
+        dominated = any(all(a <= b for a, b in zip(q, p, strict=True)) and q != p
+                        for j, q in enumerate(pts) if j != i)
+        if not dominated:
+            keep.append(i)
+    return keep
+
+
+def _study_name(space: SearchSpace, sequences: Sequence[str], objectives: Sequence[str],
+                repeat: int, max_frames: int | None, launcher: Sequence[str] | None,
+                seed: int) -> str:
+    """A name that changes with everything that makes trials comparable (so a resumed search
+    only continues the same question)."""
+    spec = {"fixed": sorted((k, repr(v)) for k, v in dict(space.fixed).items()),
+            "ranges": [list(map(repr, r)) for r in space.ranges],
+            "sequences": list(sequences), "objectives": list(objectives), "repeat": repeat,
+            "max_frames": max_frames, "launcher": list(launcher) if launcher else None,
+            "seed": seed}
+    digest = hashlib.sha256(json.dumps(spec, sort_keys=True).encode()).hexdigest()[:16]
+    return f"search-{digest}"
 
 
 def run_search(
@@ -49,45 +123,208 @@ def run_search(
     timeout_s: float | None = None,
     launcher: tuple[str, ...] | None = None,
     check_sequence: Callable[[str], int | None] | None = None,
+    objectives: Sequence[str] | None = None,
+    parallel: int = 1,
+    storage: Path | None = None,
 ) -> SearchResult:
-    """Run ``trials`` TPE trials minimising ``objective`` (a summary column key); counts and
-    (with ``check_sequence``) sequences are refused before the first trial."""
+    """Run ``trials`` trials (TPE for one objective, NSGA-II for several), ``parallel`` at once.
+
+    The study is stored in ``storage`` (default ``optuna.sqlite`` beside ``db``) and resumed
+    when the same search is run again; counts and (with ``check_sequence``) sequences are
+    refused before the first trial. ``executor`` should run at least ``parallel`` jobs at once.
+    """
     import optuna
 
-    if objective not in {c.summary_key for c in COLUMNS}:
-        valid = ", ".join(c.summary_key for c in COLUMNS)
-        raise SettingsError(f"--objective {objective!r} is not one of: {valid}")
-    check_counts(repeat=repeat, max_frames=max_frames, timeout_s=timeout_s, trials=trials)
+    objs = tuple(objectives) if objectives else (objective,)
+    for key in objs:
+        if key not in _BETTER:
+            valid = ", ".join(c.summary_key for c in COLUMNS)
+            raise SettingsError(f"--objective {key!r} is not one of: {valid}")
+    if len(set(objs)) != len(objs):
+        raise SettingsError(f"--objectives: {','.join(objs)} names an objective twice")
+    check_counts(repeat=repeat, max_frames=max_frames, timeout_s=timeout_s, trials=trials,
+                 parallel=parallel)
     frames = validate_sequences(sequences, check_sequence)
+    directions = tuple(_direction(k) for k in objs)
     optuna.logging.set_verbosity(optuna.logging.WARNING)
-    study = optuna.create_study(direction="minimize",
-                                sampler=optuna.samplers.TPESampler(seed=seed))
-    keys_seen = []
+    sampler: optuna.samplers.BaseSampler = (
+        optuna.samplers.TPESampler(seed=seed) if len(objs) == 1
+        else optuna.samplers.NSGAIISampler(seed=seed))
+    store_path = storage if storage is not None else db.parent / "optuna.sqlite"
+    store_path.parent.mkdir(parents=True, exist_ok=True)
+    name = _study_name(space, sequences, objs, repeat, max_frames, launcher, seed)
+    study = optuna.create_study(storage=f"sqlite:///{store_path}", study_name=name,
+                                directions=list(directions), sampler=sampler,
+                                load_if_exists=True)
+
+    def cell_of(params: Mapping[str, Any]) -> dict[str, Value]:
+        cell: dict[str, Value] = dict(space.fixed)
+        for key, _low, _high, is_int in space.ranges:
+            cell[key] = int(params[key]) if is_int else float(params[key])
+        return cell
+
+    def jobs_of(cell: Mapping[str, Value]) -> list[RunJob]:
+        return make_jobs(sequences, [cell], repeat, out / "runs", max_frames, timeout_s,
+                         launcher=launcher, frame_counts=frames)
+
     with ResultsStore(db) as store:
-        for _ in range(trials):
-            trial = study.ask()
-            cell: dict[str, Value] = dict(space.fixed)
-            for key, low, high, is_int in space.ranges:
-                cell[key] = (trial.suggest_int(key, int(low), int(high)) if is_int
-                             else trial.suggest_float(key, low, high))
-            if validate is not None:
-                validate(cell)
-            jobs = make_jobs(sequences, [cell], repeat, out / "runs", max_frames, timeout_s,
-                             launcher=launcher, frame_counts=frames)
-            run_jobs(jobs, store, executor, on_outcome=on_outcome)
-            keys = {j.key for j in jobs}
-            keys_seen.extend(keys)
+
+        def values_of(keys: set[RunKey]) -> list[float] | None:
             summary = summarize([r for r in store.rows()
                                  if r.key in keys and r.status in ("ok", "failed")])
-            values = [c.get(objective) for c in summary]
-            value = sum(values) / len(values) if values else math.nan
-            if math.isfinite(value):
-                study.tell(trial, value)
+            vals = []
+            for key in objs:
+                got = [c.get(key) for c in summary]
+                vals.append(sum(got) / len(got) if got else math.nan)
+            return vals if all(math.isfinite(v) for v in vals) else None
+
+        def tell(number: int, trial_id: int, keys: set[RunKey]) -> None:
+            vals = values_of(keys)
+            if vals is None:  # counted as a trial: its runs finished, without the figures
+                study._storage.set_trial_user_attr(trial_id, "runs_failed", True)
+                study.tell(number, state=optuna.trial.TrialState.FAIL)
             else:
-                study.tell(trial, state=optuna.trial.TrialState.FAIL)
-        wanted = set(keys_seen)
+                study.tell(number, vals if len(vals) > 1 else vals[0])
+
+        # A trial left RUNNING by a killed search: told from the store if its runs all
+        # finished, else failed (not counted) and re-asked with the same settings.
+        done_keys = store.finished_keys()
+        for t in study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.RUNNING,)):
+            keys = {j.key for j in jobs_of(cell_of(t.params))}
+            if keys <= done_keys:
+                log.info("trial %d: runs found in the store, told without rerunning", t.number)
+                tell(t.number, t._trial_id, keys)
+            else:
+                log.info("trial %d was in flight when the search stopped: asked again",
+                         t.number)
+                study.tell(t.number, state=optuna.trial.TrialState.FAIL)
+                study.enqueue_trial(dict(t.params))
+
+        def counted() -> int:
+            return sum(1 for t in study.get_trials(deepcopy=False)
+                       if t.state == optuna.trial.TrialState.COMPLETE
+                       or (t.state == optuna.trial.TrialState.FAIL
+                           and t.user_attrs.get("runs_failed")))
+
+        in_flight: dict[int, set[RunKey]] = {}  # trial number -> its runs not finished yet
+        owner_of: dict[RunKey, list[int]] = {}
+
+        def asked() -> Iterator[RunJob]:
+            """Ask a trial whenever the executor has a free slot (after the finished ones
+            were told), until ``trials`` are finished or in flight."""
+            while counted() + len(in_flight) < trials:
+                trial = study.ask()
+                cell: dict[str, Value] = dict(space.fixed)
+                for key, low, high, is_int in space.ranges:
+                    cell[key] = (trial.suggest_int(key, int(low), int(high)) if is_int
+                                 else trial.suggest_float(key, low, high))
+                if validate is not None:
+                    validate(cell)
+                jobs = jobs_of(cell)
+                keys = {j.key for j in jobs}
+                todo = keys - store.finished_keys()
+                if not todo:  # the same cell ran before (same key): reuse, do not rerun
+                    tell(trial.number, trial._trial_id, keys)
+                    continue
+                in_flight[trial.number] = set(todo)
+                for k in todo:
+                    owner_of.setdefault(k, []).append(trial.number)
+                all_keys[trial.number] = keys
+                ids[trial.number] = trial._trial_id
+                for job in jobs:
+                    if job.key in todo:
+                        yield job
+
+        all_keys: dict[int, set[RunKey]] = {}
+        ids: dict[int, int] = {}
+
+        def finished(outcome: JobOutcome) -> None:
+            for number in owner_of.pop(outcome.job.key, []):  # two trials may share a cell
+                in_flight[number].discard(outcome.job.key)
+                if not in_flight[number]:
+                    del in_flight[number]
+                    tell(number, ids[number], all_keys[number])
+            if on_outcome is not None:
+                on_outcome(outcome)
+
+        run_jobs_counted(asked(), store, executor, on_outcome=finished)
+        for number in list(in_flight):  # runs held by another live search: use what exists
+            log.warning("trial %d: %d run(s) held elsewhere; told from the runs stored",
+                        number, len(in_flight.pop(number)))
+            tell(number, ids[number], all_keys[number])
+        finished_trials = [t for t in study.get_trials(deepcopy=False)
+                           if t.state == optuna.trial.TrialState.COMPLETE]
+        hashes = set()
+        result_trials = []
+        for t in finished_trials:
+            cell = cell_of(t.params)
+            hashes |= {j.key for j in jobs_of(cell)}
+            result_trials.append(Trial(t.number, cell, tuple(t.values)))
+        failed_keys = set()
+        for t in study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.FAIL,)):
+            if t.user_attrs.get("runs_failed"):
+                failed_keys |= {j.key for j in jobs_of(cell_of(t.params))}
+        wanted = hashes | failed_keys
         cells = summarize([r for r in store.rows()
                            if r.key in wanted and r.status in ("ok", "failed")])
-    finite = [c for c in cells if math.isfinite(c.get(objective))]
-    best = min(finite, key=lambda c: c.get(objective)) if finite else None
-    return SearchResult(cells, best, objective)
+    front: list[Trial] = []
+    if len(objs) > 1:
+        best_numbers = {t.number for t in study.best_trials}
+        front = sorted((t for t in result_trials if t.number in best_numbers),
+                       key=lambda t: t.values)
+    sign = 1.0 if directions[0] == "minimize" else -1.0
+    finite = [c for c in cells if math.isfinite(c.get(objs[0]))]
+    best = min(finite, key=lambda c: sign * c.get(objs[0])) if finite else None
+    return SearchResult(cells, best, objs[0], objs, directions, result_trials, front)
+
+
+def write_front(result: SearchResult, out: Path, plot: bool = True) -> list[Path]:
+    """``pareto.csv`` and ``pareto.md`` (the front's trials, settings and objective values)
+    and, for two objectives, ``pareto.png``: every trial and the front as a step line."""
+    out.mkdir(parents=True, exist_ok=True)
+    keys = sorted({k for t in result.front for k in t.settings})
+    header = ["trial", *keys, *result.objectives]
+    rows = [[str(t.number), *(str(t.settings.get(k, "")) for k in keys),
+             *(f"{v:.6g}" for v in t.values)] for t in result.front]
+    written = [out / "pareto.csv", out / "pareto.md"]
+    with open(written[0], "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(header)
+        w.writerows(rows)
+    dirs = ", ".join(f"{o} ({'max' if d == 'maximize' else 'min'})"
+                     for o, d in zip(result.objectives, result.directions, strict=True))
+    md = [f"Pareto front of {len(result.trials)} trials: {dirs}; {len(result.front)} "
+          "non-dominated", "", "| " + " | ".join(header) + " |",
+          "|" + "---|" * len(header)]
+    md += ["| " + " | ".join(r) + " |" for r in rows]
+    written[1].write_text("\n".join(md) + "\n")
+    if plot and len(result.objectives) == 2:
+        written.append(_plot_front(result, out / "pareto.png"))
+    return written
+
+
+def _plot_front(result: SearchResult, path: Path) -> Path:
+    """Scatter of every trial with the computed front drawn as a step line (the region it
+    dominates is the one below/left of the steps for two minimised objectives)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.2), dpi=120)
+    xs = [t.values[0] for t in result.trials]
+    ys = [t.values[1] for t in result.trials]
+    ax.scatter(xs, ys, s=18, color="0.6", label="trials", zorder=2)
+    fx = [t.values[0] for t in result.front]
+    fy = [t.values[1] for t in result.front]
+    ax.scatter(fx, fy, s=30, color="C3", label="Pareto front", zorder=3)
+    if fx:
+        ax.step(fx, fy, where="post", color="C3", lw=1.2, zorder=3)
+    ax.set_xlabel(f"{result.objectives[0]} ({result.directions[0]})")
+    ax.set_ylabel(f"{result.objectives[1]} ({result.directions[1]})")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path

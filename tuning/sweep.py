@@ -86,7 +86,8 @@ def validate_sequences(sequences: Sequence[str],
 
 def check_counts(*, repeat: int = 1, max_frames: int | None = None,
                  timeout_s: float | None = None, workers: int | None = None,
-                 trials: int | None = None, cpus_per_run: int | None = None) -> None:
+                 trials: int | None = None, cpus_per_run: int | None = None,
+                 parallel: int | None = None) -> None:
     """Refuse counts that would start runs doomed to fail or silently do nothing."""
     def positive_int(flag: str, value: object) -> None:
         if isinstance(value, bool) or not isinstance(value, int) or value < 1:
@@ -101,6 +102,8 @@ def check_counts(*, repeat: int = 1, max_frames: int | None = None,
         positive_int("--trials", trials)
     if cpus_per_run is not None:
         positive_int("--cpus-per-run", cpus_per_run)
+    if parallel is not None:
+        positive_int("--parallel", parallel)
     if timeout_s is not None and not (isinstance(timeout_s, (int, float))
                                       and math.isfinite(timeout_s) and timeout_s > 0):
         raise SettingsError(f"--timeout: expected a finite number of seconds > 0, "

@@ -51,6 +51,14 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.add_argument("--search", choices=("grid", "optuna"), default="grid")
     p.add_argument("--trials", type=int, default=20, help="optuna trials (with --search optuna)")
     p.add_argument("--objective", default="ape_odom_mm", help="optuna objective column")
+    p.add_argument("--objectives", default=None, metavar="A,B",
+                   help="with --search optuna: a multi-objective search (NSGA-II), e.g. "
+                   "ape,cpu or ape,fps (ape/cpu minimised, fps maximised); writes the Pareto "
+                   "front to OUT/pareto.md, pareto.csv, pareto.png")
+    p.add_argument("--parallel", type=int, default=1, metavar="K",
+                   help="with --search optuna: trials in flight at once (ask/tell; the "
+                   "study is stored in optuna.sqlite beside the results store, so a killed "
+                   "search resumes; default 1)")
     p.add_argument("--no-plot", action="store_true", help="skip the Pareto plot")
     p.add_argument("--realtime", action="store_true",
                    help="every run replays at the camera's rate (vslam run --realtime): a "
@@ -69,7 +77,8 @@ def _executor(args: argparse.Namespace):
     if args.executor == "ray":
         return RayExecutor(address=args.ray_address, cpus_per_run=args.cpus_per_run,
                            ship_data=args.ship_data,
-                           ship_max_bytes=int(args.ship_data_max_mb * 2**20))
+                           ship_max_bytes=int(args.ship_data_max_mb * 2**20),
+                           max_in_flight=args.parallel if args.search == "optuna" else None)
     return LocalExecutor(workers=args.workers)
 
 
@@ -91,6 +100,24 @@ def _check_cluster_args(args: argparse.Namespace) -> None:
     elif args.workers is not None:
         log.warning("--workers %d is for --executor local; on Ray each node takes as many "
                     "runs as its CPUs / --cpus-per-run", args.workers)
+
+
+def _objectives(args: argparse.Namespace) -> tuple[str, ...] | None:
+    """``--objectives`` parsed and checked before any run (None: one ``--objective``)."""
+    from tuning.search import parse_objectives
+
+    if args.objectives is None:
+        if args.parallel != 1 and args.search != "optuna":
+            raise SettingsError("--parallel: only with --search optuna (a grid sweep keeps "
+                                "--workers runs in flight)")
+        return None
+    if args.search != "optuna":
+        raise SettingsError("--objectives: only with --search optuna")
+    objectives = parse_objectives(args.objectives)
+    if len(objectives) < 2:
+        raise SettingsError(f"--objectives: expected two or more, e.g. ape,cpu, got "
+                            f"{args.objectives!r} (one objective: --objective)")
+    return objectives
 
 
 def _launcher(text: str | None) -> tuple[str, ...] | None:
@@ -145,8 +172,11 @@ def run(args: argparse.Namespace) -> int:
     check_counts(repeat=args.repeat, max_frames=args.max_frames, timeout_s=args.timeout,
                  workers=args.workers if args.executor == "local" else None,
                  trials=args.trials if args.search == "optuna" else None,
-                 cpus_per_run=args.cpus_per_run)
+                 cpus_per_run=args.cpus_per_run, parallel=args.parallel)
+    objectives = _objectives(args)
     _check_cluster_args(args)
+    if args.search == "optuna" and args.executor == "local":
+        args.workers = max(args.workers, args.parallel)  # the pool must hold K trials' runs
     launcher = _launcher(args.launcher)
     extra_args = _realtime_args(args)
     spec = load_grid(args.grid)
@@ -174,7 +204,8 @@ def run(args: argparse.Namespace) -> int:
             res = run_search(spec, sequences, args.trials, executor, db, args.out,
                              args.objective, args.repeat, args.max_frames,
                              validate=validate_cell, on_outcome=tick, timeout_s=args.timeout,
-                             launcher=launcher, check_sequence=sequence_frames)
+                             launcher=launcher, check_sequence=sequence_frames,
+                             objectives=objectives, parallel=args.parallel)
             cells = res.cells
             write_tables(cells, args.out)
         else:
@@ -192,7 +223,18 @@ def run(args: argparse.Namespace) -> int:
         out_console = Console(width=160)
     for (seq, depth), group in sorted(tables_by_depth(cells).items()):
         out_console.print(rich_table(group, title=f"{seq} — ThDepth {depth}"))
-    if not args.no_plot:
+    if args.search == "optuna" and objectives is not None:
+        from tuning.search import write_front
+
+        write_front(res, args.out, plot=not args.no_plot)
+        out_console.print(f"Pareto front ({len(res.front)} of {len(res.trials)} trials, "
+                          f"{', '.join(res.objectives)}):")
+        for t in res.front:
+            cell = ", ".join(f"{k}={v}" for k, v in sorted(t.settings.items()))
+            vals = ", ".join(f"{o}={v:.4g}" for o, v in zip(res.objectives, t.values,
+                                                              strict=True))
+            out_console.print(f"  trial {t.number}: {vals}  ({cell})")
+    elif not args.no_plot:
         from reports.plots import pareto_plot
 
         pareto_plot(cells, args.out / "pareto.png")
