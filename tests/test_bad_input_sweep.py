@@ -138,6 +138,23 @@ CASES: list[Case] = [
          ("--ship-data", "only with --executor ray"), setup=_small_euroc),
 ]
 
+#: The optuna search's K-in-flight and multi-objective flags (issue 17 item 4).
+CASES += [
+    Case("parallel_zero", _sweep(SEQ, "--search", "optuna", "--parallel", "0"),
+         ("--parallel", "expected an integer >= 1", "got 0")),
+    Case("objectives_unknown", _sweep(SEQ, "--search", "optuna", "--objectives", "ape,nope"),
+         ("--objectives", "'nope' is not one of", "ape, cpu, fps")),
+    Case("objectives_without_optuna", _sweep(SEQ, "--objectives", "ape,cpu"),
+         ("--objectives", "only with --search optuna")),
+    Case("objectives_duplicate",
+         _sweep(SEQ, "--search", "optuna", "--objectives", "ape,ape_odom_mm"),
+         ("--objectives", "'ape_odom_mm' given twice")),
+    Case("objectives_just_one", _sweep(SEQ, "--search", "optuna", "--objectives", "cpu"),
+         ("--objectives", "expected two or more", "--objective")),
+    Case("parallel_with_grid", _sweep(SEQ, "--parallel", "2"),
+         ("--parallel", "only with --search optuna")),
+]
+
 
 def _rows(db: Path) -> int:
     """Rows in a results database, read with plain sqlite (no migration, no schema)."""
