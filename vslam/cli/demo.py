@@ -68,14 +68,16 @@ def run(args: argparse.Namespace) -> int:
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
+    # the demo's runs are short: --workers runs share the cores (one CPU each, as before)
     sweep_args = ["sweep", args.sequence, "--grid", "paper", "--repeat", "1",
-                  "--workers", str(args.workers), "--out", str(out / "sweep")]
+                  "--workers", str(args.workers), "--cpus-per-run", "1",
+                  "--out", str(out / "sweep")]
     laps = args.laps
     if args.quick:
         grid = out / "quick_grid.yaml"
         grid.write_text("grid:\n  ORBextractor.nFeatures: [1000, 2000]\n"
                         "  Stereo.ThDepth: [40, 50]\nfixed:\n  ORBextractor.iniThFAST: 20\n")
-        sweep_args[3] = str(grid)
+        sweep_args[sweep_args.index("paper")] = str(grid)
         sweep_args += ["--max-frames", "60"]
         laps = min(laps, 0.05)
 
