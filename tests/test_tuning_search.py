@@ -239,3 +239,23 @@ def test_bad_objectives_are_refused(text: str, expected: str) -> None:
     with pytest.raises(SettingsError, match=expected) as err:
         parse_objectives(text)
     assert isinstance(err.value, VslamError) and isinstance(err.value, ValueError)
+
+
+@pytest.mark.slow
+def test_ray_keeps_at_most_k_trials_in_flight(tmp_path: Path) -> None:
+    """On Ray (4 CPUs, 1 per run) the search still holds 2 trials in flight with --parallel 2:
+    Ray could run 4 at once, so a search that submitted every trial up front would show more;
+    and it does reach 2."""
+    pytest.importorskip("ray", reason="ray is in the [cluster] extra")
+    from tuning.runner import RayExecutor
+
+    count = tmp_path / "count"
+    count.mkdir()
+    cmd = RunCommand((sys.executable, str(_trade_fake(tmp_path)), "--count-dir", str(count),
+                      "--sleep", "0.5"))
+    space = SearchSpace(((NF, 500.0, 2000.0, True),), ((FAST, 20),))
+    executor = RayExecutor(num_cpus=4, cpus_per_run=1, argv_builder=cmd, max_in_flight=2)
+    res = run_search(space, (SEQ,), 6, executor, tmp_path / "r.sqlite", tmp_path,
+                     objectives=parse_objectives("ape,cpu"), parallel=2)
+    assert len(res.trials) == 6
+    assert _max_overlap(_executions(count)) == 2
