@@ -304,8 +304,8 @@ def write_front(result: SearchResult, out: Path, plot: bool = True) -> list[Path
 
 
 def _plot_front(result: SearchResult, path: Path) -> Path:
-    """Scatter of every trial with the computed front drawn as a step line (the region it
-    dominates is the one below/left of the steps for two minimised objectives)."""
+    """Scatter of every trial with the computed front drawn as a step line: the boundary of
+    the region the front dominates (above/right of the steps for two minimised objectives)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -319,7 +319,9 @@ def _plot_front(result: SearchResult, path: Path) -> Path:
     fy = [t.values[1] for t in result.front]
     ax.scatter(fx, fy, s=30, color="C3", label="Pareto front", zorder=3)
     if fx:
-        ax.step(fx, fy, where="post", color="C3", lw=1.2, zorder=3)
+        # the boundary of the dominated region: each front point holds until the next one
+        where = "post" if result.directions[0] == "minimize" else "pre"
+        ax.step(fx, fy, where=where, color="C3", lw=1.2, zorder=3)
     ax.set_xlabel(f"{result.objectives[0]} ({result.directions[0]})")
     ax.set_ylabel(f"{result.objectives[1]} ({result.directions[1]})")
     ax.legend(fontsize=8)
