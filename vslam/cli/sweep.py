@@ -174,9 +174,13 @@ def run(args: argparse.Namespace) -> int:
                  trials=args.trials if args.search == "optuna" else None,
                  cpus_per_run=args.cpus_per_run, parallel=args.parallel)
     objectives = _objectives(args)
+    workers_given = args.workers
     _check_cluster_args(args)
     if args.search == "optuna" and args.executor == "local":
-        args.workers = max(args.workers, args.parallel)  # the pool must hold K trials' runs
+        if workers_given is not None and workers_given != args.parallel:
+            log.warning("--workers %d: a search keeps --parallel %d runs in flight",
+                        workers_given, args.parallel)
+        args.workers = args.parallel  # the pool's slots bound the trials in flight
     launcher = _launcher(args.launcher)
     extra_args = _realtime_args(args)
     spec = load_grid(args.grid)
