@@ -67,7 +67,7 @@ def _front_by_hand(points: list[tuple[float, float]]) -> set[int]:
 
 def _space_file(tmp: Path, fast_range: bool = True) -> Path:
     grid = tmp / "space.yaml"
-    fast = f"{FAST}: {{low: 5, high: 30, int: true}}\n" if fast_range else f"{FAST}: 20\n"
+    fast = f"{FAST}: {{low: 8, high: 30, int: true}}\n" if fast_range else f"{FAST}: 20\n"
     grid.write_text(f"{NF}: {{low: 500, high: 2000, int: true}}\n" + fast)
     return grid
 
@@ -157,6 +157,9 @@ def test_killed_search_resumes_without_losing_or_repeating_a_run(tmp_path: Path)
     with ResultsStore(out / "results.sqlite") as store:
         rows = store.rows()
     assert {r.status for r in rows} == {"ok"}
+    # 8 random draws from 1501 x 23 cells: 8 distinct cells, unless the resumed search
+    # replayed the first one's draws (then finished cells come back as new trials)
+    assert len({tuple(sorted(t.params.items())) for t in done}) == len(rows) == 8
     completed = [folder for _, end, folder in _executions(count) if end is not None]
     assert sorted(completed) == sorted({r.out_dir for r in rows})  # each key completed once
     assert {folder for _, _, folder in cut} <= set(completed)  # the cut runs were rerun
@@ -186,7 +189,7 @@ def test_front_equals_the_non_dominated_set_and_is_written(tmp_path: Path) -> No
     and pareto.csv/md/png hold exactly it."""
     from tuning.search import write_front
 
-    space = SearchSpace(((NF, 500.0, 2000.0, True), (FAST, 5.0, 30.0, True)))
+    space = SearchSpace(((NF, 500.0, 2000.0, True), (FAST, 8.0, 30.0, True)))
     res = _search(tmp_path, space, 16, parse_objectives("ape,cpu"))
     pts = [t.values for t in res.trials]
     by_hand = {res.trials[i].number for i in _front_by_hand([(a, b) for a, b in pts])}

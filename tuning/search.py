@@ -147,15 +147,22 @@ def run_search(
     frames = validate_sequences(sequences, check_sequence)
     directions = tuple(_direction(k) for k in objs)
     optuna.logging.set_verbosity(optuna.logging.WARNING)
-    sampler: optuna.samplers.BaseSampler = (
-        optuna.samplers.TPESampler(seed=seed) if len(objs) == 1
-        else optuna.samplers.NSGAIISampler(seed=seed))
+
+    def sampler(offset: int) -> optuna.samplers.BaseSampler:
+        return (optuna.samplers.TPESampler(seed=seed + offset) if len(objs) == 1
+                else optuna.samplers.NSGAIISampler(seed=seed + offset))
+
     store_path = storage if storage is not None else db.parent / "optuna.sqlite"
     store_path.parent.mkdir(parents=True, exist_ok=True)
     name = _study_name(space, sequences, objs, repeat, max_frames, launcher, seed)
-    study = optuna.create_study(storage=f"sqlite:///{store_path}", study_name=name,
-                                directions=list(directions), sampler=sampler,
-                                load_if_exists=True)
+    url = f"sqlite:///{store_path}"
+    study = optuna.create_study(storage=url, study_name=name, directions=list(directions),
+                                sampler=sampler(0), load_if_exists=True)
+    if earlier := len(study.get_trials(deepcopy=False)):
+        # a resumed search: a sampler seeded as the first time would replay the first
+        # process's random draws (the same cells again), so its seed moves on
+        log.info("resuming search %s (%d trials stored in %s)", name, earlier, store_path)
+        study = optuna.load_study(study_name=name, storage=url, sampler=sampler(earlier))
 
     def cell_of(params: Mapping[str, Any]) -> dict[str, Value]:
         cell: dict[str, Value] = dict(space.fixed)
