@@ -22,7 +22,7 @@ import pytest
 
 from tuning.grid import SearchSpace
 from tuning.runner import LocalExecutor, RunCommand
-from tuning.search import parse_objectives, run_search
+from tuning.search import SearchResult, parse_objectives, run_search
 from tuning.store import ResultsStore
 from vslam.errors import SettingsError, VslamError
 
@@ -166,7 +166,7 @@ def test_killed_search_resumes_without_losing_or_repeating_a_run(tmp_path: Path)
 
 
 def _search(tmp: Path, space: SearchSpace, trials: int, objectives: tuple[str, ...],
-            parallel: int = 2, seed: int = 0):  # type: ignore[no-untyped-def]
+            parallel: int = 2, seed: int = 0) -> SearchResult:
     executor = LocalExecutor(parallel, RunCommand((sys.executable, str(_trade_fake(tmp)))))
     return run_search(space, (SEQ,), trials, executor, tmp / "r.sqlite", tmp,
                       objectives=objectives, parallel=parallel, seed=seed)
