@@ -314,10 +314,13 @@ def test_real_slam_too_slow_stops_on_stale_poses_and_says_why(tmp_path: Path) ->
     assert run["stopped_by"].startswith("stale pose")
     text = run["stop_explained"]
     assert text.startswith("stale pose: the SLAM took ")
-    # The number it names is the SLAM's own: the largest processing time × 20 among the
-    # frames after the last delivered pose, so at least 20 × the run's median.
+    # The number it names is the SLAM's own processing time of the late frame × 20 (the
+    # text shows both), and it must exceed what the 0.5 s timeout allows after the last
+    # pose's 20 Hz capture, or the run would not have stopped.
     took = float(text.split("took ")[1].split(" s")[0])
-    assert took >= 20 * run["slam"]["proc_ms_p50"] / 1e3 * 0.99 - 0.005
+    measured_ms = float(text.split("(")[2].split(" ms measured")[0])
+    assert measured_ms > 0 and took == pytest.approx(20 * measured_ms / 1e3, abs=0.006)
+    assert took > 0.5 - 0.05
     assert "--slam-time-scale 20" in text and "rerun with --slam-time-scale" in text
 
 

@@ -226,7 +226,14 @@ def run_search(
                     cell[key] = (trial.suggest_int(key, int(low), int(high)) if is_int
                                  else trial.suggest_float(key, low, high))
                 if validate is not None:
-                    validate(cell)
+                    try:
+                        validate(cell)
+                    except SettingsError as err:  # a sampled cell the SLAM refuses: a
+                        log.warning("trial %d skipped: %s", trial.number, err)  # failed trial
+                        study._storage.set_trial_user_attr(trial._trial_id, "runs_failed",
+                                                           True)
+                        study.tell(trial.number, state=optuna.trial.TrialState.FAIL)
+                        continue
                 jobs = jobs_of(cell)
                 keys = {j.key for j in jobs}
                 todo = keys - store.finished_keys()
