@@ -319,7 +319,8 @@ def test_real_slam_too_slow_stops_on_stale_poses_and_says_why(tmp_path: Path) ->
     # pose's 20 Hz capture, or the run would not have stopped.
     took = float(text.split("took ")[1].split(" s")[0])
     measured_ms = float(text.split("(")[2].split(" ms measured")[0])
-    assert measured_ms > 0 and took == pytest.approx(20 * measured_ms / 1e3, abs=0.006)
+    # the text rounds the measured ms to an integer: ±0.5 ms × 20
+    assert measured_ms > 0 and took == pytest.approx(20 * measured_ms / 1e3, abs=0.0105)
     assert took > 0.5 - 0.05
     assert "--slam-time-scale 20" in text and "rerun with --slam-time-scale" in text
 
