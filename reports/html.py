@@ -34,6 +34,8 @@ from tuning.tables import (
     CellSummary,
     Column,
     cells_from_summary,
+    format_cell,
+    lead_cells,
     tables_by_depth,
 )
 from vslam.errors import InputFileError, VslamError
@@ -155,28 +157,6 @@ def _run_reference_kind(run_dir: Path) -> str | None:
 
 # --- sweep: tables and the best cell ----------------------------------------------------------
 
-def _fmt(cell: CellSummary, col: Column) -> str:
-    """Mean ± std of one figure; counts (``Loops``) as integers when the mean is one."""
-    m = cell.get(col.summary_key)
-    if not math.isfinite(m):
-        return "–" if cell.failed < cell.runs else "failed"
-    s = cell.std.get(col.summary_key, 0.0)
-    digits = col.digits
-    if col.summary_key == "loops_closed" and float(m).is_integer() and s == 0.0:
-        return f"{int(m)}"
-    txt = f"{m:.{digits}f}"
-    if cell.runs - cell.failed > 1:
-        txt += f" ± {s:.{digits}f}"
-    return txt
-
-
-def _lead(cell: CellSummary) -> list[str]:
-    nf = cell.settings.get("ORBextractor.nFeatures")
-    fast = cell.settings.get("ORBextractor.iniThFAST")
-    return [f"{float(nf) / 1000:g}" if nf is not None else "–",
-            f"{fast}" if fast is not None else "–"]
-
-
 def _rank(cells: Sequence[CellSummary], key: str, better: str) -> Ranking:
     return best_cell(cell_stats(cells, key, label=lambda c: cell_label(c.settings)), key,
                      better=better)
@@ -188,13 +168,13 @@ def _sweep_table(cells: Sequence[CellSummary], title: str) -> dict[str, Any]:
              if c.better in ("low", "high") and len(cells) > 1}
     rows = []
     for cell in cells:
-        row: list[dict[str, Any]] = [{"text": t, "cls": "", "note": ""} for t in _lead(cell)]
+        row: list[dict[str, Any]] = [{"text": t, "cls": "", "note": ""} for t in lead_cells(cell)]
         for col in COLUMNS:
             r = ranks.get(col.summary_key)
             cls, note = "", ""
             if r is not None and r.leader is not None and r.leader.cell is cell:
                 cls, note = ("best", r.verdict) if r.best is not None else ("lead", r.verdict)
-            row.append({"text": _fmt(cell, col), "cls": cls, "note": note})
+            row.append({"text": format_cell(cell, col), "cls": cls, "note": note})
         rows.append(row)
     return {"title": title, "headers": [*LEAD_HEADERS, *(c.header for c in COLUMNS)],
             "rows": rows}
@@ -227,11 +207,12 @@ def _best_summary(sweep: Path, seq: str, cells: Sequence[CellSummary]) -> dict[s
     detail = ""
     if cell is not None:
         n = cell.runs - cell.failed
-        detail = (f"{cell_label(cell.settings)}: {_fmt(cell, _column(key))} mm over {n} "
+        detail = (f"{cell_label(cell.settings)}: {format_cell(cell, _column(key))} mm over {n} "
                   f"repetition{'s' if n != 1 else ''}")
         if rank.tie and rank.runner_up is not None:
             other = rank.runner_up.cell
-            detail += f"; runner-up {cell_label(other.settings)}: {_fmt(other, _column(key))} mm"
+            detail += (f"; runner-up {cell_label(other.settings)}: "
+                       f"{format_cell(other, _column(key))} mm")
     return {"scope": f"{seq} ({sweep})", "metric": f"{header} against {ref}",
             "verdict": rank.verdict if rank.leader is not None else rank.reason,
             "tie": rank.tie, "detail": detail, "cell": cell, "failed": failed, "rank": rank}

@@ -23,6 +23,8 @@ __all__ = [
     "CellSummary",
     "Column",
     "cells_from_summary",
+    "format_cell",
+    "lead_cells",
     "render_csv",
     "render_latex",
     "render_markdown",
@@ -156,18 +158,23 @@ def _best(cells: Sequence[CellSummary], col: Column) -> float | None:
     return min(vals) if col.better == "low" else max(vals)
 
 
-def _fmt(c: CellSummary, col: Column) -> str:
+def format_cell(c: CellSummary, col: Column) -> str:
+    """A cell's mean (± std over its successful repetitions) as the tables print it; a count
+    column (Loops) whose value is a whole number with no spread prints as an integer."""
     m = c.get(col.summary_key)
     if not math.isfinite(m):
         return "–" if c.failed < c.runs else "failed"
     s = c.std.get(col.summary_key, 0.0)
+    if col.summary_key == "loops_closed" and float(m).is_integer() and s == 0.0:
+        return f"{int(m)}"
     txt = f"{m:.{col.digits}f}"
     if c.runs - c.failed > 1:
         txt += f" ± {s:.{col.digits}f}"
     return txt
 
 
-def _lead(c: CellSummary) -> list[str]:
+def lead_cells(c: CellSummary) -> list[str]:
+    """The paper's lead columns of a cell: nFeatures in thousands, iniThFAST."""
     nf = c.settings.get("ORBextractor.nFeatures")
     fast = c.settings.get("ORBextractor.iniThFAST")
     return [f"{float(nf) / 1000:g}" if nf is not None else "–",
@@ -181,9 +188,9 @@ def _rows(cells: Sequence[CellSummary], mark: tuple[str, str]) -> list[list[str]
     best = {col.summary_key: _best(cells, col) for col in COLUMNS}
     rows = []
     for c in cells:
-        row = _lead(c)
+        row = lead_cells(c)
         for col in COLUMNS:
-            txt = _fmt(c, col)
+            txt = format_cell(c, col)
             b = best[col.summary_key]
             if b is not None and math.isclose(c.get(col.summary_key), b, rel_tol=1e-12):
                 txt = f"{mark[0]}{txt}{mark[1]}"
