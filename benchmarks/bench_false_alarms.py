@@ -66,7 +66,7 @@ def main() -> None:
     print("|---|---|---|---|---|---|---|---|---|---|")
     n_false = 0
     for (src, r), case in zip(rows, cases, strict=True):
-        pose_stop = not r.completed and not (r.stopped_by or "").startswith("barrier crossed")
+        pose_stop = r.pose_stop
         n_false += pose_stop
         out = "completed" if r.completed else f"stopped: {r.stopped_by}"
         print(f"| {src} | {r.terrain} | {r.config} | {case[4]} | {out} | {r.max_E:.3f} | "

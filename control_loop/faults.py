@@ -198,8 +198,6 @@ def run_fault_case(
     """Run one scenario with ``fault`` injected into the ``base`` pose source and judge it:
     the true error stays below O, no non-finite command reaches a drive (the logged wheel
     commands are finite), and the run ends as :func:`expected_detection` says."""
-    import math as _math
-
     from control_loop.pose_source import make_pose_source
     from control_loop.scenarios import run_scenario
 
@@ -208,7 +206,7 @@ def run_fault_case(
         source = FaultyPoseSource(source, fault, seed)  # type: ignore[arg-type]
     res = run_scenario(terrain, config, pose_source=source, laps=laps, seed=seed,
                        **scenario_kwargs)  # type: ignore[arg-type]
-    barrier = 0.4
+    barrier = res.barrier
     nonfinite = int(np.count_nonzero(~np.isfinite(res.wheel_ref)))
     latched = not res.completed
     kind = fault.kind if fault is not None else "none"
@@ -222,7 +220,7 @@ def run_fault_case(
         problems.append(f"true error {worst:.3f} m reached O")
     if nonfinite:
         problems.append(f"{nonfinite} non-finite wheel commands")
-    pose_stop = latched and not (res.stopped_by or "").startswith("barrier crossed")
+    pose_stop = res.pose_stop
     if expected == "stop" and not latched:
         problems.append("no safe stop")
     if expected == "reject" and res.detected_at_s is None:
@@ -234,7 +232,7 @@ def run_fault_case(
     return FaultCase(
         terrain=terrain, config=config, fault="none" if fault is None else str(fault),
         base=base, completed=res.completed, stopped_by=res.stopped_by,
-        max_E_true=float(worst) if _math.isfinite(worst) else _math.inf,
+        max_E_true=float(worst) if math.isfinite(worst) else math.inf,
         detected_at_s=res.detected_at_s, detection_delay_s=delay, latched=latched,
         nonfinite_commands=nonfinite, poses_rejected=res.poses_rejected,
         gate_max_d2=res.gate_max_d2, expected=expected, passed=not problems,

@@ -84,8 +84,8 @@ class ScenarioResult:
     true pose's largest distance to the reference *path* (nearest point) over the whole run,
     braking included: once braking starts the time-indexed reference runs away from a robot
     that is stopping, so only the distance to the path says whether it left its corridor.
-    ``barrier_margin`` is the supervisor's measurement margin (it brakes at E ≥ O − margin;
-    0 with exact poses)."""
+    ``barrier`` is O and ``barrier_margin`` the supervisor's measurement margin (it brakes
+    at E ≥ O − margin; 0 with exact poses)."""
 
     terrain: str
     config: str
@@ -115,6 +115,7 @@ class ScenarioResult:
     brake_s: float | None = None
     max_path_dev_true: float = math.nan
     barrier_margin: float = 0.0
+    barrier: float = 0.4
     transitions: tuple[tuple[float, str, str, str], ...] = ()
     t: FloatArray = field(default_factory=lambda: np.zeros(0), repr=False)
     pose: FloatArray = field(default_factory=lambda: np.zeros((0, 3)), repr=False)
@@ -134,6 +135,12 @@ class ScenarioResult:
                 val = None
             out[key] = val
         return out
+
+    @property
+    def pose_stop(self) -> bool:
+        """Stopped for a reason other than the barrier (a pose fault, a stale pose, a
+        dropout): with honest poses, a false alarm."""
+        return not self.completed and not (self.stopped_by or "").startswith("barrier crossed")
 
     @property
     def realtime_factor(self) -> float:
@@ -273,6 +280,7 @@ def run_scenario(
         brake_s=log.brake_s,
         max_path_dev_true=float(dev.max()) if dev.size else 0.0,
         barrier_margin=float(sp.measurement_margin or 0.0),
+        barrier=sp.barrier,
         transitions=tuple(
             (tr.t, tr.source.name, tr.target.name, tr.reason) for tr in sup.transitions
         ),
