@@ -155,7 +155,6 @@ class PoseMonitor:
         self.first_rejection_t: float | None = None
         self.fault_t: float | None = None
         self.max_d2 = 0.0  # largest d² of an accepted pose: how close to a false alarm
-        self._last_d2 = 0.0
 
     # ------------------------------------------------------------------ odometry
     def step(self, k: int, wr: float, wl: float) -> None:
@@ -231,46 +230,42 @@ class PoseMonitor:
         var_c = var_xy + (D * n.sigma_yaw) ** 2
         return r_a * r_a / var_xy + r_c * r_c / var_c + r_h * r_h / var_h
 
-    def _verdict(self, t: float, pose: FloatArray, stamp: float) -> str | None:
-        """Why the delivered pose is rejected, or None when it is accepted."""
+    def _verdict(self, t: float, pose: FloatArray, stamp: float) -> tuple[str | None, float]:
+        """Why the delivered pose is rejected (None when it is accepted), and its d²."""
         p = self.params
-        self._last_d2 = 0.0
         if not math.isfinite(stamp):
-            return "non-finite pose stamp"
+            return "non-finite pose stamp", 0.0
         if stamp > t + p.clock_tolerance_s:
-            return f"pose stamped {stamp - t:.3g} s in the future"
+            return f"pose stamped {stamp - t:.3g} s in the future", 0.0
         if stamp <= self._acc[-1][0] and self.n_accepted:
-            return f"pose stamp not increasing ({stamp:.3f} s after {self._acc[-1][0]:.3f} s)"
+            return (f"pose stamp not increasing ({stamp:.3f} s after "
+                    f"{self._acc[-1][0]:.3f} s)"), 0.0
         if not all(math.isfinite(float(v)) for v in pose):
-            return "non-finite pose"
+            return "non-finite pose", 0.0
         if not self.n_accepted:
-            return None
+            return None, 0.0
         kj = self._index(stamp)
         z = (float(pose[0]), float(pose[1]), float(pose[2]))
         worst = 0.0
         seen: set[int] = set()
         for w in p.windows_s:
-            anchor = None
-            for entry in reversed(self._acc):
-                if entry[0] <= stamp - w:
-                    anchor = entry
-                    break
+            # the newest accepted pose at least w before this one (history is time-ordered)
+            anchor = next((e for e in reversed(self._acc) if e[0] <= stamp - w), None)
             if anchor is None or anchor[1] in seen:
                 continue
             seen.add(anchor[1])
             worst = max(worst, self._d2(anchor, stamp, kj, z))
-        self._last_d2 = worst
         if worst > p.gate_chi2:
             return (f"pose inconsistent with the wheels (d² = {worst:.1f} > "
-                    f"{p.gate_chi2:.1f})")
-        return None
+                    f"{p.gate_chi2:.1f})"), worst
+        return None, worst
 
     def deliver(self, t: float, pose: FloatArray, stamp: float) -> bool:
         """Judge a delivered pose at loop time ``t``; returns True when it is accepted (the
         estimate then takes it), False when rejected (the estimate keeps dead-reckoning)."""
-        why = self._verdict(t, pose, float(stamp))
+        why, d2 = self._verdict(t, pose, float(stamp))
         if why is None:
-            self.max_d2 = max(self.max_d2, self._last_d2)
+            self.max_d2 = max(self.max_d2, d2)
             self.n_accepted += 1
             kj = self._index(stamp)
             x, y, a = float(pose[0]), float(pose[1]), float(pose[2])
