@@ -18,11 +18,12 @@ venv: $(STAMP)
 demo: $(STAMP)
 	$(BIN)/vslam demo --out demo_out
 
+# One xdist worker per core (2 in CI); the Ray tests share one worker (xdist_group "ray").
 test: $(STAMP)
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -n auto --dist loadgroup
 
 test-fast: $(STAMP)
-	$(BIN)/python -m pytest -m "not slow"
+	$(BIN)/python -m pytest -n auto --dist loadgroup -m "not slow"
 
 # The reader fuzz suite with 20x the cases `make test` runs (tests/fuzz_support.py: BUDGET).
 fuzz: $(STAMP)

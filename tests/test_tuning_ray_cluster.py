@@ -31,6 +31,9 @@ import pytest
 from tuning.grid import Grid, settings_hash
 from tuning.store import ResultsStore
 
+#: `make test` runs the suite on two xdist workers; Ray clusters share one worker.
+pytestmark = pytest.mark.xdist_group("ray")
+
 FAKE = str(Path(__file__).with_name("tuning_fake_run.py"))
 SEQ = "synthetic:lemniscate?laps=0.05&speed=1&rate=10&width=480&height=320"
 GRID = Grid((("ORBextractor.nFeatures", (1000, 2000)), ("ORBextractor.iniThFAST", (12, 20))))

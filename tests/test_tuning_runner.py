@@ -126,6 +126,7 @@ def test_resume_after_kill_loses_and_duplicates_nothing(tmp_path: Path) -> None:
 
 
 @pytest.mark.slow
+@pytest.mark.xdist_group("ray")
 def test_ray_executor_gives_the_same_rows_as_local(tmp_path: Path) -> None:
     pytest.importorskip("ray", reason="ray is in the [cluster] extra")
     seqs = ["synthetic:a"]
@@ -513,6 +514,7 @@ def test_returned_files_are_capped_and_written_atomically(tmp_path: Path) -> Non
 
 
 @pytest.mark.slow
+@pytest.mark.xdist_group("ray")
 def test_ray_ship_data_runs_on_the_node_local_copy(tmp_path: Path) -> None:
     """--ship-data: each run reads the sequence from a copy extracted on its node (the URI
     the run saw points there), identical to the driver's folder; the key keeps the driver's
@@ -539,6 +541,7 @@ def test_ray_ship_data_runs_on_the_node_local_copy(tmp_path: Path) -> None:
 
 
 @pytest.mark.slow
+@pytest.mark.xdist_group("ray")
 def test_ray_run_lost_twice_is_stored_failed_and_the_sweep_goes_on(tmp_path: Path) -> None:
     """A run whose Ray worker dies under it (its command kills its parent, the worker
     process) is submitted again, then stored failed with the reason and 2 attempts; the other
