@@ -510,3 +510,72 @@ def test_descriptors_are_rotation_invariant() -> None:
     h = np.unpackbits(fa.descriptors[same] ^ fb.descriptors[j[same]], axis=1).sum(axis=1)
     rand = np.unpackbits(fa.descriptors[same] ^ fa.descriptors[same][::-1], axis=1).sum(axis=1)
     assert np.median(h) < 20 < np.median(rand) - 60
+
+
+# --- recorded reference ----------------------------------------------------------------------
+
+REFERENCE = Path(__file__).with_name("data") / "orb_reference.npz"
+"""Features of today's extractor on the images below, recorded by
+``.venv/bin/python tests/slam/frontend/test_features.py --record`` at commit 7c4da78 (before the
+extraction speed-up of issue 19): a faster extractor must give exactly these keypoints and bits."""
+KITTI_FRAME = "kitti_clip/sequences/90/image_0/000000.png"
+
+
+def reference_cases() -> dict[str, tuple[np.ndarray, OrbParams]]:
+    """The recorded images: textured (every level), faint areas (both minThFAST searches)."""
+    euroc = textured_image((480, 752), seed=1)
+    return {
+        "euroc_like_2000": (euroc, OrbParams(n_features=2000)),
+        "two_texture": (two_texture_image(), OrbParams(n_features=1000)),
+        "weak_patch": (weak_patch_image(), OrbParams(n_features=500, ini_th_fast=20)),
+        "faint": (textured_image((480, 752), seed=2, contrast=0.2), OrbParams(n_features=1500)),
+        "levels_1_5": (textured_image((360, 640), seed=3), OrbParams(800, 1.5, 4, 15, 5)),
+    }
+
+
+def feature_arrays(f: object) -> dict[str, np.ndarray]:
+    """The arrays of ``Features`` that the reference pins (size follows from the octave)."""
+    return {k: getattr(f, k) for k in ("xy", "octave", "angle", "response", "descriptors")}
+
+
+def record_reference(shared: Path) -> None:
+    """Write ``REFERENCE`` from the current extractor (the KITTI frame when it is present)."""
+    cases = reference_cases()
+    kitti = shared / KITTI_FRAME
+    if kitti.is_file():
+        cases["kitti"] = (cv2.imread(str(kitti), cv2.IMREAD_GRAYSCALE), OrbParams(2000))
+    out: dict[str, np.ndarray] = {}
+    for name, (img, params) in cases.items():
+        f = OrbExtractor(params, img.shape).extract(img)
+        out.update({f"{name}/{k}": v for k, v in feature_arrays(f).items()})
+    REFERENCE.parent.mkdir(exist_ok=True)
+    np.savez_compressed(REFERENCE, **out)
+
+
+def assert_same_features(name: str, img: np.ndarray, params: OrbParams) -> None:
+    """Extract ``img`` and compare every array with the recorded one, bit for bit."""
+    ref = np.load(REFERENCE)
+    f = OrbExtractor(params, img.shape).extract(img)
+    assert len(f) > 100
+    for k, v in feature_arrays(f).items():
+        np.testing.assert_array_equal(v, ref[f"{name}/{k}"], err_msg=f"{name}: {k}")
+
+
+@pytest.mark.parametrize("name", list(reference_cases()))
+def test_features_equal_recorded_reference(name: str) -> None:
+    img, params = reference_cases()[name]
+    assert_same_features(name, img, params)
+
+
+@pytest.mark.shared
+def test_kitti_features_equal_recorded_reference(shared_data: Path) -> None:
+    img = cv2.imread(str(shared_data / KITTI_FRAME), cv2.IMREAD_GRAYSCALE)
+    assert_same_features("kitti", img, OrbParams(n_features=2000))
+
+
+if __name__ == "__main__":
+    import sys
+
+    if sys.argv[1:] != ["--record"]:
+        sys.exit("usage: test_features.py --record   (rewrites the recorded reference)")
+    record_reference(Path(__file__).resolve().parents[3].parent / "shared" / "data")
