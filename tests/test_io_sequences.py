@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import subprocess
 import sys
 from collections.abc import Iterator
 from pathlib import Path
@@ -13,7 +14,7 @@ import pytest
 
 from vslam.camera import StereoCamera, StereoFrame
 from vslam.errors import SequenceError
-from vslam.io import sequences
+from vslam.io import base, sequences
 from vslam.io.sequences import BaseSequence, detect_scheme, open_sequence, parse_uri
 from vslam.sequence import StereoSequence
 
@@ -100,7 +101,21 @@ def test_base_sequence_counts_and_warns(caplog: pytest.LogCaptureFixture) -> Non
         frames = list(seq)
     assert [f.index for f in frames] == [0, 2] and seq.skipped_frames == 1
     assert "skipped 1 frame(s) (1 unreadable image)" in caplog.text
+    # the warning keeps the logger name it had before BaseSequence left vslam.io.sequences
+    assert {r.name for r in caplog.records} == {"vslam.io.sequences"}
     assert np.array_equal(seq.timestamps(), [0.0, 2.0])
+
+
+def test_base_sequence_lives_apart_from_the_facade() -> None:
+    """The synthetic world subclasses BaseSequence without importing the ``open_sequence``
+    facade that opens it (the former sequences <-> synthetic import circle); the facade
+    re-exports the same class."""
+    code = "import sys, vslam.io.synthetic; print('vslam.io.sequences' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True, timeout=120)
+    assert out.stdout.strip() == "False"
+    assert sequences.BaseSequence is base.BaseSequence
+    assert sequences.SkippedFrame is base.SkippedFrame
 
 
 def test_decode_gray_image_says_why(tmp_path: Path) -> None:

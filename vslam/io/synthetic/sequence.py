@@ -20,7 +20,7 @@ from numpy.typing import NDArray
 
 from vslam.camera import StereoFrame
 from vslam.errors import SequenceError
-from vslam.io.sequences import BaseSequence
+from vslam.io.base import BaseSequence
 from vslam.io.synthetic.calib import CalibErrors
 from vslam.io.synthetic.ins import InsNoise, ins_camera_trajectory
 from vslam.io.synthetic.light import Lighting, LightParams
