@@ -14,6 +14,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
+from vslam.slam.constants import HISTO_LENGTH, TH_HIGH, TH_LOW
 from vslam.slam.frontend.descriptors import hamming_pairs
 
 __all__ = [
@@ -25,10 +26,6 @@ __all__ = [
     "orientation_consistent",
     "search_by_projection",
 ]
-
-TH_HIGH = 100
-TH_LOW = 50
-HISTO_LENGTH = 30
 
 I64 = NDArray[np.int64]
 

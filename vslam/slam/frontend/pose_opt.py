@@ -16,12 +16,14 @@ import numpy as np
 from numpy.typing import NDArray
 
 from vslam.camera import StereoCamera
+from vslam.slam.constants import CHI2_MONO_95, CHI2_STEREO_95
 from vslam.slam.geometry import orthonormalize, se3_exp
 
 __all__ = ["CHI2_MONO", "CHI2_STEREO", "PoseResult", "optimize_pose", "reprojection_chi2"]
 
-CHI2_STEREO = 7.815
-CHI2_MONO = 5.991
+#: The inlier gates (χ² 0.95, 3 and 2 dof), kept under their old names for importers.
+CHI2_STEREO = CHI2_STEREO_95
+CHI2_MONO = CHI2_MONO_95
 
 F64 = NDArray[np.float64]
 

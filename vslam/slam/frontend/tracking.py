@@ -31,13 +31,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from vslam.camera import StereoCamera
+from vslam.slam import constants as orb
 from vslam.slam.backend.keyframe_db import KeyframeDatabase
 from vslam.slam.backend.local_mapping import KeyframeHook, LocalMapper, LocalMappingOptions
 from vslam.slam.backend.map import KeyFrame, Map
+from vslam.slam.constants import MIN_INIT_FEATURES, MIN_TRACK_FEATURES, TH_HIGH, TH_LOW
 from vslam.slam.frontend.frame import Frame, Pyramid
 from vslam.slam.frontend.matching import (
-    TH_HIGH,
-    TH_LOW,
     knn_match,
     orientation_consistent,
     search_by_projection,
@@ -52,12 +52,6 @@ log = logging.getLogger(__name__)
 
 F64 = NDArray[np.float64]
 I64 = NDArray[np.int64]
-
-
-#: ORB-SLAM's minimum keypoints to initialise a stereo map.
-MIN_INIT_FEATURES = 500
-#: Frames with fewer features are treated as blank (no tracking attempted).
-MIN_TRACK_FEATURES = 30
 
 
 @dataclass(frozen=True, slots=True)
@@ -159,7 +153,7 @@ class Tracker:
             raise ValueError("pass the hooks to the LocalMapper, not to the Tracker")
         self.mapper = mapper
         self.lock = mapper.lock
-        self.max_frames = round(settings.fps) if settings.fps > 0 else 10
+        self.max_frames = round(settings.fps) if settings.fps > 0 else orb.DEFAULT_MAX_FRAMES
         self.map = Map(pyramid, map_id=0, lock=self.lock)
         self.maps: list[Map] = [self.map]
         self.state = TrackState.NOT_INITIALIZED
@@ -361,7 +355,7 @@ class Tracker:
     def _initialize(self, frame: Frame, fid: int) -> TrackResult:
         n_depth = int(frame.has_depth.sum())
         need = min(MIN_INIT_FEATURES, self.settings.n_features // 2)
-        if frame.n <= need or n_depth < 50:
+        if frame.n <= need or n_depth < orb.MIN_INIT_DEPTH_POINTS:
             if self.maps and self.map.n_keyframes == 0 and self.n_frames > 1:
                 self.lost_frames += 1
             return TrackResult(None, TrackState.NOT_INITIALIZED)
@@ -437,7 +431,8 @@ class Tracker:
         last.T_cw = self._last_frame_pose()
         self._update_last_frame(last)
         ok = False
-        if self.velocity is not None and fid > self.last_reloc_frame + 1:
+        settled = fid >= self.last_reloc_frame + orb.RELOC_WIDE_SEARCH_FRAMES
+        if self.velocity is not None and settled:
             ok = self._track_motion_model(frame, last)
         if not ok:
             ok = self._track_last_frame_descriptors(frame, last)
@@ -505,15 +500,15 @@ class Tracker:
         if sel.size == 0:
             return False
         n = 0
-        for th in (7.0, 14.0):
+        for th in (orb.MOTION_MODEL_RADIUS, orb.MOTION_MODEL_RADIUS_WIDE):
             n = self._search_last_frame(frame, last, sel, T_pred, th)
-            if n >= 20:
+            if n >= orb.MOTION_MODEL_MIN_MATCHES:
                 break
-        if n < 20:
+        if n < orb.MOTION_MODEL_MIN_MATCHES:
             return False
         self._pose_from_matches(frame, T_pred)
         self._drop_outliers(frame)
-        return self.n_matched_inliers >= 10
+        return self.n_matched_inliers >= orb.MIN_POSE_INLIERS
 
     def _track_last_frame_descriptors(self, frame: Frame, last: Frame) -> bool:
         """Prediction-free fallback: ratio-test descriptor matches to the last frame's points,
@@ -521,21 +516,21 @@ class Tracker:
         assert last.T_cw is not None
         frame.clear_matches()
         sel = np.flatnonzero(last.point_ids != -1)
-        if sel.size < 15:
+        if sel.size < orb.MIN_DESCRIPTOR_MATCHES:
             return False
-        qi, ti = knn_match(frame.descriptors, self._last_frame_desc(last, sel), ratio=0.7,
-                           th=TH_LOW)
+        qi, ti = knn_match(frame.descriptors, self._last_frame_desc(last, sel),
+                           ratio=orb.REFERENCE_RATIO, th=TH_LOW)
         if qi.size:
             keep = orientation_consistent(frame.angle[qi], last.angle[sel[ti]])
             qi, ti = qi[keep], ti[keep]
-        if qi.size < 15:
+        if qi.size < orb.MIN_DESCRIPTOR_MATCHES:
             return False
         src = sel[ti]
         frame.point_ids[qi] = last.point_ids[src]
         frame.point_xyz[qi] = last.point_xyz[src]
         self._pose_from_matches(frame, last.T_cw)
         self._drop_outliers(frame)
-        return self.n_matched_inliers >= 10
+        return self.n_matched_inliers >= orb.MIN_POSE_INLIERS
 
     def _search_last_frame(
         self, frame: Frame, last: Frame, sel: I64, T_pred: F64, th: float
@@ -560,11 +555,11 @@ class Tracker:
         backward = -t_lc[2] > cam.baseline
         oc = last.octave[sel].astype(np.int64)
         if forward:
-            lo, hi = oc, np.full_like(oc, 99)
+            lo, hi = oc, np.full_like(oc, orb.ANY_OCTAVE)
         elif backward:
             lo, hi = np.zeros_like(oc), oc
         else:
-            lo, hi = oc - 1, oc + 1
+            lo, hi = oc - orb.OCTAVE_WINDOW, oc + orb.OCTAVE_WINDOW
         idx = np.flatnonzero(inb)
         radius = th * self.pyramid.scale_factors[oc[idx]]
         pi, fi, _ = search_by_projection(
@@ -597,20 +592,21 @@ class Tracker:
         frame.clear_matches()
         has = np.flatnonzero(kf.point_ids >= 0)
         has = has[self.map.alive[kf.point_ids[has]]]
-        if has.size < 15:
+        if has.size < orb.MIN_DESCRIPTOR_MATCHES:
             return False
-        qi, ti = knn_match(frame.descriptors, kf.descriptors[has], ratio=0.7, th=TH_LOW)
+        qi, ti = knn_match(frame.descriptors, kf.descriptors[has], ratio=orb.REFERENCE_RATIO,
+                           th=TH_LOW)
         if qi.size:
             keep = orientation_consistent(frame.angle[qi], kf.angle[has[ti]])
             qi, ti = qi[keep], ti[keep]
-        if qi.size < 15:
+        if qi.size < orb.MIN_DESCRIPTOR_MATCHES:
             return False
         pid = kf.point_ids[has[ti]]
         frame.point_ids[qi] = pid
         frame.point_xyz[qi] = self.map.pos[pid]
         n_map = self._pose_from_matches(frame, last.T_cw)
         self._drop_outliers(frame)
-        return n_map >= 10
+        return n_map >= orb.MIN_POSE_INLIERS
 
     # ---------------------------------------------------------------- local map
     def _local_keyframes(self, frame: Frame) -> tuple[list[int], KeyFrame | None]:
@@ -627,12 +623,12 @@ class Tracker:
         if not ks:
             return [], None
         ref = mp.keyframes[ks[0]]
-        local = list(ks[:80])
+        local = list(ks[: orb.MAX_LOCAL_KEYFRAMES])
         seen = set(local)
         for k in list(local):
-            if len(local) >= 80:
+            if len(local) >= orb.MAX_LOCAL_KEYFRAMES:
                 break
-            extra = [*mp.covisible(k, 10)]
+            extra = [*mp.covisible(k, orb.COVISIBLE_NEIGHBOURS)]
             par = mp.parent.get(k)
             if par is not None:
                 extra.append(par)
@@ -668,11 +664,11 @@ class Tracker:
         self.n_inliers = n_map
         n_all = self.n_matched_inliers
         recently_reloc = fid < self.last_reloc_frame + self.max_frames
-        if n_map < 10:
+        if n_map < orb.MIN_POSE_INLIERS:
             return False
-        if recently_reloc and n_all < 50:
+        if recently_reloc and n_all < orb.RELOC_MIN_INLIERS:
             return False
-        return n_all >= 30
+        return n_all >= orb.TRACK_LOCAL_MIN_INLIERS
 
     def _search_local_points(self, frame: Frame, cand: I64, fid: int) -> None:
         mp = self.map
@@ -694,17 +690,20 @@ class Tracker:
         centre = -T[:3, :3].T @ T[:3, 3]
         po = pw - centre
         dist = np.linalg.norm(po, axis=1)
-        ok = inb & (dist >= 0.8 * mp.min_dist[cand]) & (dist <= 1.2 * mp.max_dist[cand])
+        ok = (inb & (dist >= orb.MIN_DIST_FACTOR * mp.min_dist[cand])
+              & (dist <= orb.MAX_DIST_FACTOR * mp.max_dist[cand]))
         view_cos = np.einsum("ij,ij->i", po, mp.normals(cand)) / np.maximum(dist, 1e-9)
-        ok &= view_cos >= 0.5
+        ok &= view_cos >= orb.MIN_VIEW_COS
         idx = np.flatnonzero(ok)
         if idx.size == 0:
             return
         cand, proj, dist, view_cos = cand[idx], proj[idx], dist[idx], view_cos[idx]
         mp.increase_visible(cand)
         level = mp.predict_level(cand, dist)
-        th = 5.0 if fid < self.last_reloc_frame + 2 else 1.0
-        radius = th * np.where(view_cos > 0.998, 2.5, 4.0) * self.pyramid.scale_factors[level]
+        recent = fid < self.last_reloc_frame + orb.RELOC_WIDE_SEARCH_FRAMES
+        th = orb.LOCAL_MAP_RADIUS_RELOC if recent else orb.LOCAL_MAP_RADIUS
+        cone = np.where(view_cos > orb.VIEW_COS_NARROW, orb.RADIUS_NARROW, orb.RADIUS_WIDE)
+        radius = th * cone * self.pyramid.scale_factors[level]
         free = frame.point_ids < 0
         pi, fi, _ = search_by_projection(
             frame.xy,
@@ -719,7 +718,7 @@ class Tracker:
             feat_u_right=frame.u_right,
             u_right=proj[:, 2],
             th=TH_HIGH,
-            ratio=0.8,
+            ratio=orb.LOCAL_MAP_RATIO,
         )
         frame.point_ids[fi] = cand[pi]
         frame.point_xyz[fi] = mp.pos[cand[pi]]
@@ -769,7 +768,7 @@ class Tracker:
             return False
         ref = self.ref_kf
         assert ref is not None
-        min_obs = 2 if n_kfs <= 2 else 3
+        min_obs = orb.KF_MIN_OBS_FEW if n_kfs <= 2 else orb.KF_MIN_OBS
         rp = ref.point_ids[ref.point_ids >= 0]
         rp = rp[mp.alive[rp]]
         n_ref = int((mp.n_obs[rp] >= min_obs).sum())
@@ -777,16 +776,18 @@ class Tracker:
         tracked = frame.map_inliers()
         n_tracked_close = int((close & tracked).sum())
         n_untracked_close = int((close & ~tracked).sum())
-        need_close = n_tracked_close < 100 and n_untracked_close > 70
-        ratio = 0.4 if n_kfs < 2 else 0.75
+        need_close = (n_tracked_close < orb.KF_CLOSE_TRACKED_MAX
+                      and n_untracked_close > orb.KF_CLOSE_UNTRACKED_MIN)
+        ratio = orb.KF_REF_RATIO_FIRST if n_kfs < 2 else orb.KF_REF_RATIO
         n_inl = int(tracked.sum())
         idle = self.mapper.idle
         backpressure = self.mapper.options.backpressure
         c1a = fid >= self.last_kf_frame + self.max_frames
         c1b = idle or backpressure  # with backpressure a busy mapper still takes keyframes
-        c1c = n_inl < 0.25 * n_ref or need_close
+        c1c = n_inl < orb.KF_REF_RATIO_LOW * n_ref or need_close
         # > 15 inliers counts visual-odometry matches too, so a thinning map is replenished
-        c2 = (n_inl < ratio * n_ref or need_close) and max(n_inl, self.n_matched_inliers) > 15
+        c2 = ((n_inl < ratio * n_ref or need_close)
+              and max(n_inl, self.n_matched_inliers) > orb.KF_MIN_INLIERS)
         if not ((c1a or c1b or c1c) and c2):
             return False
         if idle:
@@ -860,25 +861,27 @@ class Tracker:
                 return cands
         self.reloc_sources.append("brute_force")
         live = mp.point_ids()
-        if live.size < 15:
+        if live.size < orb.MIN_DESCRIPTOR_MATCHES:
             return []
-        qi, ti = knn_match(frame.descriptors, mp.desc[live], ratio=0.9, th=TH_HIGH)
-        if qi.size < 15:
+        qi, ti = knn_match(frame.descriptors, mp.desc[live], ratio=orb.RELOC_CANDIDATE_RATIO,
+                           th=TH_HIGH)
+        if qi.size < orb.MIN_DESCRIPTOR_MATCHES:
             return []
         rows = mp.rows_with_points(live[ti])
         ks, cnt = np.unique(mp.obs_kf[rows], return_counts=True)
         order = np.argsort(-cnt, kind="stable")
-        return [int(k) for k in ks[order][:5] if int(k) in mp.keyframes]
+        return [int(k) for k in ks[order][: orb.RELOC_MAX_CANDIDATES] if int(k) in mp.keyframes]
 
     def _relocalize_kf(self, frame: Frame, kf: KeyFrame, fid: int) -> bool:
         mp = self.map
         frame.clear_matches()
         has = np.flatnonzero(kf.point_ids >= 0)
         has = has[mp.alive[kf.point_ids[has]]]
-        if has.size < 15:
+        if has.size < orb.MIN_DESCRIPTOR_MATCHES:
             return False
-        qi, ti = knn_match(frame.descriptors, kf.descriptors[has], ratio=0.75, th=TH_HIGH)
-        if qi.size < 15:
+        qi, ti = knn_match(frame.descriptors, kf.descriptors[has], ratio=orb.RELOC_RATIO,
+                           th=TH_HIGH)
+        if qi.size < orb.MIN_DESCRIPTOR_MATCHES:
             return False
         pid = kf.point_ids[has[ti]]
         obj = mp.pos[pid].astype(np.float64)
@@ -888,12 +891,12 @@ class Tracker:
             img,
             self.camera.K,
             None,
-            iterationsCount=300,
-            reprojectionError=4.0,
-            confidence=0.99,
+            iterationsCount=orb.PNP_ITERATIONS,
+            reprojectionError=orb.PNP_REPROJECTION_PX,
+            confidence=orb.PNP_CONFIDENCE,
             flags=cv2.SOLVEPNP_EPNP,
         )
-        if not ok or inliers is None or len(inliers) < 10:
+        if not ok or inliers is None or len(inliers) < orb.MIN_POSE_INLIERS:
             log.debug("relocalisation on keyframe %d: %d matches, PnP failed", kf.id, qi.size)
             return False
         T = np.eye(4)
@@ -906,11 +909,11 @@ class Tracker:
         self._drop_outliers(frame)
         log.debug("relocalisation on keyframe %d: %d matches, %d PnP inliers, %d after refinement",
                   kf.id, qi.size, len(inliers), n_map)
-        if n_map < 10:
+        if n_map < orb.MIN_POSE_INLIERS:
             return False
-        if n_map < 50:
+        if n_map < orb.RELOC_MIN_INLIERS:
             # widen with a projection search of the keyframe's neighbourhood
-            local = [kf.id, *mp.covisible(kf.id, 10)]
+            local = [kf.id, *mp.covisible(kf.id, orb.COVISIBLE_NEIGHBOURS)]
             pts = np.unique(np.concatenate([mp.keyframes[k].point_ids for k in local]))
             pts = pts[(pts >= 0)]
             pts = pts[mp.alive[pts] & ~np.isin(pts, frame.point_ids)]
@@ -921,7 +924,7 @@ class Tracker:
             self._drop_outliers(frame)
             log.debug("relocalisation on keyframe %d: %d inliers after the wide search",
                       kf.id, n_map)
-            if n_map < 50:
+            if n_map < orb.RELOC_MIN_INLIERS:
                 return False
         self.last_frame = None
         self.last_reloc_frame = fid
