@@ -30,6 +30,7 @@ _EXPORTS: dict[str, str] = {
     "SlamPoseSource": "slam_source", "make_slam_pose_source": "slam_source",
     "received_pose_metrics": "slam_source",
     "ScenarioResult": "scenarios", "run_scenario": "scenarios",
+    "ClosedLoopReport": "report", "ClosedLoopParams": "batch", "run_closed_loop_set": "batch",
 }
 
 __all__ = sorted(_EXPORTS)

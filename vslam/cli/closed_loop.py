@@ -26,7 +26,6 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
@@ -54,23 +53,67 @@ def _slam_settings(args: argparse.Namespace) -> Any:
     return apply_overrides(base, list(args.overrides))
 
 
-def _slam_source(settings: Any, time_scale: float) -> Any:
-    """A fresh SLAM (new map) tracking the synthetic world around the control path."""
-    from control_loop.slam_source import SlamSourceParams, make_slam_pose_source
+def _check_nmpc(period_s: float, horizon: float, dt_ocp: float, period_ms: float) -> None:
+    """The NMPC's horizon a whole number (>= 2) of OCP steps, its period whole ms."""
+    ratio = horizon / dt_ocp
+    if abs(ratio - round(ratio)) > 1e-6 or round(ratio) < 2:
+        raise SettingsError(
+            f"--horizon-s: expected an integer multiple (>= 2) of --dt-ocp={dt_ocp}, got {horizon}"
+        )
+    if abs(period_s / 1e-3 - round(period_s / 1e-3)) > 1e-6:
+        raise SettingsError(f"--nmpc-period-ms: expected a whole number of ms, got {period_ms}")
 
-    return make_slam_pose_source(settings, params=SlamSourceParams(time_scale=time_scale))
+
+def _margin(value: float | None) -> float | None:
+    """``--barrier-margin`` checked (None: the pose source's own 2.45 sigma)."""
+    margin = None if value is None else float(value)
+    if margin is not None and not (math.isfinite(margin) and 0.0 <= margin < 0.2):
+        raise SettingsError(f"--barrier-margin: expected a value in [0, 0.2) m, got {value}")
+    return margin
 
 
-def _pose_metrics(source: Any) -> dict[str, Any]:
-    """APE/RPE of the poses the controller received (and the SLAM's own figures)."""
-    from control_loop.slam_source import received_pose_metrics
+def _gains(value: float | None) -> Any:
+    """The closed loop's RSDNN gains with ``--rsdnn-ki`` (None: the default k_I)."""
+    from control_loop.scenarios import CLOSED_LOOP_GAINS
 
-    m = received_pose_metrics(source)
-    keys = ("pose_ape_rmse", "pose_ape_se3_rmse", "pose_rpe_rmse", "pose_yaw_rmse_deg",
-            "slam_ape_se3_rmse")
-    out = {k: m.get(k) for k in keys}
-    out["slam"] = {k: v for k, v in m.items() if k not in keys}
-    return out
+    ki = CLOSED_LOOP_GAINS.ki if value is None else float(value)
+    if not (math.isfinite(ki) and ki >= 0.0):
+        raise SettingsError(f"--rsdnn-ki: expected a finite value >= 0, got {value}")
+    return replace(CLOSED_LOOP_GAINS, ki=ki)
+
+
+def _params(args: argparse.Namespace) -> Any:
+    """The parsed flags as the library's :class:`control_loop.batch.ClosedLoopParams`."""
+    from control_loop.batch import ClosedLoopParams
+    from control_loop.nmpc import NmpcParams
+    from control_loop.safety import SafetyParams
+    from control_loop.scheduler import SchedulerParams
+
+    laps = _positive("laps", float(args.laps))
+    period_s = _positive("nmpc-period-ms", float(args.nmpc_period_ms)) / 1e3
+    horizon = _positive("horizon-s", float(args.horizon_s))
+    dt_ocp = _positive("dt-ocp", float(args.dt_ocp))
+    _check_nmpc(period_s, horizon, dt_ocp, args.nmpc_period_ms)
+    slam_settings = _slam_settings(args) if args.pose_source == "slam" else None
+    pose_timeout = _positive("pose-timeout-s", float(args.pose_timeout_s))
+    margin = _margin(args.barrier_margin)
+    gains = _gains(args.rsdnn_ki)
+    fault = None
+    if args.fault is not None:
+        from control_loop.faults import parse_fault
+
+        fault = parse_fault(args.fault)
+    return ClosedLoopParams(
+        terrains=_TERRAINS if args.terrain == "all" else (args.terrain,),
+        configs=_CONFIGS if args.config == "all" else (args.config,),
+        pose_source=args.pose_source, laps=laps, seed=args.seed,
+        nmpc=NmpcParams(horizon_s=horizon, dt_ocp=dt_ocp, period_s=period_s),
+        nmpc_period_ms=args.nmpc_period_ms, solver=args.solver,
+        scheduler=SchedulerParams(nmpc_period_s=period_s, predict_pose=args.predict_pose,
+                                  seed=args.seed),
+        safety=SafetyParams(pose_timeout_s=pose_timeout, measurement_margin=margin),
+        gains=gains, fault=fault, slam_settings=slam_settings,
+        slam_time_scale=float(args.slam_time_scale))
 
 
 def _progress(console: Console, quiet: bool) -> Progress:
@@ -86,168 +129,52 @@ def _progress(console: Console, quiet: bool) -> Progress:
     )
 
 
+def _result_console(console: Console, json_target: str | None, width: int) -> Console:
+    """Where tables go: stderr when JSON is on stdout; pipes get ``width`` columns."""
+    out_console = console if json_target == "-" else Console()
+    if not out_console.is_terminal:  # pipes and captures: do not squeeze to 80 columns
+        out_console = Console(width=width, stderr=out_console.stderr)
+    return out_console
+
+
 def run_closed_loop_cli(args: argparse.Namespace) -> int:
     """Run the selected scenarios, print the table, write JSON / time series."""
-    from control_loop.nmpc import NmpcParams
-    from control_loop.safety import SafetyParams
-    from control_loop.scenarios import CLOSED_LOOP_GAINS, ScenarioResult, run_scenario
-    from control_loop.scheduler import SchedulerParams
+    from control_loop.batch import run_closed_loop_set
 
-    laps = _positive("laps", float(args.laps))
-    period_s = _positive("nmpc-period-ms", float(args.nmpc_period_ms)) / 1e3
-    horizon = _positive("horizon-s", float(args.horizon_s))
-    dt_ocp = _positive("dt-ocp", float(args.dt_ocp))
-    ratio = horizon / dt_ocp
-    if abs(ratio - round(ratio)) > 1e-6 or round(ratio) < 2:
-        raise SettingsError(
-            f"--horizon-s: expected an integer multiple (>= 2) of --dt-ocp={dt_ocp}, got {horizon}"
-        )
-    if abs(period_s / 1e-3 - round(period_s / 1e-3)) > 1e-6:
-        raise SettingsError(
-            f"--nmpc-period-ms: expected a whole number of ms, got {args.nmpc_period_ms}"
-        )
-    terrains = _TERRAINS if args.terrain == "all" else (args.terrain,)
-    configs = _CONFIGS if args.config == "all" else (args.config,)
-    nmpc_params = NmpcParams(horizon_s=horizon, dt_ocp=dt_ocp, period_s=period_s)
-    slam_settings = _slam_settings(args) if args.pose_source == "slam" else None
-    pose_timeout = _positive("pose-timeout-s", float(args.pose_timeout_s))
-    margin = None if args.barrier_margin is None else float(args.barrier_margin)
-    if margin is not None and not (math.isfinite(margin) and 0.0 <= margin < 0.2):
-        raise SettingsError(f"--barrier-margin: expected a value in [0, 0.2) m, got "
-                            f"{args.barrier_margin}")
-    ki = CLOSED_LOOP_GAINS.ki if args.rsdnn_ki is None else float(args.rsdnn_ki)
-    if not (math.isfinite(ki) and ki >= 0.0):
-        raise SettingsError(f"--rsdnn-ki: expected a finite value >= 0, got {args.rsdnn_ki}")
-    gains = replace(CLOSED_LOOP_GAINS, ki=ki)
-    sched = SchedulerParams(nmpc_period_s=period_s, predict_pose=args.predict_pose, seed=args.seed)
-    fault = None
-    if args.fault is not None:
-        from control_loop.faults import parse_fault
-
-        fault = parse_fault(args.fault)
+    params = _params(args)
     if args.monte_carlo is not None:
-        return _monte_carlo_cli(args, terrains, configs, laps, horizon, dt_ocp, period_s,
-                                pose_timeout, slam_settings)
+        return _monte_carlo_cli(args, params)
     for flag, value in (("workers", args.workers), ("executor", args.executor),
                         ("ray-address", args.ray_address)):
         if value is not None:
             raise SettingsError(f"--{flag}: only used with --monte-carlo N, got {value}")
     console = Console(stderr=True)
-    results: list[ScenarioResult] = []
-    extras: list[dict[str, Any]] = []
     recording = None
     if args.rerun:
         from reports.rerun_log import ClosedLoopRecording
 
         recording = ClosedLoopRecording(Path(args.rerun))
     with _progress(console, args.quiet) as progress:
-        for terrain in terrains:
-            for config in configs:
-                task = progress.add_task(f"{terrain} / {config}", total=1.0)
 
-                def tick(t: float, t_end: float, task: Any = task) -> None:
-                    progress.update(task, completed=min(t / t_end, 1.0))
+        def task(terrain: str, config: str) -> Any:
+            tid = progress.add_task(f"{terrain} / {config}", total=1.0)
+            return lambda t, t_end: progress.update(tid, completed=min(t / t_end, 1.0))
 
-                source: Any = args.pose_source
-                if slam_settings is not None:
-                    source = _slam_source(slam_settings, float(args.slam_time_scale))
-                inner = source
-                if fault is not None:
-                    from control_loop.faults import FaultyPoseSource
-                    from control_loop.pose_source import make_pose_source
-
-                    if isinstance(source, str):
-                        source = make_pose_source(source, args.seed)
-                    source = FaultyPoseSource(source, fault, args.seed)
-                try:
-                    res = run_scenario(
-                        terrain,
-                        config,
-                        pose_source=source,
-                        laps=laps,
-                        seed=args.seed,
-                        nmpc_params=nmpc_params,
-                        solver=args.solver,
-                        scheduler_params=sched,
-                        safety_params=SafetyParams(pose_timeout_s=pose_timeout,
-                                                   measurement_margin=margin),
-                        gains=gains,
-                        progress=tick,
-                    )
-                    if recording is not None:
-                        recording.log_run(res, source if slam_settings is not None else None)
-                finally:
-                    if slam_settings is not None:
-                        inner.close()
-                progress.update(task, completed=1.0)
-                results.append(res)
-                extra: dict[str, Any] = {}
-                if slam_settings is not None:
-                    from control_loop.slam_source import explain_stale_stop
-
-                    extra = _pose_metrics(inner)
-                    extra["stop_explained"] = explain_stale_stop(
-                        inner, res.stopped_by, res.brake_s, pose_timeout)
-                extras.append(extra)
-    if recording is not None:
-        recording.close()
-    payload = {"runs": [{**r.to_json(), **x} for r, x in zip(results, extras, strict=True)]}
-    out_console = console if args.json == "-" else Console()
-    if not out_console.is_terminal:  # pipes and captures: do not squeeze to 80 columns
-        out_console = Console(width=160, stderr=out_console.stderr)
-    _print_table(out_console, results, extras)
+        try:
+            report = run_closed_loop_set(params, progress=task, on_run=None if recording is None
+                                         else recording.log_run)
+        finally:
+            if recording is not None:
+                recording.close()
+    print_table(_result_console(console, args.json, 160), report)
     if args.json:
-        emit_json(args.json, payload)
+        emit_json(args.json, report.runs_json())
     if args.out:
-        out = Path(args.out)
-        out.mkdir(parents=True, exist_ok=True)
-        doc: dict[str, Any] = {
-            "barrier_O": 0.4,
-            "pose_source": args.pose_source,
-            "solver": args.solver,
-            "horizon_s": horizon,
-            "nmpc_period_ms": args.nmpc_period_ms,
-            "laps": laps,
-            "rsdnn_ki": gains.ki,
-            "runs": [
-                {
-                    **r.to_json(),
-                    "pose_source": r.pose_source,
-                    "tracking_cost": r.tracking_cost,
-                    "lyapunov_worst_margin": r.lyapunov_worst_margin,
-                    "lyapunov_violation_fraction": r.lyapunov_violation_fraction,
-                    "lyapunov_mu": r.lyapunov_mu,
-                    "lyapunov_ell": r.lyapunov_ell,
-                    "realtime_factor": r.realtime_factor,
-                    "max_path_dev_true": r.max_path_dev_true,
-                    "barrier_margin": r.barrier_margin,
-                    "gate_max_d2": r.gate_max_d2,
-                    "transitions": [list(tr) for tr in r.transitions],
-                    "stop_explained": None,
-                    **x,
-                }
-                for r, x in zip(results, extras, strict=True)
-            ],
-        }
-        write_json_atomic(out / "closed_loop.json", doc)
-        for r in results:
-            np.savez_compressed(
-                out / f"{r.terrain}_{r.config}.npz",
-                t=r.t,
-                pose=r.pose,
-                ref=r.ref,
-                E=r.E,
-                state=r.state,
-                wheel_ref=r.wheel_ref,
-                wheel_meas=r.wheel_meas,
-                nmpc_ms=r.nmpc_ms,
-            )
+        report.save(Path(args.out))
     return 0
 
 
-def _monte_carlo_cli(args: argparse.Namespace, terrains: tuple[str, ...],
-                     configs: tuple[str, ...], laps: float, horizon: float, dt_ocp: float,
-                     period_s: float, pose_timeout: float, slam_settings: Any) -> int:
+def _monte_carlo_cli(args: argparse.Namespace, cl: Any) -> int:
     """``--monte-carlo N``: parse into the library's settings, run, print the table, save."""
     from control_loop.monte_carlo import (
         McProgress,
@@ -265,7 +192,7 @@ def _monte_carlo_cli(args: argparse.Namespace, terrains: tuple[str, ...],
         raise SettingsError(f"--ray-address: only used with --executor ray, got "
                             f"{args.ray_address}")
     params = MonteCarloParams(
-        n=args.monte_carlo, seed=args.seed, terrains=terrains, configs=configs,
+        n=args.monte_carlo, seed=args.seed, terrains=cl.terrains, configs=cl.configs,
         workers=2 if args.workers is None else args.workers, executor=executor,
         ray_address=args.ray_address,
     )
@@ -277,13 +204,14 @@ def _monte_carlo_cli(args: argparse.Namespace, terrains: tuple[str, ...],
             raise SettingsError(f"--out: expected a folder, got the file {out}")
         out.mkdir(parents=True, exist_ok=True)
     options = RunOptions(
-        pose_source=args.pose_source, laps=laps, horizon_s=horizon, dt_ocp=dt_ocp,
-        nmpc_period_s=period_s, solver=args.solver, predict_pose=args.predict_pose,
-        pose_timeout_s=pose_timeout, rsdnn_ki=args.rsdnn_ki, fault=args.fault,
-        slam_settings=slam_settings, slam_time_scale=float(args.slam_time_scale),
+        pose_source=args.pose_source, laps=cl.laps, horizon_s=cl.nmpc.horizon_s,
+        dt_ocp=cl.nmpc.dt_ocp, nmpc_period_s=cl.scheduler.nmpc_period_s, solver=args.solver,
+        predict_pose=args.predict_pose, pose_timeout_s=cl.safety.pose_timeout_s,
+        rsdnn_ki=args.rsdnn_ki, fault=args.fault, slam_settings=cl.slam_settings,
+        slam_time_scale=cl.slam_time_scale,
     )
     console = Console(stderr=True)
-    total = len(terrains) * len(configs) * params.n
+    total = len(cl.terrains) * len(cl.configs) * params.n
     with _progress(console, args.quiet) as progress:
         overall = progress.add_task(f"monte carlo: 0/{total} runs", total=total)
         tasks: dict[int, Any] = {}
@@ -305,9 +233,7 @@ def _monte_carlo_cli(args: argparse.Namespace, terrains: tuple[str, ...],
             progress.update(tasks[s.index], completed=ev.fraction)
 
         result = run_monte_carlo(params, options, on_progress=on_progress)
-    out_console = console if args.json == "-" else Console()  # JSON on stdout: table on stderr
-    if not out_console.is_terminal:  # pipes and captures: room for the whole table
-        out_console = Console(width=200, stderr=out_console.stderr)
+    out_console = _result_console(console, args.json, 200)  # room for the whole table
     out_console.print(monte_carlo_table(result))
     for r in result.runs:
         if r.stop_explained:
@@ -354,51 +280,32 @@ def monte_carlo_table(result: Any) -> Table:
     return table
 
 
-def _fmt(v: float | None, nd: int = 3) -> str:
-    return "–" if v is None else f"{v:.{nd}f}"
+#: The CLI table's columns (of ``control_loop.report.TABLE_HEADERS``).
+_COLUMNS = ("terrain", "config", "outcome", "max E (m)", "RMS E (m)", "min margin (m)",
+            "capped (s)", "wheel RMSE (rad/s)", "NMPC p50/p99 (ms)", "×real time",
+            "pose APE (m)")
 
 
-def _print_table(console: Console, results: list[Any],
-                 extras: list[dict[str, Any]] | None = None) -> None:
-    table = Table(title="Closed loop on the lemniscate (E = ‖x_msr − xʳ‖, O = 0.4 m)")
-    for col in (
-        "terrain",
-        "config",
-        "outcome",
-        "max E (m)",
-        "RMS E (m)",
-        "min margin (m)",
-        "capped (s)",
-        "wheel RMSE (rad/s)",
-        "NMPC p50/p99 (ms)",
-        "×real time",
-        "pose APE (m)",
-    ):
+def print_table(console: Console, report: Any) -> None:
+    """The runs of a ``ClosedLoopReport`` as a rich table, then why any stopped on stale poses."""
+    from control_loop.report import table_cells
+
+    table = Table(title=f"Closed loop on the lemniscate (E = ‖x_msr − xʳ‖, "
+                        f"O = {report.barrier_O:g} m)")
+    for col in _COLUMNS:
         table.add_column(
             col, justify="left" if col in ("terrain", "config", "outcome") else "right"
         )
-    for i, r in enumerate(results):
-        ape = (extras[i] if extras else {}).get("pose_ape_rmse")
-        outcome = "[green]completed[/]" if r.completed else f"[red]stopped: {r.stopped_by}[/]"
-        nm = "–" if r.nmpc_ms_p50 is None else f"{r.nmpc_ms_p50:.3f} / {r.nmpc_ms_p99:.3f}"
-        table.add_row(
-            r.terrain,
-            r.config,
-            outcome,
-            _fmt(r.max_E),
-            _fmt(r.rms_E),
-            _fmt(r.min_margin),
-            f"{r.time_capped_s:.1f}",
-            _fmt(r.wheel_rmse, 4),
-            nm,
-            f"{r.realtime_factor:.1f}",
-            "–" if ape is None else f"{ape:.3f}",
-        )
+    for r in report.runs:
+        cells = table_cells(r)
+        cells["outcome"] = (f"[green]{cells['outcome']}[/]" if r.completed
+                            else f"[red]{cells['outcome']}[/]")
+        table.add_row(*(cells[c] for c in _COLUMNS))
     console.print(table)
-    for i, r in enumerate(results):
-        why = (extras[i] if extras else {}).get("stop_explained")
-        if why:
-            console.print(f"{r.terrain} / {r.config}: {why}", markup=False, highlight=False)
+    for r in report.runs:
+        if r.stop_explained:
+            console.print(f"{r.terrain} / {r.config}: {r.stop_explained}", markup=False,
+                          highlight=False)
 
 
 def register(subparsers: Any) -> None:
@@ -409,6 +316,16 @@ def register(subparsers: Any) -> None:
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
+    _add_scenario_args(p)
+    _add_pose_args(p)
+    _add_controller_args(p)
+    _add_fault_and_monte_carlo_args(p)
+    _add_output_args(p)
+    p.set_defaults(func=run_closed_loop_cli)
+
+
+def _add_scenario_args(p: argparse.ArgumentParser) -> None:
+    """``closed-loop`` flags: terrain, controller configuration and pose source."""
     p.add_argument(
         "--terrain", choices=(*_TERRAINS, "all"), default="all", help="terrain (default all)"
     )
@@ -426,6 +343,10 @@ def register(subparsers: Any) -> None:
         help="pose fed to NMPC and supervisor: slam (stereo SLAM on the rendered synthetic "
         "world, real processing delay), ins (INS-like noise at 20 Hz) or truth (default slam)",
     )
+
+
+def _add_pose_args(p: argparse.ArgumentParser) -> None:
+    """``closed-loop`` flags: the SLAM's settings and delay, and the supervisor's pose margins."""
     p.add_argument("--settings", default=None,
                    help="ORB-SLAM3 stereo settings file for --pose-source slam")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
@@ -440,6 +361,10 @@ def register(subparsers: Any) -> None:
     p.add_argument("--pose-timeout-s", type=float, default=0.5,
                    help="supervisor brakes when the newest pose is older than this (default "
                    "0.5 s = 10 missed 20 Hz updates; SLAM poses arrive 0.05-0.25 s late here)")
+
+
+def _add_controller_args(p: argparse.ArgumentParser) -> None:
+    """``closed-loop`` flags: lap count, NMPC, low-level gain and seed."""
     p.add_argument("--laps", type=float, default=1.0, help="laps of the lemniscate (default 1)")
     p.add_argument(
         "--nmpc-period-ms", type=float, default=1.0, help="NMPC period in ms (default 1)"
@@ -467,6 +392,10 @@ def register(subparsers: Any) -> None:
         "control_loop.scenarios.CLOSED_LOOP_GAINS)",
     )
     p.add_argument("--seed", type=int, default=0, help="terrain / noise seed (default 0)")
+
+
+def _add_fault_and_monte_carlo_args(p: argparse.ArgumentParser) -> None:
+    """``closed-loop`` flags: an injected pose fault and the Monte-Carlo runs."""
     p.add_argument("--fault", metavar="KIND@T", default=None,
                    help="inject a pose fault from T seconds on: nan, inf, -inf, spike, jump, "
                    "frozen, frozen-future, stop, delay, drift, noise (e.g. frozen@20; see "
@@ -482,6 +411,10 @@ def register(subparsers: Any) -> None:
                    help="--monte-carlo: local process pool or Ray tasks (default local)")
     p.add_argument("--ray-address", metavar="HOST:PORT", default=None,
                    help="--executor ray: an existing Ray cluster (default: a local Ray)")
+
+
+def _add_output_args(p: argparse.ArgumentParser) -> None:
+    """``closed-loop`` flags: JSON, the result folder, the Rerun recording and the progress bar."""
     p.add_argument(
         "--json",
         metavar="FILE",
@@ -498,4 +431,3 @@ def register(subparsers: Any) -> None:
                    help="write a Rerun recording (robot, reference, SLAM poses, camera images, "
                    "map points)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.set_defaults(func=run_closed_loop_cli)
