@@ -23,8 +23,11 @@ from vslam.sequence import StereoSequence
 from vslam.trajectory import Trajectory
 
 __all__ = [
+    "BAG_COMPRESSION",
+    "COMPRESSION_MODES",
     "DEFAULT_TOPICS",
     "BagStereoWriter",
+    "check_bag_compression",
     "write_euroc",
     "write_rosbag",
 ]
@@ -132,33 +135,68 @@ def write_euroc(sequence: StereoSequence, out_dir: str | Path) -> Path:
 # ---------------------------------------------------------------------------- rosbag
 
 
+#: Bag compression each bag kind accepts (``none`` always).
+BAG_COMPRESSION = {"rosbag1": ("none", "bz2", "lz4"), "rosbag2": ("none", "zstd")}
+#: ROS 2 compression modes (``storage`` is MCAP's own chunk compression).
+COMPRESSION_MODES = ("file", "message", "storage")
+
+
+def check_bag_compression(version: str, storage: str | None, compression: str,
+                          mode: str) -> None:
+    """SequenceError naming the option when a compression does not fit the bag kind."""
+    allowed = BAG_COMPRESSION.get(version, ("none",))
+    if compression not in allowed:
+        raise SequenceError(f"--compression {compression!r}: a {version} bag takes one of "
+                            f"{', '.join(allowed)}")
+    if storage not in (None, "sqlite3", "mcap"):
+        raise SequenceError(f"--storage {storage!r}: expected sqlite3 or mcap")
+    if compression != "none" and version == "rosbag2":
+        if mode not in COMPRESSION_MODES:
+            raise SequenceError(f"--compression-mode {mode!r}: expected one of "
+                                f"{', '.join(COMPRESSION_MODES)}")
+        if mode == "storage" and storage != "mcap":
+            raise SequenceError("--compression-mode storage: only with MCAP storage "
+                                "(--format mcap)")
+
+
 class BagStereoWriter:
     """Context manager writing image / CameraInfo / pose messages to a new ROS 1 or ROS 2 bag.
 
     ``version="rosbag1"`` writes a ``.bag`` file, ``"rosbag2"`` a bag folder (MCAP storage when
-    the path ends in ``.mcap``, else sqlite3). Receive time = header stamp.
+    ``storage="mcap"`` or the path ends in ``.mcap``, else sqlite3). ``compression``: ROS 1
+    ``bz2``/``lz4`` chunks; ROS 2 ``zstd`` per ``compression_mode`` (``file``, ``message``, or
+    ``storage`` = MCAP chunk compression). Receive time = header stamp.
     """
 
-    def __init__(self, path: str | Path, version: Literal["rosbag1", "rosbag2"]) -> None:
+    def __init__(self, path: str | Path, version: Literal["rosbag1", "rosbag2"], *,
+                 storage: str | None = None, compression: str = "none",
+                 compression_mode: str = "message") -> None:
         from rosbags.typesys import Stores, get_typestore
 
         self.path = Path(path)
         if self.path.exists():
             raise SequenceError(f"{self.path}: exists already; bags are never overwritten")
+        check_bag_compression(version, storage, compression, compression_mode)
         if version == "rosbag1":
             from rosbags.rosbag1 import Writer as Writer1
 
             self.ros1 = True
             self.typestore = get_typestore(Stores.ROS1_NOETIC)
             self._writer: Any = Writer1(self.path)
+            if compression != "none":
+                self._writer.set_compression(getattr(Writer1.CompressionFormat,
+                                                     compression.upper()))
         elif version == "rosbag2":
-            from rosbags.rosbag2 import StoragePlugin, Writer
+            from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
 
             self.ros1 = False
             self.typestore = get_typestore(Stores.LATEST)
-            plugin = (StoragePlugin.MCAP if self.path.suffix.lower() == ".mcap"
-                      else StoragePlugin.SQLITE3)
+            mcap = storage == "mcap" or (storage is None and self.path.suffix.lower() == ".mcap")
+            plugin = StoragePlugin.MCAP if mcap else StoragePlugin.SQLITE3
             self._writer = Writer(self.path, version=9, storage_plugin=plugin)
+            if compression != "none":
+                self._writer.set_compression(getattr(CompressionMode, compression_mode.upper()),
+                                             CompressionFormat.ZSTD)
         else:
             raise SequenceError(f"bag version {version!r}: expected 'rosbag1' or 'rosbag2'")
         self._conns: dict[str, Any] = {}

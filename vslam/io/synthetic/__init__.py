@@ -3,11 +3,13 @@
 Public API: :class:`SyntheticWorld` (``render(T_w_cleft) -> (left, right[, depth])``),
 :func:`open_synthetic` / :class:`SyntheticSequence` (``synthetic:NAME?key=value`` URIs), paths
 (:func:`lemniscate`, :func:`straight`, :func:`square_loop`), the rig (:class:`CameraMount`,
-:func:`camera_pose_from_robot`), world parameters and presets, and INS emulation.
+:func:`camera_pose_from_robot`), world parameters and presets, INS emulation, and
+:func:`synth` (render to an EuRoC folder or the robot's ROS bag).
 """
 
 from __future__ import annotations
 
+from vslam.io.synthetic.export import SynthOptions, synth
 from vslam.io.synthetic.ins import InsNoise, ins_camera_trajectory
 from vslam.io.synthetic.paths import (
     PATH_NAMES,
@@ -35,6 +37,7 @@ __all__ = [
     "RobotPath",
     "Scene",
     "SensorModel",
+    "SynthOptions",
     "SyntheticConfig",
     "SyntheticSequence",
     "SyntheticWorld",
@@ -51,4 +54,5 @@ __all__ = [
     "preset",
     "square_loop",
     "straight",
+    "synth",
 ]
