@@ -59,6 +59,17 @@ class StereoCamera:
         v = self.fy * p[:, 1] * inv_z + self.cy
         return np.column_stack([u, v, u - self.bf * inv_z])
 
+    def project_visible(
+        self, points_c: NDArray[np.float64], min_depth: float = 1e-3
+    ) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+        """(N,3) ``(u_left, v, u_right)`` of left-camera points and (N,) whether each is in view:
+        depth > ``min_depth`` and 0 <= u < width, 0 <= v < height (rows not in view are junk)."""
+        p = np.asarray(points_c, dtype=np.float64)
+        front = p[:, 2] > min_depth
+        proj = self.project(np.where(front[:, None], p, 1.0))
+        u, v = proj[:, 0], proj[:, 1]
+        return proj, front & (u >= 0) & (u < self.width) & (v >= 0) & (v < self.height)
+
     def backproject(
         self, uv: NDArray[np.float64], depth: NDArray[np.float64]
     ) -> NDArray[np.float64]:

@@ -39,8 +39,6 @@ MIN_INIT_DEPTH_POINTS = 50
 MIN_TRACK_FEATURES = 30
 #: Keyframe/relocalisation window in frames when the settings give no frame rate (ours).
 DEFAULT_MAX_FRAMES = 10
-#: A point is in front of the camera when its depth exceeds this (m).
-MIN_PROJECTION_DEPTH = 1e-3
 
 # ---------------------------------------------------------------- tracking: motion model
 #: Projection-search radius (px at octave 0) of the constant-velocity model (ORB-SLAM stereo: 7).

@@ -63,6 +63,28 @@ def test_orientation_check_keeps_the_dominant_rotation() -> None:
     assert keep[200:].mean() < 0.2
 
 
+def test_project_visible_is_the_pinhole_and_the_image_bounds() -> None:
+    """Stereo pixels by hand (u = fx·x/z + cx, u_r = u − fx·b/z) and the in-view rule."""
+    pts = np.array(
+        [
+            [0.5, -0.2, 2.0],  # in view
+            [0.0, 0.0, -1.0],  # behind
+            [0.0, 0.0, 5e-4],  # in front but nearer than the default 1e-3 m
+            [10.0, 0.0, 2.0],  # right of the image
+            [0.0, -2.0, 1.0],  # above the image (v < 0)
+            [-376.0 / 450.0, 0.0, 1.0],  # exactly u = 0: inside
+            [(752.0 - 376.0) / 450.0, 0.0, 1.0],  # exactly u = width: outside
+        ]
+    )
+    proj, vis = CAM.project_visible(pts)
+    np.testing.assert_array_equal(vis, [True, False, False, False, False, True, False])
+    u = 450.0 * 0.5 / 2.0 + 376.0
+    np.testing.assert_allclose(proj[0], [u, 450.0 * -0.2 / 2.0 + 240.0, u - 450.0 * 0.3 / 2.0])
+    assert np.all(np.isfinite(proj))
+    _, vis_far = CAM.project_visible(pts, min_depth=2.5)
+    assert not vis_far.any()
+
+
 def test_motion_only_ba_recovers_pose_and_flags_outliers() -> None:
     rng = np.random.default_rng(3)
     n = 400

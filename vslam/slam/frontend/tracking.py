@@ -537,18 +537,8 @@ class Tracker:
     ) -> int:
         frame.clear_matches()
         pw = last.point_xyz[sel]
-        pc = transform(T_pred, pw)
-        z = pc[:, 2]
-        front = z > 1e-3
-        proj = self.camera.project(np.where(front[:, None], pc, 1.0))
         cam = self.camera
-        inb = (
-            front
-            & (proj[:, 0] >= 0)
-            & (proj[:, 0] < cam.width)
-            & (proj[:, 1] >= 0)
-            & (proj[:, 1] < cam.height)
-        )
+        proj, inb = cam.project_visible(transform(T_pred, pw))
         # forward/backward motion relative to the last frame decides the allowed octaves
         t_lc = (last.T_cw @ invert(T_pred))[:3, 3]
         forward = t_lc[2] > cam.baseline
@@ -676,17 +666,7 @@ class Tracker:
         T = frame.T_cw
         assert T is not None
         pw = mp.pos[cand]
-        pc = transform(T, pw)
-        z = pc[:, 2]
-        front = z > 1e-3
-        proj = cam.project(np.where(front[:, None], pc, 1.0))
-        inb = (
-            front
-            & (proj[:, 0] >= 0)
-            & (proj[:, 0] < cam.width)
-            & (proj[:, 1] >= 0)
-            & (proj[:, 1] < cam.height)
-        )
+        proj, inb = cam.project_visible(transform(T, pw))
         centre = -T[:3, :3].T @ T[:3, 3]
         po = pw - centre
         dist = np.linalg.norm(po, axis=1)

@@ -376,15 +376,14 @@ class LoopVerification:
     matches: NDArray[np.int64] = field(repr=False)
 
 
+#: Candidate points nearer than this (m) are not counted as in view of the other keyframe.
+MIN_VIEW_DEPTH = 0.1
+
+
 def _project(camera: StereoCamera, p: NDArray[np.float64]) -> tuple[NDArray, NDArray]:
     """(uv (N,2), in-view mask (N,)) of camera-frame points."""
-    z = p[:, 2]
-    zs = np.where(z > 1e-6, z, 1e-6)
-    uv = np.column_stack(
-        [camera.fx * p[:, 0] / zs + camera.cx, camera.fy * p[:, 1] / zs + camera.cy]
-    )
-    inside = (z > 0.1) & (uv[:, 0] >= 0) & (uv[:, 0] < camera.width) & (uv[:, 1] >= 0)
-    return uv, inside & (uv[:, 1] < camera.height)
+    proj, inside = camera.project_visible(p, min_depth=MIN_VIEW_DEPTH)
+    return proj[:, :2], inside
 
 
 #: Set bits of each byte value (Hamming distance of packed descriptors by table look-up).
