@@ -25,17 +25,16 @@ from control_loop.slam_source import (
     received_pose_metrics,
 )
 from vslam.io.synthetic import SyntheticWorld
-from vslam.io.synthetic.paths import Lemniscate
 from vslam.slam.settings import Settings
 from vslam.slam.system import Slam
 
 LP = LemniscateParams()
-CURVE = Lemniscate(LP.length_m, LP.width_m)
+CURVE = LP.curve()
 
 
 def _pose(t: float, speed: float = 0.27) -> np.ndarray:
     x, y, a = CURVE.evaluate(np.array([speed * t]))
-    return np.array([x[0] + LP.center[0], y[0] + LP.center[1], a[0]])
+    return np.array([x[0], y[0], a[0]])
 
 
 def bench_capture(world: SyntheticWorld, n_features: int, captures: int) -> dict[str, float]:

@@ -11,10 +11,12 @@ import numpy as np
 
 from control_loop.plant import FloatArray
 from vslam.errors import ControlError
+from vslam.io.synthetic.paths import Lemniscate
 
 __all__ = ["LemniscateParams", "ReferencePath", "inverse_kinematics", "lemniscate_path"]
 
 _PAD_S = 30.0  # longest horizon served by the strided fast path
+_ARC_SAMPLES = 400_001  # σ grid of the reference's arc-length table (~1e-9 m trapezoid error)
 
 
 @dataclass(frozen=True)
@@ -62,6 +64,11 @@ class LemniscateParams:
                     f"LemniscateParams.{name}: expected a finite value > 0, got {val}"
                 )
 
+    def curve(self) -> Lemniscate:
+        """The path's geometry: the synthetic sequences' :class:`Lemniscate`, centred on
+        ``center`` (the one definition the reference and the SLAM source's world share)."""
+        return Lemniscate(self.length_m, self.width_m, center=self.center, samples=_ARC_SAMPLES)
+
 
 def inverse_kinematics(
     states: FloatArray, rates: FloatArray, wheel_radius: float, half_track: float
@@ -76,21 +83,20 @@ def inverse_kinematics(
     )
 
 
-def _gerono(u: FloatArray, a: float, b: float) -> tuple[FloatArray, ...]:
-    """Point, first and second derivative of (a sin u, b sin 2u) in u."""
-    x, y = a * np.sin(u), b * np.sin(2 * u)
-    dx, dy = a * np.cos(u), 2 * b * np.cos(2 * u)
-    ddx, ddy = -a * np.sin(u), -4 * b * np.sin(2 * u)
-    return x, y, dx, dy, ddx, ddy
-
-
 class ReferencePath:
     """A time-parametrised planar reference with tables on a uniform time grid (so sampling is
     index arithmetic): columns x, y, α, ẋ, ẏ, α̇, θ̇_R, θ̇_L. After ``duration`` the reference
-    holds its final pose with zero rates."""
+    holds its final pose with zero rates. ``path_s`` / ``path_poses`` (when given) are the
+    geometry it was timed from: arc lengths (m) and the (x, y, α) there."""
 
     def __init__(
-        self, times: FloatArray, table: FloatArray, lap_length_m: float, path_length_m: float
+        self,
+        times: FloatArray,
+        table: FloatArray,
+        lap_length_m: float,
+        path_length_m: float,
+        path_s: FloatArray | None = None,
+        path_poses: FloatArray | None = None,
     ) -> None:
         if table.ndim != 2 or table.shape[1] != 8 or table.shape[0] != times.shape[0]:
             raise ControlError(f"ReferencePath table: expected (n, 8), got {table.shape}")
@@ -100,6 +106,8 @@ class ReferencePath:
         self.duration = float(times[-1])
         self.lap_length_m = lap_length_m
         self.path_length_m = path_length_m
+        self.path_s = path_s
+        self.path_poses = path_poses
         self._n = times.shape[0]
         held = table[-1].copy()
         held[3:] = 0.0
@@ -180,19 +188,12 @@ class ReferencePath:
 def lemniscate_path(params: LemniscateParams | None = None) -> ReferencePath:
     """Build the lemniscate reference (see :class:`LemniscateParams`)."""
     p = params if params is not None else LemniscateParams()
-    a, b = 0.5 * p.length_m, 0.5 * p.width_m
-    # Arc length of one lap on a dense parameter grid.
-    u = np.linspace(0.0, 2.0 * np.pi, 400_001)
-    _, _, dx, dy, _, _ = _gerono(u, a, b)
-    sp = np.hypot(dx, dy)
-    s_u = np.concatenate([[0.0], np.cumsum(0.5 * (sp[1:] + sp[:-1]) * np.diff(u))])
-    lap = float(s_u[-1])
+    curve = p.curve()
+    lap = curve.lap_length
     total = p.laps * lap
     n_s = max(2, math.ceil(total / p.ds) + 1)
     s = np.linspace(0.0, total, n_s)
-    laps_done = np.floor(s / lap)
-    uu = np.interp(s - laps_done * lap, s_u, u) + 2.0 * np.pi * laps_done
-    x, y, dx, dy, ddx, ddy = _gerono(uu, a, b)
+    x, y, dx, dy, ddx, ddy = curve.local_geometry(curve.sigma(s))
     alpha = np.unwrap(np.arctan2(dy, dx))
     kappa = (dx * ddy - dy * ddx) / np.hypot(dx, dy) ** 3
     # Speed profile: curvature limit, then acceleration-limited passes from/to standstill.
@@ -218,8 +219,9 @@ def lemniscate_path(params: LemniscateParams | None = None) -> ReferencePath:
     v_t = np.interp(s_t, s, v)
     al_t = np.interp(s_t, s, alpha)
     ka_t = np.interp(s_t, s, kappa)
-    x_t = np.interp(s_t, s, x) + p.center[0]
-    y_t = np.interp(s_t, s, y) + p.center[1]
+    cx, cy = curve.center
+    x_t = np.interp(s_t, s, x) + cx
+    y_t = np.interp(s_t, s, y) + cy
     w_t = ka_t * v_t
     table = np.stack(
         [
@@ -234,4 +236,5 @@ def lemniscate_path(params: LemniscateParams | None = None) -> ReferencePath:
         ],
         axis=1,
     )
-    return ReferencePath(t, table, lap, total)
+    poses = np.column_stack([x + cx, y + cy, alpha])
+    return ReferencePath(t, table, lap, total, s, poses)

@@ -38,7 +38,7 @@ from control_loop.reference import LemniscateParams, lemniscate_path
 from vslam.camera import StereoCamera, StereoFrame
 from vslam.errors import AssociationError, ControlError
 from vslam.io.synthetic import CameraMount, SyntheticWorld, WorldParams, camera_pose_from_robot
-from vslam.io.synthetic.paths import Lemniscate, site_xy
+from vslam.io.synthetic.paths import site_xy
 from vslam.io.synthetic.rig import robot_poses
 from vslam.metrics import ape, rpe
 from vslam.slam.settings import Settings
@@ -184,16 +184,11 @@ def base_poses_from_camera(T_w_cam: F64, mount: CameraMount) -> F64:
 
 
 def control_site_xy(path_params: LemniscateParams | None = None, n: int = 800) -> F64:
-    """(n,2) points along one lap of the closed loop's lemniscate (``control_loop.reference``).
-
-    Same curve as :class:`vslam.io.synthetic.paths.Lemniscate` (x = L/2·sin u, y = W/2·sin 2u,
-    start at the crossing heading atan2(W, L/2), same direction) but centred at
-    ``path_params.center`` (default (9.5, 5.0)) instead of the origin, so a world for the loop
-    must be laid out around this, not around the default synthetic site.
-    """
+    """(n,2) points along one lap of the closed loop's lemniscate, evenly spaced in arc length:
+    the path the SLAM source's world is laid out around (:meth:`LemniscateParams.curve`, the
+    same curve and arc-length table the reference is timed from)."""
     p = path_params if path_params is not None else LemniscateParams()
-    xy = site_xy(Lemniscate(p.length_m, p.width_m), n)
-    return xy + np.asarray(p.center, dtype=np.float64)
+    return site_xy(p.curve(), n)
 
 
 def control_world(

@@ -23,21 +23,20 @@ from control_loop.slam_source import (
 )
 from vslam.errors import ControlError
 from vslam.io.synthetic import CameraMount, SyntheticWorld, camera_pose_from_robot
-from vslam.io.synthetic.paths import Lemniscate
 from vslam.metrics import ape
 from vslam.slam.settings import Settings
 from vslam.slam.system import Pose, Slam
 
 DT = 1e-3
 LP = LemniscateParams()
-CURVE = Lemniscate(LP.length_m, LP.width_m)
+CURVE = LP.curve()
 SPEED = 0.27  # the reference's cruise speed (m/s)
 
 
 def lemniscate_pose(t: float) -> np.ndarray:
     """True base pose driving the closed loop's lemniscate from its start at constant speed."""
     x, y, a = CURVE.evaluate(np.array([SPEED * t]))
-    return np.array([x[0] + LP.center[0], y[0] + LP.center[1], a[0]])
+    return np.array([x[0], y[0], a[0]])
 
 
 def drive(
@@ -54,15 +53,30 @@ def drive(
 
 
 # ----------------------------------------------------------------------- geometry, no SLAM
-def test_control_site_is_the_reference_path() -> None:
-    # The loop's lemniscate is the synthetic one shifted to LP.center: every site point lies
-    # on the reference (nearest reference sample within the 1 cm table spacing).
-    ref = lemniscate_path(LP)
-    site = control_site_xy(LP, 400)
-    table = ref.table[:, :2]
-    d = np.min(np.linalg.norm(site[:, None, :] - table[None, ::5, :], axis=2), axis=1)
-    assert d.max() < 0.05
-    np.testing.assert_allclose(site[0], ref.start_pose[:2], atol=1e-9)
+def test_reference_and_slam_camera_path_agree_at_the_same_arc_length() -> None:
+    # One lemniscate: the reference the controller follows and the path the SLAM source's
+    # world is laid out around (and its camera would see) are the same curve at the same arc
+    # length, to 1e-9 m, with no offset reconciled in between.
+    lp = LemniscateParams(laps=1.0)
+    ref = lemniscate_path(lp)
+    assert ref.path_s is not None and ref.path_poses is not None
+    n = len(ref.path_s)
+    site = control_site_xy(lp, n)  # evenly spaced over one lap: the same arc lengths
+    np.testing.assert_array_equal(np.linspace(0.0, ref.lap_length_m, n), ref.path_s)
+    np.testing.assert_allclose(site, ref.path_poses[:, :2], rtol=0.0, atol=1e-9)
+    x, y, heading = lp.curve().evaluate(ref.path_s)
+    mount = CameraMount()
+    idx = np.arange(0, n, 97)
+    cam_ref = np.stack([camera_pose_from_robot(*ref.path_poses[i], mount) for i in idx])
+    cam_src = np.stack([camera_pose_from_robot(x[i], y[i], heading[i], mount) for i in idx])
+    np.testing.assert_allclose(cam_src[:, :3, 3], cam_ref[:, :3, 3], rtol=0.0, atol=1e-9)
+    np.testing.assert_allclose(site[0], ref.start_pose[:2], atol=1e-12)
+    # and it is the paper's curve: x − cx = L/2·sin σ, y − cy = W/2·sin 2σ ⇒
+    # (y − cy)² = W²/L²·(x − cx)²·(1 − 4(x − cx)²/L²) (Gerono's implicit form)
+    u, v = site[:, 0] - lp.center[0], site[:, 1] - lp.center[1]
+    L, W = lp.length_m, lp.width_m
+    np.testing.assert_allclose(v**2, (W / L) ** 2 * u**2 * (4.0 - 16.0 * u**2 / L**2),
+                               atol=1e-9)
 
 
 def test_base_from_camera_inverts_the_mount() -> None:

@@ -54,19 +54,25 @@ class Curve(Protocol):
 
 @dataclass(frozen=True)
 class Lemniscate:
-    """Lemniscate of Gerono ``x = L/2·sin σ``, ``y = W/2·sin 2σ`` re-parametrised by arc length.
+    """Lemniscate of Gerono ``x = cx + L/2·sin σ``, ``y = cy + W/2·sin 2σ`` re-parametrised by
+    arc length: the one definition of the paper's path, for synthetic sequences (centred at the
+    origin) and for the closed loop's reference (``control_loop.reference``, centred on its site).
 
-    It starts at the crossing point (origin); each lap passes the crossing twice.
+    It starts at the crossing point ``center``; each lap passes the crossing twice. ``samples``
+    is the size of the σ grid of the arc-length table (its trapezoid error is ~1e-7 m at the
+    default, ~1e-9 m at the closed loop's 400 001).
     """
 
     length: float = 19.0
     width: float = 10.0
     closed: bool = True
+    center: tuple[float, float] = (0.0, 0.0)
+    samples: int = 40001
     _table: tuple[F64, F64] = field(init=False, repr=False)
     lap_length: float = field(init=False)
 
     def __post_init__(self) -> None:
-        sig = np.linspace(0.0, 2.0 * math.pi, 40001)
+        sig = np.linspace(0.0, 2.0 * math.pi, self.samples)
         dx, dy = self._deriv(sig)
         speed = np.hypot(dx, dy)
         arc = np.concatenate([[0.0], np.cumsum(0.5 * (speed[1:] + speed[:-1]) * np.diff(sig))])
@@ -76,12 +82,25 @@ class Lemniscate:
     def _deriv(self, sig: F64) -> tuple[F64, F64]:
         return 0.5 * self.length * np.cos(sig), self.width * np.cos(2.0 * sig)
 
+    def sigma(self, s: F64) -> F64:
+        """Curve parameter σ at arc lengths ``s`` ≥ 0 over any number of laps (σ grows 2π a lap)."""
+        arc, sig_tab = self._table
+        laps_done = np.floor(s / self.lap_length)
+        return np.interp(s - laps_done * self.lap_length, arc, sig_tab) + 2.0 * np.pi * laps_done
+
+    def local_geometry(self, sig: F64) -> tuple[F64, F64, F64, F64, F64, F64]:
+        """x, y (about ``center``), their first and second derivatives in σ at ``sig``."""
+        a, w = 0.5 * self.length, 0.5 * self.width
+        dx, dy = self._deriv(sig)
+        return (a * np.sin(sig), w * np.sin(2.0 * sig), dx, dy,
+                -a * np.sin(sig), -2.0 * self.width * np.sin(2.0 * sig))
+
     def evaluate(self, s: F64) -> tuple[F64, F64, F64]:
         """(x, y, heading) at arc lengths ``s`` within one lap."""
         arc, sig_tab = self._table
         sig = np.interp(s, arc, sig_tab)
-        x = 0.5 * self.length * np.sin(sig)
-        y = 0.5 * self.width * np.sin(2.0 * sig)
+        x = 0.5 * self.length * np.sin(sig) + self.center[0]
+        y = 0.5 * self.width * np.sin(2.0 * sig) + self.center[1]
         dx, dy = self._deriv(sig)
         return x, y, np.arctan2(dy, dx)
 
