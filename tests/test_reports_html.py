@@ -8,6 +8,8 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from control_loop.report import ClosedLoopReport
+from control_loop.scenarios import ScenarioResult
 from tuning.grid import settings_hash
 from tuning.store import RunKey, RunRow
 from tuning.sweep import write_tables
@@ -39,20 +41,18 @@ def _result_set(root: Path) -> None:
         rows.append(RunRow(RunKey(settings_hash(s), "synthetic:lemniscate", 0), s, 1, "ok",
                            None, m, 3.0, str(run_dir)))
     write_tables(summarize(rows), root / "sweep")
-    cl = root / "closed_loop"
-    cl.mkdir()
     runs = []
     t = np.linspace(0, 10, 200)
     for config, gain in (("no-nmpc", 0.05), ("full", 0.01)):
-        runs.append({"terrain": "soft-soil", "config": config, "completed": config == "full",
-                     "stopped_by": None if config == "full" else "barrier", "max_E": 0.41,
-                     "rms_E": 0.1, "min_margin": -0.01, "time_capped_s": 1.0,
-                     "wheel_rmse": 0.01, "nmpc_ms_p50": 0.2, "nmpc_ms_p99": 0.5})
-        np.savez(cl / f"soft-soil_{config}.npz", t=t, E=gain * t, state=(t > 8).astype(int),
-                 pose=np.column_stack([t, np.sin(t), t * 0]),
-                 ref=np.column_stack([t, t * 0, t * 0]),
-                 wheel_ref=np.column_stack([t, t]) * 0.1, wheel_meas=np.column_stack([t, t]) * 0.09)
-    (cl / "closed_loop.json").write_text(json.dumps({"runs": runs, "barrier_O": 0.4}))
+        runs.append(ScenarioResult(
+            "soft-soil", config, config == "full", None if config == "full" else "barrier",
+            0.41, 0.1, -0.01, 1.0, 0.01, 0.2, 0.5, t=t, E=gain * t,
+            state=(t > 8).astype(float), pose=np.column_stack([t, np.sin(t), t * 0]),
+            ref=np.column_stack([t, t * 0, t * 0]), wheel_ref=np.column_stack([t, t]) * 0.1,
+            wheel_meas=np.column_stack([t, t]) * 0.09))
+    ClosedLoopReport.from_results(runs, pose_source="truth", solver="rti", horizon_s=4.0,
+                                  nmpc_period_ms=1.0, laps=0.1, rsdnn_ki=1000.0,
+                                  ).save(root / "closed_loop")
     (root / "actuation.json").write_text(json.dumps({"controllers": [
         {"name": "rsdnn", "peak_time_s": 3.0, "overshoot_mps": 0.025, "settling_time_s": 4.55,
          "steady_state_error_mps": 0.008},

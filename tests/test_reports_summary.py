@@ -13,6 +13,8 @@ import numpy as np
 import pytest
 from scipy import stats
 
+from control_loop.report import ClosedLoopReport
+from control_loop.scenarios import ScenarioResult
 from reports.html import build_report
 from reports.plots import plane_axes
 from tuning.grid import settings_hash
@@ -123,24 +125,20 @@ def _sweep(root: Path, apes: dict[int, list[float]], loops: int = 2,
 
 
 def _closed_loop(root: Path) -> None:
-    cl = root / "closed_loop"
-    cl.mkdir()
+    """A closed-loop folder saved by the library: two SLAM-fed runs on soft soil."""
     t = np.linspace(0, 10, 200)
     runs = []
     for config, ok in (("no-nmpc", False), ("full", True)):
-        runs.append({"terrain": "soft-soil", "config": config, "completed": ok,
-                     "stopped_by": None if ok else "barrier", "max_E": 0.41 if not ok else 0.12,
-                     "rms_E": 0.1, "min_margin": -0.01 if not ok else 0.28,
-                     "time_capped_s": 1.0, "wheel_rmse": 0.01, "nmpc_ms_p50": 0.2,
-                     "nmpc_ms_p99": 0.5, "pose_source": "slam",
-                     "max_E_true": 0.45 if ok else 0.43, "poses_rejected": 0 if ok else 7})
-        np.savez(cl / f"soft-soil_{config}.npz", t=t, E=0.01 * t, state=(t > 8).astype(int),
-                 pose=np.column_stack([t, np.sin(t), t * 0]),
-                 ref=np.column_stack([t, t * 0, t * 0]),
-                 wheel_ref=np.column_stack([t, t]) * 0.1,
-                 wheel_meas=np.column_stack([t, t]) * 0.09)
-    (cl / "closed_loop.json").write_text(json.dumps({"runs": runs, "barrier_O": 0.4,
-                                                     "pose_source": "slam"}))
+        runs.append(ScenarioResult(
+            "soft-soil", config, ok, None if ok else "barrier", 0.41 if not ok else 0.12, 0.1,
+            -0.01 if not ok else 0.28, 1.0, 0.01, 0.2, 0.5, pose_source="slam",
+            max_E_true=0.45 if ok else 0.43, poses_rejected=0 if ok else 7,
+            t=t, E=0.01 * t, state=(t > 8).astype(float),
+            pose=np.column_stack([t, np.sin(t), t * 0]), ref=np.column_stack([t, t * 0, t * 0]),
+            wheel_ref=np.column_stack([t, t]) * 0.1, wheel_meas=np.column_stack([t, t]) * 0.09))
+    ClosedLoopReport.from_results(runs, pose_source="slam", solver="rti", horizon_s=4.0,
+                                  nmpc_period_ms=1.0, laps=0.1, rsdnn_ki=1000.0,
+                                  ).save(root / "closed_loop")
 
 
 def test_summary_names_the_best_cell_when_welch_separates_it(tmp_path: Path) -> None:

@@ -17,7 +17,10 @@ from typing import Any, Literal
 
 from scipy import stats
 
-__all__ = ["CellStat", "Ranking", "best_cell", "cell_stats"]
+from vslam.errors import SweepError
+
+__all__ = ["CellStat", "Ranking", "accuracy_key", "best_cell", "best_settings", "cell_stats",
+           "rank_cells"]
 
 
 @dataclass(frozen=True)
@@ -115,3 +118,26 @@ def best_cell(rows: Sequence[CellStat], metric: str = "", *, better: str = "low"
                        f"Welch p = {p:.3g} < {alpha:g} against {second.label}")
     return Ranking(metric, side, None, lead, second, p, alpha,
                    f"{lead.label} vs {second.label}: Welch p = {p:.3g} ≥ {alpha:g}")
+
+
+def rank_cells(cells: Sequence[Any], metric: str, better: str = "low", label: Any = None,
+               alpha: float = 0.05) -> Ranking:
+    """:func:`best_cell` over sweep cell summaries for one metric (``label`` names a cell)."""
+    return best_cell(cell_stats(cells, metric, label=label), metric, better=better, alpha=alpha)
+
+
+def accuracy_key(cells: Sequence[Any]) -> str:
+    """The APE odometry key to rank on: against exact truth where the runs have it (an
+    INS-scored APE is mostly the INS's own noise), else against the runs' reference."""
+    has_truth = any(math.isfinite(c.get("ape_odom_truth_mm")) for c in cells)
+    return "ape_odom_truth_mm" if has_truth else "ape_odom_mm"
+
+
+def best_settings(cells: Sequence[Any], source: str = "sweep") -> dict[str, Any]:
+    """Settings of the cell with the lowest mean APE odometry (:func:`accuracy_key`), as the
+    demo puts in the closed loop; SweepError naming ``source`` when no run succeeded."""
+    key = accuracy_key(cells)
+    scored = [c for c in cells if math.isfinite(c.get(key))]
+    if not scored:
+        raise SweepError(f"{source}: no successful sweep run to pick a best cell from")
+    return dict(min(scored, key=lambda c: c.get(key)).settings)

@@ -20,15 +20,19 @@ from tuning.store import RunRow
 
 __all__ = [
     "COLUMNS",
+    "HEADERS",
+    "LEAD_HEADERS",
     "CellSummary",
     "Column",
     "cells_from_summary",
+    "column",
     "format_cell",
     "lead_cells",
     "render_csv",
     "render_latex",
     "render_markdown",
     "rich_table",
+    "row_texts",
     "summarize",
     "summary_json",
     "tables_by_depth",
@@ -182,26 +186,41 @@ def lead_cells(c: CellSummary) -> list[str]:
 
 
 LEAD_HEADERS = ("nFeat ×1000", "FAST ini")
+#: Every table's headers: the lead columns, then one per ``COLUMNS`` figure.
+HEADERS: tuple[str, ...] = (*LEAD_HEADERS, *(c.header for c in COLUMNS))
+
+
+def column(summary_key: str) -> Column:
+    """The figure column of a summary key (e.g. ``ape_odom_mm``)."""
+    for col in COLUMNS:
+        if col.summary_key == summary_key:
+            return col
+    raise KeyError(summary_key)
+
+
+def row_texts(c: CellSummary) -> list[str]:
+    """A cell's row as every table prints it (under ``HEADERS``), without best marks."""
+    return [*lead_cells(c), *(format_cell(c, col) for col in COLUMNS)]
 
 
 def _rows(cells: Sequence[CellSummary], mark: tuple[str, str]) -> list[list[str]]:
+    """Every cell's row with the best value of each column wrapped in ``mark``."""
     best = {col.summary_key: _best(cells, col) for col in COLUMNS}
+    lead = len(LEAD_HEADERS)
     rows = []
     for c in cells:
-        row = lead_cells(c)
-        for col in COLUMNS:
-            txt = format_cell(c, col)
+        row = row_texts(c)
+        for j, col in enumerate(COLUMNS):
             b = best[col.summary_key]
             if b is not None and math.isclose(c.get(col.summary_key), b, rel_tol=1e-12):
-                txt = f"{mark[0]}{txt}{mark[1]}"
-            row.append(txt)
+                row[lead + j] = f"{mark[0]}{row[lead + j]}{mark[1]}"
         rows.append(row)
     return rows
 
 
 def render_markdown(cells: Sequence[CellSummary], title: str = "") -> str:
     """A GitHub Markdown table, best values in bold."""
-    headers = [*LEAD_HEADERS, *(c.header for c in COLUMNS)]
+    headers = HEADERS
     lines = [f"### {title}", ""] if title else []
     lines.append("| " + " | ".join(headers) + " |")
     lines.append("|" + "|".join("---:" for _ in headers) + "|")
@@ -230,7 +249,7 @@ def render_csv(cells: Sequence[CellSummary]) -> str:
 
 def render_latex(cells: Sequence[CellSummary], caption: str = "", label: str = "") -> str:
     """A ``booktabs`` table, best values in bold."""
-    headers = [*LEAD_HEADERS, *(c.header for c in COLUMNS)]
+    headers = HEADERS
     esc = [h.replace("%", r"\%").replace("×", r"$\times$") for h in headers]
     rows = _rows(cells, (r"\textbf{", "}"))
     body = [" & ".join(r).replace("±", r"$\pm$").replace("–", "--") + r" \\" for r in rows]
@@ -250,7 +269,7 @@ def rich_table(cells: Sequence[CellSummary], title: str = "") -> Any:
     from rich.table import Table
 
     table = Table(title=title or None)
-    for h in (*LEAD_HEADERS, *(c.header for c in COLUMNS)):
+    for h in HEADERS:
         table.add_column(h, justify="right")
     for r in _rows(cells, ("[bold green]", "[/bold green]")):
         table.add_row(*r)
