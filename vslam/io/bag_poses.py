@@ -189,10 +189,11 @@ class _Edge:
     static: bool
 
 
-def _tf_edges(reader: Any, tf_topic: str, static_topic: str) -> dict[str, _Edge]:
-    """child frame → edge, from the dynamic and static TF topics (last static value wins)."""
+def _tf_rows(reader: Any, topics: tuple[tuple[str, bool], ...]
+             ) -> dict[tuple[str, str, bool], list[tuple[float, ...]]]:
+    """(parent, child, static) → rows (stamp, x, y, z, qx, qy, qz, qw) of TF topics."""
     rows: dict[tuple[str, str, bool], list[tuple[float, ...]]] = {}
-    for topic, static in ((tf_topic, False), (static_topic, True)):
+    for topic, static in topics:
         for msg in _messages(reader, topic):
             for tr in msg.transforms:
                 t, r = tr.transform.translation, tr.transform.rotation
@@ -200,6 +201,12 @@ def _tf_edges(reader: Any, tf_topic: str, static_topic: str) -> dict[str, _Edge]
                 rows.setdefault(key, []).append(
                     (_stamp(tr), t.x, t.y, t.z, r.x, r.y, r.z, r.w)
                 )
+    return rows
+
+
+def _tf_edges(reader: Any, tf_topic: str, static_topic: str) -> dict[str, _Edge]:
+    """child frame → edge, from the dynamic and static TF topics (last static value wins)."""
+    rows = _tf_rows(reader, ((tf_topic, False), (static_topic, True)))
     edges: dict[str, _Edge] = {}
     for (parent, child, static), vals in rows.items():
         a = np.array(vals, dtype=np.float64)
@@ -330,7 +337,8 @@ def _read_fix(path: Path, reader: Any, topic: str, orientation_topic: str | None
                     path, topic, int((~valid).sum()))
     stamps, lla = stamps[valid], lla[valid]
     if stamps.size == 0:
-        raise FormatError(f"{path}#{topic}: no valid NavSatFix messages")
+        raise FormatError(f"{path}#{topic}: no NavSatFix message has a fix (all {valid.size} "
+                          "have status < 0, STATUS_NO_FIX, or a NaN position); expected fixes")
     e, n, u = pymap3d.geodetic2enu(lla[:, 0], lla[:, 1], lla[:, 2], lla[0, 0], lla[0, 1], lla[0, 2])
     pos = np.column_stack([e, n, u]).astype(np.float64)
     if orientation_topic is None:

@@ -8,7 +8,10 @@ left, ``unpaired_right``) and logged. Calibration, in order: ``calib=FILE`` (ORB
 or Kalibr camchain), ``left_info=``/``right_info=`` topics, or the ``camera_info`` topics next to
 the image topics. Ground truth (the left camera's pose) via ``vslam.io.bag_poses`` from
 ``gt=TOPIC`` (``gt_orientation=TOPIC`` for NavSatFix), or a pose topic whose name says ground
-truth; ``gt=none`` disables it.
+truth; ``gt=none`` disables it. The INS (``ins``, what ``vslam run`` scores against, as the
+paper did) via ``vslam.io.bag_ins``: the one NavSatFix topic with its Imu orientation and the
+``/tf_static`` lever arm to the left camera, or ``ins=TOPIC&ins_orientation=TOPIC``;
+``ins=none`` disables it.
 
 Opening makes one pass over the image topics reading only the raw header stamps (no image
 decoding), so ``len()`` is exact; iteration decodes lazily and holds only pairs whose partner
@@ -175,19 +178,22 @@ class BagStereoSequence(BaseSequence):
     """Rectified stereo frames replayed from a ROS bag (see module docstring for options)."""
 
     OPTIONS: ClassVar[frozenset[str]] = frozenset(
-        {"left", "right", "gt", "gt_orientation", "calib", "tol", "left_info", "right_info"}
+        {"left", "right", "gt", "gt_orientation", "calib", "tol", "left_info", "right_info",
+         "ins", "ins_orientation"}
     )
 
     def __init__(
         self, path: str | Path, uri: str = "", *, left: str | None = None,
         right: str | None = None, gt: str | None = None, gt_orientation: str | None = None,
         calib: str | Path | None = None, tol: float = 0.005, left_info: str | None = None,
-        right_info: str | None = None,
+        right_info: str | None = None, ins: str | None = None,
+        ins_orientation: str | None = None,
     ) -> None:
         self.path = Path(path)
         self._reader = _open_reader(self.path)
         try:
             self._setup(uri, left, right, gt, gt_orientation, calib, tol, left_info, right_info)
+            self._setup_ins(ins, ins_orientation)
         except BaseException:
             self._reader.close()
             raise
@@ -201,58 +207,24 @@ class BagStereoSequence(BaseSequence):
         from vslam.io.bag_poses import topic_table
 
         reader = self._reader
-        where = str(self.path)
         #: (topic, type, messages) of every topic, for ``vslam info``
         self.topics: list[tuple[str, str, int]] = topic_table(reader)
         self.gt_topic: str | None = None
         types: dict[str, str] = {}
         for c in reader.connections:
             types.setdefault(c.topic, c.msgtype)
-        image_topics = [t for t, m in types.items() if m in IMAGE_TYPES]
+        self._types = types
         calibration: StereoRig | StereoCamera | None = None
         if calib:
             calibration = read_calibration(Path(calib).expanduser())
-        if left is None or right is None:
-            if isinstance(calibration, StereoRig) and calibration.topics and all(
-                    t in types for t in calibration.topics):
-                left, right = left or calibration.topics[0], right or calibration.topics[1]
-            else:
-                left, right = choose_stereo_topics(image_topics, where)
-        for side, topic in (("left", left), ("right", right)):
-            if topic not in types:
-                raise SequenceError(
-                    f"{where}: no {side} image topic {topic!r}; image topics: "
-                    f"{', '.join(sorted(image_topics)) or 'none'}"
-                )
-            if types[topic] not in IMAGE_TYPES:
-                raise SequenceError(f"{where}: {side} topic {topic} is {types[topic]}, "
-                                    "not an image")
+        left, right = self._image_topics(left, right, calibration)
         self.left_topic, self.right_topic = left, right
-        self._types = types
         if calibration is None:
             calibration = self._calibration_from_info(left, right, left_info, right_info)
         stamps, first = self._scan_stamps()
-        first_imgs = {}
-        for topic in (left, right):
-            msg = first[topic]
-            img = decode_image(msg, types[topic], f"{where}#{topic}")
-            if img is None:
-                raise SequenceError(f"{where}#{topic}: first image cannot be decoded")
-            first_imgs[topic] = img
-        h, w = first_imgs[left].shape
-        if first_imgs[right].shape != (h, w):
-            raise SequenceError(f"{where}: left images are {w}x{h}, right "
-                                f"{first_imgs[right].shape[1]}x{first_imgs[right].shape[0]}")
-        if isinstance(calibration, StereoCamera):
-            camera, self.rectification = calibration, Rectification(np.eye(3))
-            size = (camera.width, camera.height)
-        else:
-            camera, self.rectification = rectify(calibration)
-            size = (calibration.width, calibration.height)
-        if size != (w, h):
-            raise CalibrationError(
-                f"{where}: calibration is for {size[0]}x{size[1]} images but {left} has {w}x{h}"
-            )
+        #: ``header.frame_id`` of the left images (the INS lever arm ends there)
+        self.left_frame = str(first[left].header.frame_id).lstrip("/")
+        camera = self._camera(calibration, first)
         tol_ns = round(tol * 1e9)
         ls, rs = stamps[left], stamps[right]
         li, ri = pair_stamps(ls, rs, tol_ns)
@@ -270,8 +242,70 @@ class BagStereoSequence(BaseSequence):
             log.warning("%s: %d left and %d right frame(s) have no partner within %g s and "
                         "are dropped", self.uri, unpaired_left, self.unpaired_right, tol)
         if not li.size:
-            raise SequenceError(f"{where}: no left/right pair within {tol} s "
+            raise SequenceError(f"{self.path}: no left/right pair within {tol} s "
                                 f"({left}: {ls.size} images, {right}: {rs.size} images)")
+
+    def _image_topics(self, left: str | None, right: str | None,
+                      calibration: StereoRig | StereoCamera | None) -> tuple[str, str]:
+        """The (left, right) image topics: given, named by a Kalibr camchain, or the one
+        obvious pair; each must exist and be an image."""
+        where, types = str(self.path), self._types
+        image_topics = [t for t, m in types.items() if m in IMAGE_TYPES]
+        if left is None or right is None:
+            if isinstance(calibration, StereoRig) and calibration.topics and all(
+                    t in types for t in calibration.topics):
+                left, right = left or calibration.topics[0], right or calibration.topics[1]
+            else:
+                left, right = choose_stereo_topics(image_topics, where)
+        for side, topic in (("left", left), ("right", right)):
+            if topic not in types:
+                raise SequenceError(
+                    f"{where}: no {side} image topic {topic!r}; image topics: "
+                    f"{', '.join(sorted(image_topics)) or 'none'}"
+                )
+            if types[topic] not in IMAGE_TYPES:
+                raise SequenceError(f"{where}: {side} topic {topic} is {types[topic]}, "
+                                    "not an image")
+        return left, right
+
+    def _camera(self, calibration: StereoRig | StereoCamera, first: dict[str, Any]
+                ) -> StereoCamera:
+        """The rectified camera; sets ``rectification``. The first images must decode and
+        match each other and the calibration in size."""
+        where, left, right = str(self.path), self.left_topic, self.right_topic
+        first_imgs = {}
+        for topic in (left, right):
+            img = decode_image(first[topic], self._types[topic], f"{where}#{topic}")
+            if img is None:
+                raise SequenceError(f"{where}#{topic}: first image cannot be decoded")
+            first_imgs[topic] = img
+        h, w = first_imgs[left].shape
+        if first_imgs[right].shape != (h, w):
+            raise SequenceError(f"{where}: left images are {w}x{h}, right "
+                                f"{first_imgs[right].shape[1]}x{first_imgs[right].shape[0]}")
+        if isinstance(calibration, StereoCamera):
+            camera, self.rectification = calibration, Rectification(np.eye(3))
+            size = (camera.width, camera.height)
+        else:
+            camera, self.rectification = rectify(calibration)
+            size = (calibration.width, calibration.height)
+        if size != (w, h):
+            raise CalibrationError(
+                f"{where}: calibration is for {size[0]}x{size[1]} images but {left} has {w}x{h}"
+            )
+        return camera
+
+    def _setup_ins(self, ins: str | None, orientation: str | None) -> None:
+        """``ins`` / ``ins_topic``: the bag's INS as left-camera poses (see ``bag_ins``)."""
+        from vslam.io.bag_ins import find_ins_topics, read_ins_trajectory
+
+        #: the INS as the left camera's trajectory in local ENU (None: the bag has no INS)
+        self.ins: Trajectory | None = None
+        self.ins_topic: str | None = None
+        picked = find_ins_topics(str(self.path), self._types, ins, orientation)
+        if picked is not None:
+            self.ins = read_ins_trajectory(self.path, picked[0], picked[1], self.left_frame)
+            self.ins_topic = picked[0]
 
     def _calibration_from_info(
         self, left: str, right: str, left_info: str | None, right_info: str | None
@@ -280,6 +314,9 @@ class BagStereoSequence(BaseSequence):
         infos = []
         for topic, given in ((left, left_info), (right, right_info)):
             cand = given or topic.rsplit("/", 1)[0] + "/camera_info"
+            beside = topic.removesuffix("/compressed").rsplit("/", 1)[0] + "/camera_info"
+            if not given and self._types.get(cand) != _INFO and self._types.get(beside) == _INFO:
+                cand = beside  # image_transport: /cam/image_raw/compressed, /cam/camera_info
             if self._types.get(cand) != _INFO:
                 found = sorted(t for t, m in self._types.items() if m == _INFO)
                 raise SequenceError(
