@@ -7,6 +7,7 @@ import logging
 import os
 import shlex
 from pathlib import Path
+from typing import Any
 
 from vslam.errors import SettingsError
 
@@ -151,24 +152,12 @@ def _realtime_args(args: argparse.Namespace) -> tuple[str, ...]:
     return ("--realtime", "--realtime-speed", repr(speed))
 
 
-def run(args: argparse.Namespace) -> int:
-    """Run the sweep (or search) and print the tables."""
-    from rich.console import Console
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
+def _checked_args(args: argparse.Namespace) -> tuple[tuple[str, ...] | None,
+                                                     tuple[str, ...] | None, tuple[str, ...]]:
+    """Every count and flag checked before any run: (objectives, launcher, run arguments);
+    the local pool's workers resolved (a search's pool has --parallel slots)."""
+    from tuning.sweep import check_counts
 
-    from tuning.grid import Grid, SearchSpace, load_grid
-    from tuning.search import run_search
-    from tuning.sweep import (
-        SweepConfig,
-        check_counts,
-        run_sweep,
-        sequence_frames,
-        validate_cell,
-        write_tables,
-    )
-    from tuning.tables import rich_table, tables_by_depth
-
-    console = Console(stderr=True)
     check_counts(repeat=args.repeat, max_frames=args.max_frames, timeout_s=args.timeout,
                  workers=args.workers if args.executor == "local" else None,
                  trials=args.trials if args.search == "optuna" else None,
@@ -181,21 +170,55 @@ def run(args: argparse.Namespace) -> int:
             log.warning("--workers %d: a search keeps --parallel %d runs in flight",
                         workers_given, args.parallel)
         args.workers = args.parallel  # the pool's slots bound the trials in flight
-    launcher = _launcher(args.launcher)
-    extra_args = _realtime_args(args)
+    return objectives, _launcher(args.launcher), _realtime_args(args)
+
+
+def _total_runs(args: argparse.Namespace, spec: object, sequences: tuple[str, ...]) -> int:
+    """How many runs the grid or search makes; a grid with ranges (or a search without)
+    refused, a grid's cells validated."""
+    from tuning.grid import Grid, SearchSpace
+    from tuning.sweep import validate_cell
+
+    if args.search == "optuna":
+        if not isinstance(spec, SearchSpace):
+            raise SettingsError(f"{args.grid}: --search optuna needs ranges ({{low:, high:}})")
+        return args.trials * len(sequences) * args.repeat
+    if not isinstance(spec, Grid):
+        raise SettingsError(f"{args.grid}: has ranges; use --search optuna")
+    spec.validate(validate_cell)
+    return len(spec) * len(sequences) * args.repeat
+
+
+def _print_front(console: Any, res: Any, out: Path, plot: bool) -> None:
+    """A multi-objective search's Pareto front: written to ``out`` and listed."""
+    from tuning.search import write_front
+
+    write_front(res, out, plot=plot)
+    console.print(f"Pareto front ({len(res.front)} of {len(res.trials)} trials, "
+                  f"{', '.join(res.objectives)}):")
+    for t in res.front:
+        cell = ", ".join(f"{k}={v}" for k, v in sorted(t.settings.items()))
+        vals = ", ".join(f"{o}={v:.4g}" for o, v in zip(res.objectives, t.values, strict=True))
+        console.print(f"  trial {t.number}: {vals}  ({cell})")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the sweep (or search) and print the tables."""
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
+
+    from tuning.grid import SearchSpace, load_grid
+    from tuning.search import run_search
+    from tuning.sweep import SweepConfig, run_sweep, sequence_frames, validate_cell, write_tables
+    from tuning.tables import rich_table, tables_by_depth
+
+    console = Console(stderr=True)
+    objectives, launcher, extra_args = _checked_args(args)
     spec = load_grid(args.grid)
     db = args.db or args.out / "results.sqlite"
     executor = _executor(args)
     sequences = tuple(args.sequences)
-    if args.search == "optuna":
-        if not isinstance(spec, SearchSpace):
-            raise SettingsError(f"{args.grid}: --search optuna needs ranges ({{low:, high:}})")
-        total = args.trials * len(sequences) * args.repeat
-    else:
-        if not isinstance(spec, Grid):
-            raise SettingsError(f"{args.grid}: has ranges; use --search optuna")
-        spec.validate(validate_cell)
-        total = len(spec) * len(sequences) * args.repeat
+    total = _total_runs(args, spec, sequences)
     with Progress("[progress.description]{task.description}", BarColumn(),
                   MofNCompleteColumn(), TimeElapsedColumn(), console=console,
                   disable=not console.is_terminal) as progress:
@@ -228,16 +251,7 @@ def run(args: argparse.Namespace) -> int:
     for (seq, depth), group in sorted(tables_by_depth(cells).items()):
         out_console.print(rich_table(group, title=f"{seq} — ThDepth {depth}"))
     if args.search == "optuna" and objectives is not None:
-        from tuning.search import write_front
-
-        write_front(res, args.out, plot=not args.no_plot)
-        out_console.print(f"Pareto front ({len(res.front)} of {len(res.trials)} trials, "
-                          f"{', '.join(res.objectives)}):")
-        for t in res.front:
-            cell = ", ".join(f"{k}={v}" for k, v in sorted(t.settings.items()))
-            vals = ", ".join(f"{o}={v:.4g}" for o, v in zip(res.objectives, t.values,
-                                                              strict=True))
-            out_console.print(f"  trial {t.number}: {vals}  ({cell})")
+        _print_front(out_console, res, args.out, plot=not args.no_plot)
     elif not args.no_plot:
         from reports.plots import pareto_plot
 
