@@ -486,7 +486,7 @@ def test_local_workers_follow_cpus_per_run_unless_workers_given(
 
 
 def test_returned_files_are_capped_and_written_atomically(tmp_path: Path) -> None:
-    from tuning.runner import STDERR_MAX_BYTES, _collect, write_run_files
+    from tuning.ray_executor import STDERR_MAX_BYTES, _collect, write_run_files
 
     node = tmp_path / "node"
     node.mkdir()

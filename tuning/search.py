@@ -21,7 +21,8 @@ from pathlib import Path
 from typing import Any
 
 from tuning.grid import SearchSpace, Value
-from tuning.runner import Executor, JobOutcome, RunJob, make_jobs, run_jobs_counted
+from tuning.jobs import JobOutcome, RunJob
+from tuning.runner import Executor, make_jobs, run_jobs_counted
 from tuning.store import ResultsStore, RunKey
 from tuning.sweep import check_counts, validate_sequences
 from tuning.tables import COLUMNS, CellSummary, summarize
