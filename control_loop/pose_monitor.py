@@ -28,13 +28,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from control_loop.kinematics import SkidSteerKinematics
 from control_loop.plant import FloatArray
+from control_loop.thresholds import CHI2_3DOF_1E4
 from vslam.errors import ControlError
 
-__all__ = ["CHI2_3DOF_1E4", "PoseGateParams", "PoseMonitor", "PoseNoise", "source_noise"]
-
-#: χ² quantile, 3 degrees of freedom, 1 − 10⁻⁴ (scipy.stats.chi2.ppf(1 - 1e-4, 3)).
-CHI2_3DOF_1E4 = 21.107513
+__all__ = ["PoseGateParams", "PoseMonitor", "PoseNoise", "source_noise"]
 
 
 @dataclass(frozen=True)
@@ -122,17 +121,15 @@ class PoseMonitor:
         pose0: FloatArray,
         dt: float,
         n_steps: int,
-        wheel_radius: float,
-        half_track: float,
+        kinematics: SkidSteerKinematics,
         predict: bool = False,
     ) -> None:
         self.params = params
         self.noise = noise
         self.dt = float(dt)
         self.predict = predict
-        self._kv = 0.5 * wheel_radius
-        self._kw = 0.5 * wheel_radius / half_track
-        self._c = half_track
+        self._kin = kinematics
+        self._c = kinematics.half_track
         n = n_steps + 2
         self._odo = np.zeros((n, 3))  # odometry pose per step (frame: the start pose)
         self._dist = np.zeros(n)  # odometry path length
@@ -161,12 +158,9 @@ class PoseMonitor:
         """Integrate the wheel speeds measured at step ``k`` over one ``dt`` and propagate
         the estimate (when predicting, or while dead-reckoning after a rejection)."""
         dt = self.dt
-        v = self._kv * (wr + wl)
-        w = self._kw * (wr - wl)
-        oa = self._oa
-        self._ox += dt * v * math.cos(oa)
-        self._oy += dt * v * math.sin(oa)
-        self._oa = oa + dt * w
+        kin = self._kin
+        v, _, w = kin.twist_floats(wr, wl)
+        self._ox, self._oy, self._oa = kin.euler_floats(self._ox, self._oy, self._oa, v, w, dt)
         self._d += dt * abs(v)
         self._a += dt * abs(w)
         if k >= self._odo.shape[0]:  # a run longer than announced: grow, never clip
@@ -182,10 +176,7 @@ class PoseMonitor:
         self._turn[kk] = self._a
         self._k = kk
         if self.predict or self.suspect is not None or self.fault is not None:
-            ea = self.ea
-            self.ex += dt * v * math.cos(ea)
-            self.ey += dt * v * math.sin(ea)
-            self.ea = ea + dt * w
+            self.ex, self.ey, self.ea = kin.euler_floats(self.ex, self.ey, self.ea, v, w, dt)
 
     def _index(self, stamp: float) -> int:
         return max(0, min(round(stamp / self.dt), self._k))

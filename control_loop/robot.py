@@ -4,11 +4,11 @@ per-side longitudinal slip, lateral drift in turns, and turning resistance on th
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
+from control_loop.kinematics import SkidSteerKinematics
 from control_loop.plant import FloatArray, as_finite_vector, check_dt
 from control_loop.terrain import Terrain, ground
 from vslam.errors import ControlError
@@ -58,26 +58,30 @@ class RobotParams:
             val = getattr(self, name)
             if not (np.isfinite(val) and val >= 0.0):
                 raise ControlError(f"RobotParams.{name}: expected a finite value >= 0, got {val}")
+        object.__setattr__(
+            self, "_kinematics", SkidSteerKinematics(self.wheel_radius, self.half_track)
+        )
+
+    @property
+    def kinematics(self) -> SkidSteerKinematics:
+        """The skid-steer equations on this robot's geometry (the one source of r and c)."""
+        return self._kinematics  # type: ignore[attr-defined, no-any-return]
 
 
 def wheel_jacobian(params: RobotParams) -> FloatArray:
     """J (3, 2) mapping θ̇ = (θ̇_R, θ̇_L) to the body twist (v_x, v_y, ω):
     J = r/2 · [[1, 1], [0, 0], [1/c, −1/c]]."""
-    r, c = params.wheel_radius, params.half_track
-    return 0.5 * r * np.array([[1.0, 1.0], [0.0, 0.0], [1.0 / c, -1.0 / c]])
+    return params.kinematics.jacobian()
 
 
 def body_twist(theta_dot: FloatArray, params: RobotParams) -> FloatArray:
     """Body twist (v, 0, ω) for wheel speeds ``theta_dot`` (..., 2) (rad/s), vectorised."""
-    return np.asarray(theta_dot, dtype=np.float64) @ wheel_jacobian(params).T
+    return params.kinematics.twist(theta_dot)
 
 
 def se2_rate(pose: FloatArray, theta_dot: FloatArray, params: RobotParams) -> FloatArray:
     """ẋ = Ad_G · J · θ̇ for pose (x, y, α): (v cos α, v sin α, ω). Works on (..., 3) poses."""
-    pose = np.asarray(pose, dtype=np.float64)
-    tw = body_twist(theta_dot, params)
-    a = pose[..., 2]
-    return np.stack([tw[..., 0] * np.cos(a), tw[..., 0] * np.sin(a), tw[..., 2]], axis=-1)
+    return params.kinematics.se2_rate(pose, theta_dot)
 
 
 def turning_tightness(theta_dot: FloatArray, speed_eps: float = 0.05) -> FloatArray:
@@ -109,7 +113,7 @@ class SkidSteerRobot:
         self.last_slip: tuple[float, float, float] = (0.0, 0.0, 0.0)
         self._ground_xy: tuple[float, float] | None = None
         self._ground: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 1.0)
-        self._J = wheel_jacobian(params)
+        self._kin = params.kinematics
 
     def reset(self, pose: FloatArray) -> None:
         """Place the robot at ``pose`` (x, y, α)."""
@@ -130,29 +134,22 @@ class SkidSteerRobot:
 
     def effective_twist(self, theta_dot: FloatArray) -> FloatArray:
         """Body twist (v, v_y, ω) actually achieved at the current pose under terrain slip."""
+        return np.array(self._twist_here(float(theta_dot[0]), float(theta_dot[1])))
+
+    def _twist_here(self, wr: float, wl: float) -> tuple[float, float, float]:
+        """(v, v_y, ω) at the current pose as floats (records the slip it used)."""
         s_r, s_l, k_drift, _ = self._ground_here()
         self.last_slip = (s_r, s_l, k_drift)
-        r, c = self.params.wheel_radius, self.params.half_track
-        er, el = float(theta_dot[0]) * (1.0 - s_r), float(theta_dot[1]) * (1.0 - s_l)
-        v, w = 0.5 * r * (er + el), 0.5 * r / c * (er - el)
-        return np.array([v, -k_drift * v * w, w])
+        return self._kin.twist_floats(wr, wl, s_r, s_l, k_drift)
 
     def step(self, u: FloatArray, dt: float) -> FloatArray:
         """Advance by ``dt`` s under actual wheel speeds ``u`` = (θ̇_R, θ̇_L) rad/s; returns
         the new pose (a copy)."""
         theta_dot = as_finite_vector(u, 2, "theta_dot_actual")
         dt = check_dt(dt)
-        v, vy, w = self.effective_twist(theta_dot).tolist()
-        # RK4 in scalar floats: only α enters the right-hand side, so the stages need α only
+        v, vy, w = self._twist_here(float(theta_dot[0]), float(theta_dot[1]))
         x, y, a = self.pose.tolist()
-        cos, sin = math.cos, math.sin
-        a2 = a + 0.5 * dt * w
-        a4 = a + dt * w
-        c1, s1 = cos(a), sin(a)
-        c2, s2 = cos(a2), sin(a2)
-        c4, s4 = cos(a4), sin(a4)
-        cm, sm = (c1 + 4.0 * c2 + c4) / 6.0, (s1 + 4.0 * s2 + s4) / 6.0
-        self.pose = np.array([x + dt * (v * cm - vy * sm), y + dt * (v * sm + vy * cm), a4])
+        self.pose = np.array(self._kin.rk4_floats(x, y, a, v, vy, w, dt))
         return self.pose.copy()
 
     def turning_load(self, theta_dot: FloatArray) -> FloatArray:

@@ -23,11 +23,7 @@ import numpy as np
 from control_loop.plant import FloatArray
 from vslam.errors import ControlError
 
-__all__ = ["MARGIN_SIGMAS", "SafetyParams", "SafetySupervisor", "SupervisorState", "Transition"]
-
-#: The automatic barrier margin in σ_xy of the pose source: a 2-D Gaussian error exceeds
-#: 2.45 σ with probability exp(−2.45²/2) = 5 %.
-MARGIN_SIGMAS = 2.45
+__all__ = ["SafetyParams", "SafetySupervisor", "SupervisorState", "Transition"]
 
 _LOG = logging.getLogger(__name__)
 
@@ -53,8 +49,8 @@ class SafetyParams:
     supervisor brakes at E ≥ O − margin, so that the *true* error stays below O when the
     measured one is off by up to the margin (0 = the paper's barrier on the measured E;
     None, the default, = :func:`control_loop.scenarios.run_scenario` derives it from the pose
-    source's declared noise, :data:`MARGIN_SIGMAS` × σ_xy; a bare supervisor reads None as
-    0)."""
+    source's declared noise, :data:`control_loop.thresholds.MARGIN_SIGMAS` × σ_xy; a bare
+    supervisor reads None as 0)."""
 
     barrier: float = 0.4
     cap_start: float = 0.8

@@ -21,10 +21,11 @@ from control_loop.pose_source import PoseSource, make_pose_source
 from control_loop.reference import LemniscateParams, lemniscate_path
 from control_loop.robot import RobotParams, SkidSteerRobot
 from control_loop.rsdnn import RSDNN, RsdnnGains, estimate_d_star
-from control_loop.safety import MARGIN_SIGMAS, SafetyParams, SafetySupervisor
+from control_loop.safety import SafetyParams, SafetySupervisor
 from control_loop.scheduler import SchedulerParams, run_closed_loop
 from control_loop.sdnn import default_sdnn
 from control_loop.terrain import Terrain, make_terrain
+from control_loop.thresholds import MARGIN_SIGMAS
 from vslam.errors import ControlError
 
 __all__ = [

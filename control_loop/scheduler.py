@@ -1,8 +1,8 @@
 """Multi-rate closed-loop scheduler: physics and wheel sensors at 1 kHz, pose measurements at
 the pose source's rate (20 Hz) with its delay, the high level (NMPC, or the path's analytic
 inverse kinematics) every ``nmpc_period_s`` (1 ms by default), the safety supervisor and the
-low level every ``lowlevel_period_s`` (1 ms). The inner loop works on plain floats and writes
-decimated logs into preallocated arrays (numpy on 2-vectors is slower than the work itself)."""
+low level every ``lowlevel_period_s`` (1 ms). :func:`run_closed_loop` wires the stages of
+:mod:`control_loop.loop_stages` (pose predictor, high level, actuation, metrics, recorder)."""
 
 from __future__ import annotations
 
@@ -16,13 +16,23 @@ from typing import Protocol
 
 import numpy as np
 
+from control_loop.loop_stages import (
+    Actuation,
+    HighLevel,
+    LoopMetrics,
+    LoopRecorder,
+    LyapunovCheck,
+    PosePredictor,
+    WheelSensors,
+)
 from control_loop.nmpc import NmpcSolver
 from control_loop.plant import FloatArray
 from control_loop.pose_monitor import PoseGateParams, PoseMonitor, source_noise
 from control_loop.pose_source import PoseSource
 from control_loop.reference import ReferencePath
-from control_loop.safety import SafetySupervisor, SupervisorState
-from vslam.errors import ControlError, VslamError
+from control_loop.robot import RobotParams
+from control_loop.safety import SafetySupervisor
+from vslam.errors import ControlError
 
 __all__ = [
     "DrivesLike",
@@ -46,9 +56,11 @@ class LowLevel(Protocol):
 
 
 class RobotLike(Protocol):
-    """What the loop needs from the simulated robot (``SkidSteerRobot``)."""
+    """What the loop needs from the simulated robot (``SkidSteerRobot``); its ``params``
+    give the geometry the pose monitor dead-reckons with."""
 
     pose: FloatArray
+    params: RobotParams
 
     def step(self, u: FloatArray, dt: float) -> FloatArray:
         """Advance under actual wheel speeds."""
@@ -189,75 +201,31 @@ def run_closed_loop(
     dt = p.dt
     t_end = reference.duration + p.settle_s
     n_steps = math.ceil(t_end / dt)
-    n_log = n_steps // p.log_every + 2
     k_nmpc = round(p.nmpc_period_s / dt)
     k_ll = round(p.lowlevel_period_s / dt)
-    dt_ll = k_ll * dt
-    rng = np.random.default_rng(p.seed)
-    noise_std = p.wheel_noise_std
-    wheel_noise = rng.normal(0.0, noise_std, (n_steps + 1, 2)) if noise_std > 0.0 else None
-
-    L_t = np.zeros(n_log)
-    L_pose = np.zeros((n_log, 3))
-    L_msr = np.zeros((n_log, 3))
-    L_ref = np.zeros((n_log, 3))
-    L_E = np.zeros(n_log)
-    L_Et = np.zeros(n_log)
-    L_state = np.zeros(n_log)
-    L_wref = np.zeros((n_log, 2))
-    L_wmeas = np.zeros((n_log, 2))
-    L_rpm = np.zeros((n_log, 2))
-    L_V = np.full(n_log, np.nan)
-    nmpc_ms = np.zeros(n_steps // k_nmpc + 2 if nmpc is not None else 0)
-    n_solves = 0
-
-    qx, qy, qa = cost_weights[0]
-    rR, rL = cost_weights[1]
-    r_wheel = getattr(getattr(robot, "params", None), "wheel_radius", 0.5)
-    c_half = getattr(getattr(robot, "params", None), "half_track", 0.9)
-
-    pose0 = np.asarray(robot.pose, dtype=np.float64)
+    wheels = WheelSensors(drives, p.wheel_noise_std, n_steps, p.seed)
     monitor = PoseMonitor(
         pose_gate if pose_gate is not None else PoseGateParams(),
         source_noise(pose_source),
-        pose0,
+        np.asarray(robot.pose, dtype=np.float64),
         dt,
         n_steps,
-        r_wheel,
-        c_half,
+        robot.params.kinematics,
         predict=p.predict_pose,
     )
-    brake_t: float | None = None
+    poses = PosePredictor(pose_source, monitor)
+    high = HighLevel(nmpc, reference, n_steps // k_nmpc + 2)
+    act = Actuation(supervisor, low_level, p.zero_speed_cmd, k_ll * dt)
+    metrics = LoopMetrics(cost_weights)
+    rec = LoopRecorder(n_steps // p.log_every + 2)
+    lyap = None if lyapunov is None else LyapunovCheck(
+        lyapunov, lyapunov_bound, p.log_every * dt)
 
-    cmd_r, cmd_l = 0.0, 0.0
-    safe_r, safe_l = 0.0, 0.0
-    zero_cmd = p.zero_speed_cmd
+    cmd = safe = (0.0, 0.0)
     rpm = np.zeros(2)
-    last_solve_t = 0.0
-    stop_t: float | None = None
-    max_e = 0.0
-    sum_e2 = 0.0
-    n_stats = 0
-    stats_on = True
-    max_et = 0.0
-    capped_steps = 0
-    wsum2 = 0.0
-    wn = 0
-    cost_sum = 0.0
-    li = 0
-    V_prev = math.nan
-    worst = math.inf
-    n_viol = 0
-    n_checked = 0
-    mu_l = lyapunov_bound
     wall0 = time.perf_counter()
     next_progress = 0.0
-    h_dt = nmpc.params.dt_ocp if nmpc is not None else 0.0
-    h_n = nmpc.params.n_steps if nmpc is not None else 0
     sqrt = math.sqrt
-    CAP = SupervisorState.CAP
-    STOP = SupervisorState.SAFE_STOP
-    BRAKE = SupervisorState.BRAKE
     k = 0
     t = 0.0
     with no_gc():  # the loop makes no reference cycles: no collector pauses
@@ -265,172 +233,63 @@ def run_closed_loop(
             t = k * dt
             pose = robot.pose
             px, py, pa = float(pose[0]), float(pose[1]), float(pose[2])
-            ws = drives.wheel_speed
-            wr, wl = float(ws[0]), float(ws[1])
-            if wheel_noise is not None:
-                wr += float(wheel_noise[k, 0])
-                wl += float(wheel_noise[k, 1])
-            sensors_ok = math.isfinite(wr) and math.isfinite(wl)
-            if not sensors_ok:
-                wr, wl = 0.0, 0.0
-
-            # Pose measurement: gated against time and the wheels, held or propagated.
-            monitor.step(k, wr, wl)
-            m = pose_source.measure(t, pose)
-            if m is not None:
-                monitor.deliver(t, m[0], m[1])
-            monitor.check_silence(t)
-            ex, ey, ea = monitor.ex, monitor.ey, monitor.ea
-            age = t - monitor.stamp
-
+            wr, wl, sensors_ok = wheels.read(k)
+            ex, ey, ea, age = poses.update(k, t, pose, wr, wl)
             xr, yr, ar, tr_r, tr_l = reference.point(t)
             dxe, dye = ex - xr, ey - yr
             err = sqrt(dxe * dxe + dye * dye)
             dxt, dyt = px - xr, py - yr
             err_true = sqrt(dxt * dxt + dyt * dyt)
-
-            # High level.
             if k % k_nmpc == 0:
-                if nmpc is None:
-                    cmd_r, cmd_l = tr_r, tr_l
-                else:
-                    rs, rr = reference.horizon(t, h_dt, h_n)
-                    try:
-                        sol = nmpc.solve(
-                            np.array((ex, ey, ea)),
-                            np.array((wr, wl)),
-                            rs,
-                            rr,
-                            elapsed_s=t - last_solve_t if n_solves else 0.0,
-                        )
-                        cmd_r, cmd_l = float(sol.theta_dot_cmd[0]), float(sol.theta_dot_cmd[1])
-                        nmpc_ms[n_solves] = sol.solve_ms
-                    except VslamError:
-                        cmd_r, cmd_l = math.nan, math.nan
-                    n_solves += 1
-                    last_solve_t = t
-
-            # Supervisor + low level.
+                cmd = high.command(t, (ex, ey, ea), wr, wl, (tr_r, tr_l))
             if k % k_ll == 0:
-                safe_r, safe_l = supervisor.filter_floats(
-                    cmd_r, cmd_l, err, age, t, sensors_ok, monitor.fault, monitor.suspect
-                )
-                if supervisor.state == STOP or (safe_r <= zero_cmd and safe_l <= zero_cmd):
-                    rpm = np.zeros(2)
-                else:
-                    rpm = np.asarray(
-                        low_level.command(
-                            np.array((safe_r, safe_l)), np.array((wr, wl)), err, dt_ll
-                        ),
-                        dtype=np.float64,
-                    )
-                    if not (math.isfinite(float(rpm[0])) and math.isfinite(float(rpm[1]))):
-                        supervisor.estop(t, "non-finite actuator command")
-                        rpm = np.zeros(2)
+                safe_r, safe_l, rpm = act.step(t, cmd, err, age, sensors_ok, monitor, wr, wl)
+                safe = (safe_r, safe_l)
             state = supervisor.state
-            if state == CAP:
-                capped_steps += 1
-            if stop_t is None and state == STOP:
-                stop_t = t
-            if brake_t is None and state >= BRAKE:
-                brake_t = t
-
-            # Metrics on every step while driving (frozen once braking starts: the reference
-            # runs on while the robot stops, which says nothing about tracking).
-            if stats_on:
-                max_e = max(max_e, err)
-                max_et = max(max_et, err_true)
-                sum_e2 += err * err
-                n_stats += 1
-                if state >= BRAKE:
-                    stats_on = False
-            if state != STOP:
-                er, el = wr - safe_r, wl - safe_l
-                wsum2 += er * er + el * el
-                wn += 1
-            dat = pa - ar
-            dat = math.remainder(dat, 2.0 * math.pi)
-            cost_sum += (
-                qx * dxt * dxt
-                + qy * dyt * dyt
-                + qa * dat * dat
-                + rR * safe_r * safe_r
-                + rL * safe_l * safe_l
-            )
-
+            wheel_err = (wr - safe[0], wl - safe[1])
+            metrics.add(t, state, err, err_true, wheel_err, (dxt, dyt, pa - ar), safe)
             if k % p.log_every == 0:
-                L_t[li] = t
-                L_pose[li] = (px, py, pa)
-                L_msr[li] = (ex, ey, ea)
-                L_ref[li] = (xr, yr, ar)
-                L_E[li] = err
-                L_Et[li] = err_true
-                L_state[li] = int(state)
-                L_wref[li] = (safe_r, safe_l)
-                L_wmeas[li] = (wr, wl)
-                L_rpm[li] = (float(rpm[0]), float(rpm[1]))
-                if lyapunov is not None:
-                    V = float(lyapunov(wr - safe_r, wl - safe_l))
-                    L_V[li] = V
-                    if (
-                        mu_l is not None
-                        and state in (SupervisorState.RUN, CAP)
-                        and V_prev == V_prev
-                    ):
-                        dV = (V - V_prev) / (p.log_every * dt)
-                        margin = -mu_l[0] * V_prev + mu_l[1] - dV
-                        n_checked += 1
-                        if margin < 0.0:
-                            n_viol += 1
-                        if margin < worst:
-                            worst = margin
-                    V_prev = V
-                li += 1
+                V = None if lyap is None else lyap.sample(wheel_err[0], wheel_err[1], state)
+                rec.record(t, (px, py, pa), (ex, ey, ea), (xr, yr, ar), (err, err_true),
+                           state, safe, (wr, wl), rpm, V)
                 if progress is not None and t >= next_progress:
                     progress(t, t_end)
                     next_progress = t + 1.0
-
-            if stop_t is not None and t - stop_t >= p.stop_linger_s:
+            if metrics.stop_t is not None and t - metrics.stop_t >= p.stop_linger_s:
                 break
-
             # Physics (1 kHz): drives under the load, then the robot on the actual speeds.
             load = robot.turning_load(drives.wheel_speed)
-            wheel = drives.step(rpm, load, dt)
-            robot.step(wheel, dt)
+            robot.step(drives.step(rpm, load, dt), dt)
+    return _loop_log(rec, metrics, lyap, high, monitor, supervisor, dt, k + 1, t,
+                     time.perf_counter() - wall0)
 
-    n_done = k + 1
-    wall = time.perf_counter() - wall0
-    completed = stop_t is None
-    stopped_by = None if completed else (supervisor.stop_reason or "safe stop")
+
+def _loop_log(
+    rec: LoopRecorder, metrics: LoopMetrics, lyap: LyapunovCheck | None, high: HighLevel,
+    monitor: PoseMonitor, supervisor: SafetySupervisor, dt: float, n_done: int, t: float,
+    wall: float,
+) -> LoopLog:
+    """The run's :class:`LoopLog` from its stages once the loop has ended at time ``t``."""
+    completed = metrics.stop_t is None
     return LoopLog(
-        t=L_t[:li],
-        pose=L_pose[:li],
-        pose_msr=L_msr[:li],
-        ref=L_ref[:li],
-        E=L_E[:li],
-        E_true=L_Et[:li],
-        state=L_state[:li],
-        wheel_ref=L_wref[:li],
-        wheel_meas=L_wmeas[:li],
-        rpm=L_rpm[:li],
-        lyapunov=L_V[:li],
-        nmpc_ms=nmpc_ms[:n_solves],
+        **rec.series(),
+        nmpc_ms=high.solve_ms[: high.n_solves],
         completed=completed,
-        stopped_by=stopped_by,
-        max_e=max_e,
-        rms_e=math.sqrt(sum_e2 / max(n_stats, 1)),
-        max_e_true=max_et,
-        time_capped_s=capped_steps * dt,
-        wheel_rmse=math.sqrt(wsum2 / (2 * wn)) if wn else 0.0,
-        tracking_cost=cost_sum / n_done,
+        stopped_by=None if completed else (supervisor.stop_reason or "safe stop"),
+        max_e=metrics.max_e,
+        rms_e=metrics.rms_e,
+        max_e_true=metrics.max_e_true,
+        time_capped_s=metrics.capped_steps * dt,
+        wheel_rmse=metrics.wheel_rmse,
+        tracking_cost=metrics.tracking_cost(n_done),
         sim_time_s=t,
         wall_time_s=wall,
-        lyapunov_worst_margin=None if n_checked == 0 else worst,
-        lyapunov_violation_fraction=None if n_checked == 0 else n_viol / n_checked,
+        lyapunov_worst_margin=None if lyap is None else lyap.worst_margin,
+        lyapunov_violation_fraction=None if lyap is None else lyap.violation_fraction,
         poses_accepted=monitor.n_accepted,
         poses_rejected=monitor.n_rejected,
         first_rejection_s=monitor.first_rejection_t,
         pose_fault_s=monitor.fault_t,
         gate_max_d2=monitor.max_d2,
-        brake_s=brake_t,
+        brake_s=metrics.brake_t,
     )

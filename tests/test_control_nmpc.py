@@ -15,10 +15,8 @@ from control_loop.nmpc import (
     IpoptNmpc,
     NmpcParams,
     RtiNmpc,
-    kinematics_casadi,
     make_solver,
     ocp_cost,
-    rk4_step_casadi,
 )
 from control_loop.reference import lemniscate_path
 from control_loop.robot import RobotParams, se2_rate
@@ -104,7 +102,7 @@ def test_casadi_model_matches_robot_kinematics_and_closed_form_arc() -> None:
     rp = RobotParams()
     x = ca.SX.sym("x", 3)
     u = ca.SX.sym("u", 2)
-    f = ca.Function("f", [x, u], [kinematics_casadi(x, u, rp.wheel_radius, rp.half_track)])
+    f = ca.Function("f", [x, u], [rp.kinematics.rate_casadi(x, u)])
     rng = np.random.default_rng(1)
     for _ in range(5):
         pose = rng.uniform(-3, 3, 3)
@@ -115,7 +113,7 @@ def test_casadi_model_matches_robot_kinematics_and_closed_form_arc() -> None:
     # Constant wheel speeds drive a circle of radius R = c (θ_R + θ_L) / (θ_R − θ_L).
     th = np.array([0.7, 0.3])
     dt, T = 0.2, 6.0
-    F = ca.Function("F", [x, u], [rk4_step_casadi(x, u, dt, rp.wheel_radius, rp.half_track)])
+    F = ca.Function("F", [x, u], [rp.kinematics.rk4_casadi(x, u, dt)])
     s = np.zeros(3)
     for _ in range(round(T / dt)):
         s = np.asarray(F(s, th)).ravel()

@@ -11,14 +11,15 @@ import math
 import numpy as np
 import pytest
 
+from control_loop.kinematics import SkidSteerKinematics
 from control_loop.pose_monitor import (
-    CHI2_3DOF_1E4,
     PoseGateParams,
     PoseMonitor,
     PoseNoise,
     source_noise,
 )
 from control_loop.pose_source import make_pose_source
+from control_loop.thresholds import CHI2_3DOF_1E4
 from vslam.errors import ControlError
 
 DT = 1e-3
@@ -45,7 +46,7 @@ def _drive(mon: PoseMonitor, t_end: float, pose_at, rate: float = 20.0,
 
 def _monitor(noise: PoseNoise | None = None, **kw: float) -> PoseMonitor:
     return PoseMonitor(PoseGateParams(**kw), noise if noise is not None else PoseNoise(0, 0),
-                       np.zeros(3), DT, 40_000, R_WHEEL, C_HALF)
+                       np.zeros(3), DT, 40_000, SkidSteerKinematics(R_WHEEL, C_HALF))
 
 
 def truth(t: float) -> tuple[np.ndarray, float]:

@@ -242,8 +242,8 @@ def test_measurement_margin_tightens_the_barrier_for_a_noisy_pose() -> None:
 
 def test_scenario_derives_the_margin_from_the_pose_source() -> None:
     from control_loop.pose_source import make_pose_source
-    from control_loop.safety import MARGIN_SIGMAS
     from control_loop.scenarios import run_scenario
+    from control_loop.thresholds import MARGIN_SIGMAS
 
     ins = make_pose_source("ins", 0)
     res = run_scenario("asphalt", "no-nmpc", pose_source=ins, laps=0.01, check_lyapunov=False)
