@@ -312,6 +312,16 @@ def _cli_sweep(tmp_path: Path, db: Path, out: Path, count: Path, sleep: float,
 CLI_SEQ = "synthetic:lemniscate?laps=0.05&speed=1&rate=10&width=480&height=320"
 
 
+def _wait_in_flight(count: Path, deadline: float) -> None:
+    """Block until some fake run has written its start file and not its end file."""
+    while time.time() < deadline:
+        starts = {f.stem for f in count.glob("*.start")}
+        if starts - {f.stem for f in count.glob("*.end")}:
+            return
+        time.sleep(0.05)
+    pytest.fail("no run was in flight before the deadline")
+
+
 def _counts(stderr: str) -> tuple[int, int, int]:
     m = re.search(r"ran (\d+), skipped (\d+) finished, (\d+) running elsewhere", stderr)
     assert m, stderr
@@ -351,7 +361,7 @@ def test_interrupted_sweep_leaves_nothing_running_and_rerun_completes(
         if db.exists():
             with ResultsStore(db) as s:
                 ok = len(s.rows("ok"))
-    time.sleep(0.5)  # the next two runs are in flight
+    _wait_in_flight(count, deadline)  # (a fixed sleep is not enough on a loaded machine)
     proc.send_signal(signum)
     _, err = proc.communicate(timeout=30)
     assert proc.returncode == 130 and "Traceback" not in err, err
@@ -360,10 +370,13 @@ def test_interrupted_sweep_leaves_nothing_running_and_rerun_completes(
         done_before = {r.key for r in s.rows("ok")}
     assert "running" not in status and status.count("interrupted") >= 1, status
     assert 2 <= len(done_before) < 12
+    ends_at_stop = {f.stem for f in count.glob("*.end")}
     time.sleep(2.0)  # an orphaned run would finish within its 1.5 s sleep
     starts = {f.stem for f in count.glob("*.start")}
     ends = {f.stem for f in count.glob("*.end")}
-    assert len(starts - ends) == status.count("interrupted")  # stopped, not left running
+    assert ends == ends_at_stop, "a run went on after the sweep stopped"
+    # Each run cut mid-way is stored 'interrupted' (so is one launched but not yet started).
+    assert 1 <= len(starts - ends) <= status.count("interrupted")
     rerun = _cli_sweep(tmp_path, db, out, count, 0.0)
     _, err = rerun.communicate(timeout=120)
     assert rerun.returncode == 0, err

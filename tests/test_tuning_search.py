@@ -140,7 +140,8 @@ def test_killed_search_resumes_without_losing_or_repeating_a_run(tmp_path: Path)
         if (out / "results.sqlite").exists():
             with ResultsStore(out / "results.sqlite") as s:
                 ok = len(s.rows("ok"))
-    time.sleep(0.4)  # two more runs are in flight
+    while time.time() < deadline and not any(end is None for _, end, _ in _executions(count)):
+        time.sleep(0.05)  # until a run is in flight (a fixed sleep fails on a loaded machine)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=30)
     assert proc.returncode == 130 and "Traceback" not in err, err
@@ -245,6 +246,7 @@ def test_bad_objectives_are_refused(text: str, expected: str) -> None:
 
 
 @pytest.mark.slow
+@pytest.mark.xdist_group("ray")
 def test_ray_keeps_at_most_k_trials_in_flight(tmp_path: Path) -> None:
     """On Ray (4 CPUs, 1 per run) the search still holds 2 trials in flight with --parallel 2:
     Ray could run 4 at once, so a search that submitted every trial up front would show more;
