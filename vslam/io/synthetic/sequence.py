@@ -32,7 +32,7 @@ from vslam.io.synthetic.paths import (
     site_xy,
 )
 from vslam.io.synthetic.render import SensorModel, SyntheticWorld, default_camera
-from vslam.io.synthetic.rig import CameraMount, robot_poses
+from vslam.io.synthetic.rig import CameraMount, camera_poses_from_robot, robot_poses
 from vslam.io.synthetic.terrain import (
     HeightField,
     TerrainParams,
@@ -107,6 +107,12 @@ class SyntheticConfig:
     sun_az: float | None = None
     sun_el: float | None = None
     haze: float | None = None
+    # Losing tracking on purpose (issue 16): black frames, a jump along the path, where the run
+    # begins (fraction of a lap), another sensor-noise draw of the same world.
+    blackout: tuple[tuple[float, float], ...] = ()
+    kidnap: tuple[float, float] | None = None
+    start: float = 0.0
+    noise_seed: int | None = None
 
     def site(self, key: str) -> float:
         """Effective work-site value of ``key``: the URI's, else the preset's, else default."""
@@ -184,9 +190,51 @@ class SyntheticConfig:
     def uri(self) -> str:
         """Canonical ``synthetic:NAME?…`` URI listing the options that differ from defaults."""
         default = SyntheticConfig(name=self.name)
-        q = {f.name: getattr(self, f.name) for f in fields(self)
+        q = {f.name: _uri_value(getattr(self, f.name)) for f in fields(self)
              if f.name != "name" and getattr(self, f.name) != getattr(default, f.name)}
         return f"synthetic:{self.name}" + (f"?{urlencode(q)}" if q else "")
+
+
+def _uri_value(val: Any) -> Any:
+    """A config value as its URI text (``blackout`` and ``kidnap`` are ``A:B`` lists)."""
+    if isinstance(val, tuple):
+        items = val if val and isinstance(val[0], tuple) else (val,)
+        return ",".join(":".join(f"{x:g}" for x in item) for item in items)
+    return val
+
+
+def _times(key: str, text: str, what: str) -> list[float]:
+    """Colon-separated finite non-negative numbers of option ``key`` (``what`` says the form)."""
+    try:
+        vals = [float(v) for v in text.split(":")]
+    except ValueError:
+        vals = []
+    if not vals or not all(math.isfinite(v) and v >= 0 for v in vals):
+        raise SequenceError(f"synthetic option {key}={text!r}: expected {what}")
+    return vals
+
+
+def _blackout(key: str, text: str) -> tuple[tuple[float, float], ...]:
+    """``T0:T1[,T2:T3…]`` seconds: windows of black frames, each with T0 < T1."""
+    what = "T0:T1[,T2:T3...] in seconds with 0 <= T0 < T1"
+    spans = []
+    for part in text.split(","):
+        vals = _times(key, part, what)
+        if len(vals) != 2 or not vals[0] < vals[1]:
+            raise SequenceError(f"synthetic option {key}={text!r}: expected {what}")
+        spans.append((vals[0], vals[1]))
+    return tuple(spans)
+
+
+def _kidnap(key: str, text: str) -> tuple[float, float]:
+    """``T[:F]``: at T seconds the camera jumps F of a lap ahead on the path (default 0.25)."""
+    what = "T[:F] (jump at T s by a fraction 0 < F < 1 of a lap, default 0.25)"
+    vals = _times(key, text, what)
+    if len(vals) == 1:
+        vals.append(KIDNAP_LAP_FRACTION)
+    if len(vals) != 2 or not 0.0 < vals[1] < 1.0:
+        raise SequenceError(f"synthetic option {key}={text!r}: expected {what}")
+    return (vals[0], vals[1])
 
 
 def _num(kind: type, lo: float, hi: float) -> Callable[[str, str], Any]:
@@ -252,7 +300,16 @@ COMMON_KEYS: dict[str, Callable[[str, str], Any]] = {
     "sun_az": _num(float, -360.0, 360.0),
     "sun_el": _num(float, 1.0, 89.0),
     "haze": _num(float, 0.0, 0.1),
+    "blackout": _blackout,
+    "kidnap": _kidnap,
+    "start": _num(float, 0.0, 0.999999),
+    "noise_seed": _num(int, 0, 2**31 - 1),
 }
+
+#: How far along the path (fraction of a lap) ``kidnap=T`` moves the camera by default.
+KIDNAP_LAP_FRACTION = 0.25
+#: Options that move the camera along the path, so only closed paths (laps) take them.
+LAP_KEYS = ("start", "kidnap")
 
 #: Defaults of the work-site keys (all effects off, exact calibration).
 SITE_DEFAULTS: dict[str, float] = {
@@ -295,6 +352,11 @@ def parse_synthetic_params(name: str, params: Mapping[str, str]) -> SyntheticCon
             f"synthetic:{name}: unknown option(s) {', '.join(unknown)}: valid keys are "
             f"{', '.join(sorted(valid))}")
     values = {k: valid[k](k, str(v)) for k, v in params.items()}
+    lap_keys = [k for k in LAP_KEYS if k in values]
+    if lap_keys and name not in ("lemniscate", "square-loop"):
+        raise SequenceError(f"synthetic:{name}: option(s) {', '.join(lap_keys)} move the camera "
+                            "by a fraction of a lap: expected a closed path (lemniscate, "
+                            "square-loop)")
     cfg = SyntheticConfig(name=name, **values)
     if cfg.preset not in PRESETS and not Path(cfg.preset).is_file():
         raise SequenceError(
@@ -351,8 +413,13 @@ class SyntheticSequence(BaseSequence):
         self.height_field = HeightField(tp) if tp.active else None
         self.vibration = config.vibration_params()
         self._rough = self.height_field is not None or self.vibration.active
-        self._cam_mats = (self._body(self.path.timestamps) @ self.mount.T_base_cleft()
-                          if self._rough else self.path.camera_matrices(self.mount))
+        stamps = self.path.timestamps
+        if self._rough:
+            self._cam_mats = self._body(stamps) @ self.mount.T_base_cleft()
+        elif config.start or config.kidnap:
+            self._cam_mats = camera_poses_from_robot(*self.base_at(stamps), self.mount)
+        else:
+            self._cam_mats = self.path.camera_matrices(self.mount)
         gt = Trajectory.from_matrices(self.path.timestamps, self._cam_mats, name="ground_truth")
         super().__init__(config.uri(), camera, gt)
         noise = ins_noise or InsNoise(tau=config.ins_tau)
@@ -362,7 +429,7 @@ class SyntheticSequence(BaseSequence):
                                 f"{float(self.path.timestamps[-1]):.6g} s is more than "
                                 f"{MAX_PATH_SAMPLES} INS samples; lower ins_rate or shorten it")
         t_ins = np.arange(0.0, float(self.path.timestamps[-1]) + 1e-9, 1.0 / config.ins_rate)
-        bx, by, byaw = self.path.at(t_ins)
+        bx, by, byaw = self.base_at(t_ins)
         ins_base = self._body(t_ins) if self._rough else robot_poses(bx, by, byaw)
         self.ins = ins_camera_trajectory(ins_base, t_ins,
                                          self.mount.T_base_cleft(), noise, config.seed,
@@ -374,7 +441,8 @@ class SyntheticSequence(BaseSequence):
         """The rendering world (built on first access: ~1–3 s)."""
         if self._world is None:
             c = self.config
-            sensor = SensorModel(noise=c.noise, exposure=c.exposure, blur=c.blur, seed=c.seed)
+            noise_seed = c.seed if c.noise_seed is None else c.noise_seed
+            sensor = SensorModel(noise=c.noise, exposure=c.exposure, blur=c.blur, seed=noise_seed)
             light = c.light_params()
             lighting = None
             if light.active:
@@ -387,9 +455,30 @@ class SyntheticSequence(BaseSequence):
                                          T_cleft_cright=t_lr, lighting=lighting)
         return self._world
 
-    def _body(self, t: NDArray[np.float64]) -> NDArray[np.float64]:
+    def path_time(self, t: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Where on the path (its own time, s) the camera is at stamps ``t``: shifted by
+        ``start`` and, from the kidnap on, by the kidnap's jump; ``t`` itself without them."""
+        c = self.config
+        if not (c.start or c.kidnap):
+            return t
+        lap_s = self.path.curve.lap_length / self.path.speed
+        tau = np.asarray(t, dtype=np.float64) + c.start * lap_s
+        if c.kidnap is not None:
+            tau = tau + np.where(np.asarray(t) >= c.kidnap[0], c.kidnap[1] * lap_s, 0.0)
+        return tau
+
+    def base_at(self, t: NDArray[np.float64],
+                around: float | None = None) -> tuple[NDArray[np.float64], ...]:
+        """(x, y, yaw) of the robot base at stamps ``t``; with ``around`` (a frame stamp) all
+        of ``t`` is placed relative to that frame, so an exposure never straddles a kidnap."""
+        if around is None:
+            return self.path.at(self.path_time(t))
+        t = np.asarray(t, dtype=np.float64)
+        return self.path.at(self.path_time(np.array([around]))[0] + (t - around))
+
+    def _body(self, t: NDArray[np.float64], around: float | None = None) -> NDArray[np.float64]:
         """(N,4,4) 6-DoF base poses at times ``t`` on the rough ground, with vibration."""
-        x, y, yaw = self.path.at(t)
+        x, y, yaw = self.base_at(t, around)
         vib = vibration(t, self.vibration) if self.vibration.active else None
         return body_poses(x, y, yaw, self.height_field, vib=vib)
 
@@ -399,7 +488,8 @@ class SyntheticSequence(BaseSequence):
             return None
         sh = self.config.site("shutter")
         t0 = float(self.path.timestamps[index])
-        a, b = self._body(np.array([t0 - 0.5 * sh, t0 + 0.5 * sh])) @ self.mount.T_base_cleft()
+        a, b = (self._body(np.array([t0 - 0.5 * sh, t0 + 0.5 * sh]), around=t0)
+                @ self.mount.T_base_cleft())
         d = a[:3, :3].T @ b[:3, :3] @ np.array([0.0, 0.0, 1.0])
         c = self.true_camera
         return (c.fx * d[0] / d[2], c.fy * d[1] / d[2])
@@ -424,6 +514,10 @@ class SyntheticSequence(BaseSequence):
         """Render frame ``index`` (deterministic: same seed and index → same images)."""
         if not 0 <= index < len(self):
             raise SequenceError(f"{self.uri}: frame index {index} out of range [0, {len(self)})")
+        t = float(self.path.timestamps[index])
+        if any(t0 <= t < t1 for t0, t1 in self.config.blackout):
+            black = np.zeros((self.config.height, self.config.width), dtype=np.uint8)
+            return StereoFrame(t, black, black.copy(), index)
         if self._rough or self.world.lighting is not None:
             left, right = self.world.render(  # type: ignore[misc]
                 self._cam_mats[index], index=index, exposure_poses=self._exposure(index),
@@ -438,13 +532,11 @@ class SyntheticSequence(BaseSequence):
         blur = self.config.blur
         if blur <= 0:
             return None
-        t = self.path.timestamps[index] + np.linspace(-0.5, 0.5, 3) * blur / self.config.rate
+        t0 = float(self.path.timestamps[index])
+        t = t0 + np.linspace(-0.5, 0.5, 3) * blur / self.config.rate
         if self._rough:
-            return self._body(t) @ self.mount.T_base_cleft()
-        x, y, yaw = self.path.at(t)
-        from vslam.io.synthetic.rig import camera_poses_from_robot
-
-        return camera_poses_from_robot(x, y, yaw, self.mount)
+            return self._body(t, around=t0) @ self.mount.T_base_cleft()
+        return camera_poses_from_robot(*self.base_at(t, around=t0), self.mount)
 
     def _frames(self) -> Iterator[StereoFrame]:
         for i in range(len(self)):
