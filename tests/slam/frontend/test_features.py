@@ -17,11 +17,11 @@ from vslam.slam.frontend.features import (
     OrbParams,
     build_pyramid,
     circular_patch_umax,
-    distribute_quadtree,
     features_per_level,
     intensity_centroid_angles,
     pyramid_shapes,
 )
+from vslam.slam.frontend.quadtree import distribute_quadtree
 
 
 def textured_image(shape: tuple[int, int], seed: int, contrast: float = 1.0) -> np.ndarray:

@@ -7,23 +7,19 @@ those facts, not from its GPLv3 code) so that ``nFeatures``, ``scaleFactor``, ``
 * pyramid: level ``l`` is level ``l-1`` resized (bilinear) to ``round(W / s^l) × round(H / s^l)``;
   keypoints are searched only ``EDGE_THRESHOLD`` (19) px or more from a level's border (ORB-SLAM
   pads every level by 19 px and searches from 16 px inside the padding with FAST's 3 px margin);
-* FAST on a grid of ~35 px cells: a cell keeps its corners that reach ``iniThFAST``; only a cell
-  with none is searched again at ``minThFAST``. Implemented as one non-max-suppressed FAST pass
-  at ``iniThFAST`` over the level and a per-cell count in numpy; the few empty cells are then
-  searched on their own ORB-SLAM cell windows (or, when there are many, by one ``minThFAST``
-  pass whose corners in those cells are kept: OpenCV's FAST score is the largest threshold at
-  which the pixel is still a corner, so the passes agree on every corner they share). The one
-  known difference: ORB-SLAM suppresses non-maxima inside each cell window, a global pass also
-  across cell borders, so a corner on a cell's outermost row/column next to a stronger corner of
-  the neighbouring cell is kept by ORB-SLAM and dropped here (a few % of the candidates);
+* FAST on a grid of ~35 px cells (``fast_grid``): a cell keeps its corners that reach
+  ``iniThFAST``; only a cell with none is searched again at ``minThFAST``;
 * per-level budgets as a geometric series in ``1/scaleFactor`` (remainder to the last level) and
-  a quadtree that splits nodes until there are as many as the level's budget, then keeps the
-  strongest corner of each node;
-* orientation by the intensity centroid over the radius-15 circular patch (segment sums from one
-  integral image per level, no per-feature loop);
-* rBRIEF descriptors with OpenCV's ORB ``compute`` on each level image with our keypoints and
-  angles: OpenCV blurs the level with a 7×7, σ = 2 Gaussian (BORDER_REFLECT_101) and evaluates the
-  same learned 256-pair pattern ORB-SLAM uses, so the bits are the ones ORB-SLAM computes.
+  a quadtree (``quadtree``) that splits nodes until there are as many as the level's budget,
+  then keeps the strongest corner of each node;
+* orientation by the intensity centroid over the radius-15 circular patch;
+* rBRIEF descriptors: the level smoothed by a 7×7, σ = 2 Gaussian and the same learned 256-pair
+  pattern ORB-SLAM and OpenCV use, steered by the keypoint angle; bit for bit OpenCV's
+  ``ORB.compute`` on our keypoints.
+
+The moments and the BRIEF tests are compiled loops (``orb_kernels``, numba) where OpenCV's
+``ORB.compute`` wants one Python ``KeyPoint`` per feature; FAST, the pyramid and the smoothing
+stay OpenCV calls (SIMD ``cv2.FAST``, ``cv2.resize``, ``cv2.GaussianBlur``), the rest is numpy.
 """
 
 from __future__ import annotations
@@ -33,13 +29,15 @@ import threading
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
-from operator import attrgetter
 
 import cv2
 import numpy as np
 from numpy.typing import NDArray
 
 from vslam.errors import SettingsError
+from vslam.slam.frontend.fast_grid import CELL_SIZE, FAST_BORDER, LevelGrid
+from vslam.slam.frontend.orb_kernels import BRIEF_PATTERN, centroid_moments, rbrief_bits
+from vslam.slam.frontend.quadtree import distribute_quadtree_levels
 
 __all__ = [
     "CELL_SIZE",
@@ -51,12 +49,11 @@ __all__ = [
     "OrbParams",
     "build_pyramid",
     "circular_patch_umax",
-    "distribute_quadtree",
-    "distribute_quadtree_levels",
     "features_per_level",
     "flat_pyramid",
     "intensity_centroid_angles",
     "pyramid_shapes",
+    "rbrief_descriptors",
 ]
 
 EDGE_THRESHOLD = 19
@@ -65,11 +62,8 @@ PATCH_SIZE = 31
 """Side of the orientation / descriptor patch at a keypoint's level."""
 HALF_PATCH_SIZE = 15
 """Radius of the circular intensity-centroid patch."""
-CELL_SIZE = 35
-"""Nominal side of the FAST grid cells (ORB-SLAM's ``W``)."""
-_FAST_BORDER = 3  # FAST needs a 3 px ring around a candidate
-_RESPONSE = attrgetter("response")
-_PER_CELL_LIMIT = 24  # empty cells searched one by one up to max(24, 2/3 of the cells)
+_SEARCH_BORDER = EDGE_THRESHOLD - FAST_BORDER  # FAST runs this far inside each level
+_PATTERN_F32 = BRIEF_PATTERN.astype(np.float32)
 
 
 @dataclass(frozen=True)
@@ -256,233 +250,61 @@ def intensity_centroid_angles(
 ) -> NDArray[np.float32]:
     """Orientation (degrees, [0, 360)) of the intensity centroid of the circular patch at (x, y).
 
-    m10 = Σ u·I and m01 = Σ v·I over the patch. The patch is symmetric under transposition, so
-    m01 is a weighted sum of its row segments and m10 of its column segments; each segment sum
-    is 4 lookups in one integral image (``cv2.integral``), 8·(2r+1) lookups per keypoint.
+    m10 = Σ u·I and m01 = Σ v·I over the patch, summed exactly in integers by a compiled loop
+    over the keypoints (``orb_kernels.centroid_moments``), then ``atan2`` as ORB does.
     """
     if np.shape(x)[0] == 0:
         return np.zeros(0, dtype=np.float32)
-    r = umax.shape[0] - 1
-    ii = cv2.integral(image)  # (h+1, w+1) int32; ii[r, c] = sum of image[:r, :c]
-    w1 = ii.shape[1]
-    flat = ii.ravel()
-    offs = np.arange(-r, r + 1, dtype=np.int64)
-    weights = offs.astype(np.float64)
-    half = umax[np.abs(offs)]
-    xi = np.asarray(x, dtype=np.int64)[:, None]
-    yi = np.asarray(y, dtype=np.int64)[:, None]
-    # row y+v, columns [x - half(v), x + half(v)]
-    top = (yi + offs) * w1
-    lo = xi - half
-    hi = xi + half + 1
-    row_sum = (flat[top + w1 + hi] - flat[top + hi]) - (flat[top + w1 + lo] - flat[top + lo])
-    m01 = row_sum.astype(np.float64) @ weights
-    # column x+u, rows [y - half(u), y + half(u)]
-    col = xi + offs
-    lo = (yi - half) * w1 + col
-    hi = (yi + half + 1) * w1 + col
-    col_sum = (flat[hi + 1] - flat[hi]) - (flat[lo + 1] - flat[lo])
-    m10 = col_sum.astype(np.float64) @ weights
+    m01, m10 = centroid_moments(
+        image, np.asarray(x, dtype=np.int64), np.asarray(y, dtype=np.int64), umax
+    )
+    m01 = m01.astype(np.float64)
+    m10 = m10.astype(np.float64)
     ang = np.degrees(np.arctan2(m01, m10))
     ang = np.where(ang < 0.0, ang + 360.0, ang)
     return ang.astype(np.float32)
 
 
-def distribute_quadtree(
+def rbrief_descriptors(
+    level_img: NDArray[np.uint8],
     x: NDArray[np.integer],
     y: NDArray[np.integer],
-    response: NDArray[np.floating],
-    width: int,
-    height: int,
-    n_target: int,
-) -> NDArray[np.int64]:
-    """Indices of the keypoints ORB-SLAM's quadtree keeps: the best response of each leaf node.
+    angle: NDArray[np.float32],
+) -> NDArray[np.uint8]:
+    """rBRIEF bits of keypoints at integer (x, y) of one level, steered by ``angle`` (degrees).
 
-    ``x``, ``y`` are integer coordinates inside the ``width × height`` search rectangle. The root
-    is ``round(width / height)`` side-by-side nodes; every round splits each node holding > 1
-    keypoint into 4 (children with none are dropped). When a full round could overshoot
-    (nodes + 3·splittable > n_target) nodes are split largest-first and the splitting stops as
-    soon as there are ``n_target`` nodes (among nodes with equal counts, top-left first).
-    Splitting also stops when a round adds no node.
+    The level is smoothed by a 7×7, σ = 2 Gaussian (BORDER_REFLECT_101, in float then rounded,
+    which is what ``cv2.ORB.compute`` evaluates) and the learned 256-pair pattern is rotated by
+    the keypoint's angle with OpenCV's float32 rounding, so the bits equal ``cv2.ORB.compute``'s
+    on the same keypoints (and ORB-SLAM's, which uses the same pattern and smoothing).
     """
-    level = np.zeros(np.shape(x)[0], dtype=np.int64)
-    return distribute_quadtree_levels(
-        x, y, response, level, np.array([width]), np.array([height]), np.array([n_target])
+    if np.shape(x)[0] == 0:
+        return np.zeros((0, 32), dtype=np.uint8)
+    blurred = cv2.GaussianBlur(
+        level_img.astype(np.float32), (7, 7), 2.0, 2.0, borderType=cv2.BORDER_REFLECT_101
     )
-
-
-def distribute_quadtree_levels(
-    x: NDArray[np.integer],
-    y: NDArray[np.integer],
-    response: NDArray[np.floating],
-    level: NDArray[np.integer],
-    widths: NDArray[np.integer],
-    heights: NDArray[np.integer],
-    n_targets: NDArray[np.integer],
-) -> NDArray[np.int64]:
-    """``distribute_quadtree`` run on every pyramid level at once (one numpy pass per round).
-
-    Each level ``l`` has its own tree over ``widths[l] × heights[l]`` with budget
-    ``n_targets[l]``; keypoint ``i`` belongs to level ``level[i]``. Returns the sorted indices
-    of the kept keypoints. Solving all levels together divides the numpy call overhead by the
-    number of levels; the trees do not interact.
-    """
-    n = int(np.shape(x)[0])
-    if n == 0:
-        return np.zeros(0, dtype=np.int64)
-    kx = np.asarray(x, dtype=np.int32)
-    ky = np.asarray(y, dtype=np.int32)
-    klev = np.asarray(level, dtype=np.int64)
-    widths = np.asarray(widths, dtype=np.int64)
-    heights = np.asarray(heights, dtype=np.int64)
-    targets = np.asarray(n_targets, dtype=np.int64)
-    n_lev = widths.shape[0]
-    # root nodes: round(w / h) side-by-side columns per level (ORB-SLAM's initial nodes)
-    n_ini = np.maximum(1, np.floor(widths / np.maximum(heights, 1) + 0.5)).astype(np.int64)
-    h_x = widths / n_ini
-    first = np.concatenate([[0], np.cumsum(n_ini)[:-1]])
-    node_level = np.repeat(np.arange(n_lev), n_ini)
-    col = np.arange(node_level.shape[0]) - first[node_level]
-    x0 = (col * h_x[node_level]).astype(np.int64)
-    x1 = ((col + 1) * h_x[node_level]).astype(np.int64)
-    y0 = np.zeros_like(x0)
-    y1 = heights[node_level].copy()
-    kp_node = first[klev] + np.minimum((kx / h_x[klev]).astype(np.int64), n_ini[klev] - 1)
-    counts = np.bincount(kp_node, minlength=x0.shape[0])
-    keep = counts > 0
-    new_id = np.cumsum(keep) - 1
-    kp_node = new_id[kp_node].astype(np.int32)
-    x0, x1, y0, y1, node_level, counts = (a[keep] for a in (x0, x1, y0, y1, node_level, counts))
-    active = (targets > 0) & (np.bincount(klev, minlength=n_lev) > 0)
-    q_first = np.array([True, False, False, False])
-    first_round = True
-    while True:
-        n_nodes = x0.shape[0]
-        nodes_per_level = np.bincount(node_level, minlength=n_lev)
-        split = (counts > 1) & active[node_level]
-        split_per_level = np.bincount(node_level[split], minlength=n_lev)
-        active &= split_per_level > 0
-        if not active.any():
-            break
-        mid_x = x0 + (x1 - x0 + 1) // 2  # ORB-SLAM: half = ceil(extent / 2)
-        mid_y = y0 + (y1 - y0 + 1) // 2
-        mx = mid_x.astype(np.int32)
-        my = mid_y.astype(np.int32)
-        child_key = kp_node * np.int32(4)
-        child_key += kx >= mx[kp_node]
-        child_key += (ky >= my[kp_node]) * np.int32(2)
-        child_count = np.bincount(child_key, minlength=4 * n_nodes).reshape(n_nodes, 4)
-        nonempty = child_count > 0
-        chosen = split
-        if not first_round:
-            partial = active & (nodes_per_level + 3 * split_per_level > targets)
-            if partial.any():
-                cand = np.nonzero(split & partial[node_level])[0]
-                # per level: most keypoints first (ORB-SLAM sorts by count; its tie order is
-                # by memory address, here top-to-bottom then left-to-right)
-                order = cand[np.lexsort((x0[cand], y0[cand], -counts[cand], node_level[cand]))]
-                gained = nonempty[order].sum(axis=1) - 1
-                lv = node_level[order]
-                cum = np.cumsum(gained)
-                start = np.searchsorted(lv, lv, side="left")
-                before = cum - gained - (cum[start] - gained[start])
-                chosen = split.copy()
-                chosen[order] = nodes_per_level[lv] + before < targets[lv]
-        first_round = False
-        # new node table: a chosen node becomes its non-empty children, the others stay
-        valid = np.where(chosen[:, None], nonempty, q_first[None, :])
-        slot_valid = valid.ravel()
-        slot_id = (np.cumsum(slot_valid) - 1).astype(np.int32).reshape(n_nodes, 4)
-        # an unsplit node maps all 4 quadrant slots to its own new id
-        slot_id = np.where(chosen[:, None], slot_id, slot_id[:, :1])
-        kp_node = slot_id.ravel()[child_key]
-        q = np.tile(np.arange(4), n_nodes)
-        parent = np.repeat(np.arange(n_nodes), 4)
-        ch = chosen[parent]
-        right = ch & (q % 2 == 1)
-        below = ch & (q >= 2)
-        left_half = ch & (q % 2 == 0)
-        upper_half = ch & (q < 2)
-        nx0 = np.where(right, mid_x[parent], x0[parent])
-        nx1 = np.where(left_half, mid_x[parent], x1[parent])
-        ny0 = np.where(below, mid_y[parent], y0[parent])
-        ny1 = np.where(upper_half, mid_y[parent], y1[parent])
-        ncount = np.where(ch, child_count.ravel(), counts[parent])
-        x0, x1, y0, y1 = nx0[slot_valid], nx1[slot_valid], ny0[slot_valid], ny1[slot_valid]
-        counts = ncount[slot_valid]
-        node_level = node_level[parent[slot_valid]]
-        new_per_level = np.bincount(node_level, minlength=n_lev)
-        active &= (new_per_level < targets) & (new_per_level != nodes_per_level)
-        if not active.any():
-            break
-    # best response per node, the first in input order among equal responses: maximise
-    # rank = response rank * n - index, one unbuffered scatter-max instead of a sort
-    resp = np.asarray(response, dtype=np.float64)
-    if np.all(resp == np.floor(resp)) and float(np.ptp(resp)) < 2.0**31:
-        rank = (resp - resp.min()).astype(np.int64)  # FAST scores are integers
-    else:
-        rank = np.unique(resp, return_inverse=True)[1].astype(np.int64).ravel()
-    key = rank * n - np.arange(n, dtype=np.int64)
-    best = np.full(x0.shape[0], np.iinfo(np.int64).min, dtype=np.int64)
-    np.maximum.at(best, kp_node, key)
-    return np.flatnonzero(key == best[kp_node])
-
-
-def _keypoint_arrays(
-    kps: Sequence[cv2.KeyPoint], x0: int, y0: int
-) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float32]]:
-    """Integer positions (offset by x0, y0) and scores of FAST keypoints."""
-    if not kps:
-        empty = np.zeros(0, dtype=np.int64)
-        return empty, empty.copy(), np.zeros(0, dtype=np.float32)
-    pts = cv2.KeyPoint_convert(kps)  # (n, 2) float32 holding integers
-    resp = np.fromiter(map(_RESPONSE, kps), dtype=np.float32, count=len(kps))
-    return pts[:, 0].astype(np.int64) + x0, pts[:, 1].astype(np.int64) + y0, resp
-
-
-@dataclass
-class _LevelGeometry:
-    """Static per-level search geometry (computed once per image size)."""
-
-    rows: int
-    cols: int
-    n_cell_cols: int
-    n_cell_rows: int
-    cell_w: int
-    cell_h: int
-
-
-class _Workspace:
-    """Per-thread scratch state: the FAST detector and the ORB descriptor engine."""
-
-    def __init__(self, params: OrbParams) -> None:
-        self.lock = threading.Lock()
-        self.fast_ini = cv2.FastFeatureDetector_create(
-            threshold=int(params.ini_th_fast), nonmaxSuppression=True
-        )
-        self.fast_min = cv2.FastFeatureDetector_create(
-            threshold=int(params.min_th_fast), nonmaxSuppression=True
-        )
-        self.orb = cv2.ORB_create(
-            nfeatures=max(params.n_features, 1),
-            scaleFactor=float(params.scale_factor),
-            nlevels=1,
-            edgeThreshold=EDGE_THRESHOLD,
-            firstLevel=0,
-            WTA_K=2,
-            patchSize=PATCH_SIZE,
-        )
+    np.rint(blurred, out=blurred)
+    # OpenCV: the angle in radians as float32, its cosine and sine in double cast to float32
+    rad = (np.asarray(angle, dtype=np.float32) * np.float32(math.pi / 180.0)).astype(np.float64)
+    return rbrief_bits(
+        blurred.astype(np.uint8),
+        np.asarray(x, dtype=np.int64),
+        np.asarray(y, dtype=np.int64),
+        np.cos(rad).astype(np.float32),
+        np.sin(rad).astype(np.float32),
+        _PATTERN_F32,
+    )
 
 
 class OrbExtractor:
     """ORB-SLAM3-faithful ORB extractor for images of one fixed size.
 
-    Construct once per camera: the level geometry, FAST grid, budgets and two per-thread
-    workspaces (FAST detectors, descriptor engine) are set up here. Each extraction writes its
-    pyramid into one fresh flat buffer (a single allocation): the returned ``Features`` own
-    those level images, so buffers are not recycled between frames (a recycled buffer would
-    silently change the pixels of frames still held by the tracker). ``extract_pair`` runs
-    the two images on two threads; concurrent ``extract`` calls are serialised per workspace.
+    Construct once per camera: the level geometry, FAST grids and budgets are set up here.
+    Each extraction writes its pyramid into one fresh flat buffer (a single allocation): the
+    returned ``Features`` own those level images, so buffers are not recycled between frames
+    (a recycled buffer would silently change the pixels of frames still held by the tracker).
+    Extraction keeps no state between calls, so it is safe from any thread; ``extract_pair``
+    runs the two images on two threads (the compiled kernels release the GIL).
     """
 
     def __init__(self, params: OrbParams, image_shape: tuple[int, int]) -> None:
@@ -500,35 +322,27 @@ class OrbExtractor:
         self.inv_level_sigma2: NDArray[np.float64] = 1.0 / self.level_sigma2
         self.features_per_level = features_per_level(params.n_features, s, n_levels)
         self.umax = circular_patch_umax(HALF_PATCH_SIZE)
-        self._levels: list[_LevelGeometry] = []
-        min_side = 2 * (EDGE_THRESHOLD - _FAST_BORDER) + CELL_SIZE
-        for level, (rows, cols) in enumerate(pyramid_shapes(self.image_shape, s, n_levels)):
+        self._levels = self._level_grids(self.image_shape, s, n_levels)
+        b = 2 * _SEARCH_BORDER
+        self._search_w = np.array([g.cols - b for g in self._levels], dtype=np.int64)
+        self._search_h = np.array([g.rows - b for g in self._levels], dtype=np.int64)
+        self._pool: ThreadPoolExecutor | None = None
+        self._pool_lock = threading.Lock()
+
+    @staticmethod
+    def _level_grids(shape: tuple[int, int], s: float, n_levels: int) -> list[LevelGrid]:
+        """The FAST grid of every level; refuses an image too small for the pyramid."""
+        min_side = 2 * _SEARCH_BORDER + CELL_SIZE
+        grids = []
+        for level, (rows, cols) in enumerate(pyramid_shapes(shape, s, n_levels)):
             if rows < min_side or cols < min_side:
                 raise SettingsError(
-                    f"image {self.image_shape[1]}x{self.image_shape[0]} is too small for "
+                    f"image {shape[1]}x{shape[0]} is too small for "
                     f"ORBextractor.nLevels={n_levels} at scaleFactor={s}: level {level} is "
                     f"{cols}x{rows}, each level needs >= {min_side} px per side"
                 )
-            width = cols - 2 * (EDGE_THRESHOLD - _FAST_BORDER)
-            height = rows - 2 * (EDGE_THRESHOLD - _FAST_BORDER)
-            n_cc = width // CELL_SIZE
-            n_cr = height // CELL_SIZE
-            self._levels.append(
-                _LevelGeometry(
-                    rows=rows,
-                    cols=cols,
-                    n_cell_cols=n_cc,
-                    n_cell_rows=n_cr,
-                    cell_w=math.ceil(width / n_cc),
-                    cell_h=math.ceil(height / n_cr),
-                )
-            )
-        b = 2 * (EDGE_THRESHOLD - _FAST_BORDER)
-        self._search_w = np.array([g.cols - b for g in self._levels], dtype=np.int64)
-        self._search_h = np.array([g.rows - b for g in self._levels], dtype=np.int64)
-        self._workspaces = (_Workspace(params), _Workspace(params))
-        self._pool: ThreadPoolExecutor | None = None
-        self._pool_lock = threading.Lock()
+            grids.append(LevelGrid.for_level(rows, cols, _SEARCH_BORDER))
+        return grids
 
     @property
     def n_levels(self) -> int:
@@ -536,6 +350,7 @@ class OrbExtractor:
         return self.params.n_levels
 
     def _check_image(self, image: NDArray[np.uint8], name: str) -> NDArray[np.uint8]:
+        """The image as an array, refused unless it is 2-D uint8 of the extractor's size."""
         img = np.asarray(image)
         if img.dtype != np.uint8 or img.ndim != 2:
             raise SettingsError(
@@ -549,8 +364,7 @@ class OrbExtractor:
 
     def extract(self, image: NDArray[np.uint8]) -> Features:
         """Keypoints (level-0 pixels), orientations and rBRIEF descriptors of one image."""
-        img = self._check_image(image, "input")
-        return self._extract(img, self._workspaces[0])
+        return self._extract(self._check_image(image, "input"))
 
     def extract_pair(
         self, left: NDArray[np.uint8], right: NDArray[np.uint8]
@@ -562,8 +376,8 @@ class OrbExtractor:
             if self._pool is None:
                 self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="orb")
             pool = self._pool
-        fut_r = pool.submit(self._extract, ri, self._workspaces[1])
-        feat_l = self._extract(li, self._workspaces[0])
+        fut_r = pool.submit(self._extract, ri)
+        feat_l = self._extract(li)
         return feat_l, fut_r.result()
 
     def close(self) -> None:
@@ -584,80 +398,6 @@ class OrbExtractor:
         if pool is not None:
             pool.shutdown(wait=False)
 
-    # -- internals ---------------------------------------------------------------------------
-
-    def _fast_candidates(
-        self, level_img: NDArray[np.uint8], geo: _LevelGeometry, ws: _Workspace
-    ) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float32]]:
-        """Gridded FAST on one level: corners (search-rectangle coordinates) and FAST scores.
-
-        One non-max-suppressed FAST pass at iniThFAST over the whole search rectangle; cells
-        left without a corner are searched again at minThFAST: cell by cell on ORB-SLAM's cell
-        windows (35 px + 3 px margins) when there are few of them, else by one minThFAST pass
-        whose corners in those cells are kept (OpenCV's FAST score is the largest threshold
-        at which a pixel is a corner, so both passes agree on every corner they share).
-        """
-        b = EDGE_THRESHOLD - _FAST_BORDER
-        roi = level_img[b : geo.rows - b, b : geo.cols - b]
-        qx, qy, resp = _keypoint_arrays(ws.fast_ini.detect(roi), 0, 0)
-        n_cells = geo.n_cell_cols * geo.n_cell_rows
-        cell = self._cell_of(qx, qy, geo)
-        weak = np.flatnonzero(np.bincount(cell, minlength=n_cells) == 0)
-        if weak.size == 0 or self.params.min_th_fast == self.params.ini_th_fast:
-            return qx, qy, resp
-        parts = [(qx, qy, resp)]
-        if weak.size <= max(_PER_CELL_LIMIT, (2 * n_cells) // 3):
-            roi_h, roi_w = roi.shape
-            found: list[cv2.KeyPoint] = []
-            offsets: list[tuple[int, int, int]] = []
-            detect = ws.fast_min.detect
-            for c in weak.tolist():  # textureless cells (a loop over cells, not features)
-                i, j = divmod(c, geo.n_cell_cols)
-                y0, x0 = i * geo.cell_h, j * geo.cell_w
-                if y0 >= roi_h - _FAST_BORDER or x0 >= roi_w - 2 * _FAST_BORDER:
-                    continue
-                y1 = min(y0 + geo.cell_h + 2 * _FAST_BORDER, roi_h)
-                x1 = min(x0 + geo.cell_w + 2 * _FAST_BORDER, roi_w)
-                kps = detect(roi[y0:y1, x0:x1])
-                if kps:
-                    found.extend(kps)
-                    offsets.append((x0, y0, len(kps)))
-            if found:
-                cx, cy, cresp = _keypoint_arrays(found, 0, 0)
-                off = np.array(offsets, dtype=np.int64)
-                # a cell whose best corner reaches iniThFAST here was only emptied by the global
-                # pass (suppressed by a stronger corner across its border); ORB-SLAM's iniThFAST
-                # search of that cell finds it, so such a cell keeps its iniThFAST corners only
-                group = np.repeat(np.arange(off.shape[0]), off[:, 2])
-                cell_best = np.maximum.reduceat(cresp, np.cumsum(off[:, 2]) - off[:, 2])
-                ini = self.params.ini_th_fast
-                keep = (cresp >= ini) | (cell_best[group] < ini)
-                parts.append(
-                    (
-                        (cx + np.repeat(off[:, 0], off[:, 2]))[keep],
-                        (cy + np.repeat(off[:, 1], off[:, 2]))[keep],
-                        cresp[keep],
-                    )
-                )
-        else:
-            mx, my, mresp = _keypoint_arrays(ws.fast_min.detect(roi), 0, 0)
-            in_weak = np.zeros(n_cells, dtype=bool)
-            in_weak[weak] = True
-            sel = in_weak[self._cell_of(mx, my, geo)]
-            parts.append((mx[sel], my[sel], mresp[sel]))
-        return (
-            np.concatenate([p[0] for p in parts]),
-            np.concatenate([p[1] for p in parts]),
-            np.concatenate([p[2] for p in parts]),
-        )
-
-    @staticmethod
-    def _cell_of(qx: NDArray[np.int64], qy: NDArray[np.int64], geo: _LevelGeometry) -> NDArray:
-        """ORB-SLAM grid cell index of search-rectangle coordinates (detection at >= 3 px)."""
-        cj = np.minimum((qx - _FAST_BORDER) // geo.cell_w, geo.n_cell_cols - 1)
-        ci = np.minimum((qy - _FAST_BORDER) // geo.cell_h, geo.n_cell_rows - 1)
-        return ci * geo.n_cell_cols + cj
-
     def fast_candidates(
         self, level_image: NDArray[np.uint8], level: int
     ) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float32]]:
@@ -674,74 +414,59 @@ class OrbExtractor:
                 f"level {level} image must be uint8 {geo.rows}x{geo.cols}, "
                 f"got {img.dtype} {img.shape}"
             )
-        with self._workspaces[0].lock:
-            qx, qy, score = self._fast_candidates(img, geo, self._workspaces[0])
-        b = EDGE_THRESHOLD - _FAST_BORDER
-        return qx + b, qy + b, score
+        qx, qy, score = self._fast_candidates(img, geo)
+        return qx + _SEARCH_BORDER, qy + _SEARCH_BORDER, score
 
-    def _extract(self, img: NDArray[np.uint8], ws: _Workspace) -> Features:
-        with ws.lock:
-            pyramid = build_pyramid(img, self.params.scale_factor, self.params.n_levels)
-            cand = [
-                self._fast_candidates(pyramid[level], geo, ws)
-                for level, geo in enumerate(self._levels)  # per level, not per feature
-            ]
-            lens = np.array([c[0].shape[0] for c in cand], dtype=np.int64)
-            qx = np.concatenate([c[0] for c in cand])
-            qy = np.concatenate([c[1] for c in cand])
-            resp = np.concatenate([c[2] for c in cand])
-            lev = np.repeat(np.arange(self.n_levels, dtype=np.int64), lens)
-            sel = distribute_quadtree_levels(
-                qx, qy, resp, lev, self._search_w, self._search_h, self.features_per_level
-            )
-            b = EDGE_THRESHOLD - _FAST_BORDER
-            lx = qx[sel] + b
-            ly = qy[sel] + b
-            resp = resp[sel]
-            octave = lev[sel]
-            bounds = np.searchsorted(octave, np.arange(self.n_levels + 1))
-            angle = np.zeros(lx.shape[0], dtype=np.float32)
-            desc = np.zeros((lx.shape[0], 32), dtype=np.uint8)
-            for level in range(self.n_levels):  # per level, not per feature
-                s0, s1 = int(bounds[level]), int(bounds[level + 1])
-                if s1 == s0:
-                    continue
-                angle[s0:s1] = intensity_centroid_angles(
-                    pyramid[level], lx[s0:s1], ly[s0:s1], self.umax
-                )
-                desc[s0:s1] = self._describe(
-                    pyramid[level], lx[s0:s1], ly[s0:s1], angle[s0:s1], resp[s0:s1], ws
-                )
-            xy = np.column_stack([lx, ly]).astype(np.float64) * self.scale_factors[octave, None]
-            return Features(
-                xy=xy.astype(np.float32),
-                octave=octave.astype(np.int8),
-                angle=angle,
-                response=resp.astype(np.float32),
-                size=(PATCH_SIZE * self.scale_factors[octave]).astype(np.float32),
-                descriptors=desc,
-                pyramid=pyramid,
-            )
+    # -- internals ---------------------------------------------------------------------------
 
-    @staticmethod
-    def _describe(
-        level_img: NDArray[np.uint8],
-        lx: NDArray[np.int64],
-        ly: NDArray[np.int64],
-        ang: NDArray[np.float32],
-        resp: NDArray[np.float32],
-        ws: _Workspace,
-    ) -> NDArray[np.uint8]:
-        """rBRIEF bits via OpenCV ORB ``compute`` on the level image (it blurs 7×7, σ=2 first)."""
-        kps = [
-            cv2.KeyPoint(x, y, PATCH_SIZE, a, r, 0)
-            for x, y, a, r in zip(
-                lx.tolist(), ly.tolist(), ang.tolist(), resp.tolist(), strict=True
-            )
+    def _fast_candidates(
+        self, level_img: NDArray[np.uint8], geo: LevelGrid
+    ) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float32]]:
+        """Gridded FAST on one level: corners (search-rectangle coordinates) and FAST scores."""
+        return geo.candidates(
+            level_img, _SEARCH_BORDER, self.params.ini_th_fast, self.params.min_th_fast
+        )
+
+    def _select(
+        self, pyramid: tuple[NDArray[np.uint8], ...]
+    ) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float32], NDArray[np.int64]]:
+        """Gridded FAST on every level, then the quadtree: level (x, y), score, octave."""
+        cand = [
+            self._fast_candidates(pyramid[level], geo)
+            for level, geo in enumerate(self._levels)  # per level, not per feature
         ]
-        out_kps, desc = ws.orb.compute(level_img, kps)
-        if desc is None or len(out_kps) != len(kps):
-            raise RuntimeError(  # our keypoints are >= EDGE_THRESHOLD from every border
-                f"ORB descriptor step dropped keypoints ({len(kps)} in, {len(out_kps)} out)"
+        lens = np.array([c[0].shape[0] for c in cand], dtype=np.int64)
+        qx = np.concatenate([c[0] for c in cand])
+        qy = np.concatenate([c[1] for c in cand])
+        resp = np.concatenate([c[2] for c in cand])
+        lev = np.repeat(np.arange(self.n_levels, dtype=np.int64), lens)
+        sel = distribute_quadtree_levels(
+            qx, qy, resp, lev, self._search_w, self._search_h, self.features_per_level
+        )
+        return qx[sel] + _SEARCH_BORDER, qy[sel] + _SEARCH_BORDER, resp[sel], lev[sel]
+
+    def _extract(self, img: NDArray[np.uint8]) -> Features:
+        """The whole extraction of one checked image (pure: safe to run on two threads)."""
+        pyramid = build_pyramid(img, self.params.scale_factor, self.params.n_levels)
+        lx, ly, resp, octave = self._select(pyramid)
+        bounds = np.searchsorted(octave, np.arange(self.n_levels + 1))
+        angle = np.zeros(lx.shape[0], dtype=np.float32)
+        desc = np.zeros((lx.shape[0], 32), dtype=np.uint8)
+        for level in range(self.n_levels):  # per level, not per feature
+            s0, s1 = int(bounds[level]), int(bounds[level + 1])
+            if s1 == s0:
+                continue
+            angle[s0:s1] = intensity_centroid_angles(
+                pyramid[level], lx[s0:s1], ly[s0:s1], self.umax
             )
-        return desc
+            desc[s0:s1] = rbrief_descriptors(pyramid[level], lx[s0:s1], ly[s0:s1], angle[s0:s1])
+        xy = np.column_stack([lx, ly]).astype(np.float64) * self.scale_factors[octave, None]
+        return Features(
+            xy=xy.astype(np.float32),
+            octave=octave.astype(np.int8),
+            angle=angle,
+            response=resp.astype(np.float32),
+            size=(PATCH_SIZE * self.scale_factors[octave]).astype(np.float32),
+            descriptors=desc,
+            pyramid=pyramid,
+        )
