@@ -22,7 +22,8 @@ from scipy.spatial.transform import Rotation
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from vslam.camera import StereoCamera
-from vslam.slam.backend.local_ba import invert_poses, local_bundle_adjust
+from vslam.slam.backend.ba_problem import BAProblem
+from vslam.slam.backend.local_ba import bundle_adjust, invert_poses
 from vslam.slam.backend.pose_graph import (
     EDGE_COVIS,
     EDGE_LOOP,
@@ -99,11 +100,11 @@ def bench_local_ba(quick: bool) -> None:
     print("## local BA (gtsam LM, 5 + 10 iterations max, Schur ordering)")
     sizes = [(10, 1000)] if quick else [(5, 500), (10, 1000), (15, 1500)]
     for n_kf, n_pts in sizes:
-        prob = ba_problem(n_kf, n_pts)
-        res = local_bundle_adjust(**prob)
-        med, mn, cpu = timeit(lambda p=prob: local_bundle_adjust(**p), 3 if quick else 5)
+        prob = BAProblem(**{k: v for k, v in ba_problem(n_kf, n_pts).items() if k != "camera"})
+        res = bundle_adjust(CAM, prob)
+        med, mn, cpu = timeit(lambda p=prob: bundle_adjust(CAM, p), 3 if quick else 5)
         print(
-            f"  {n_kf:2d} KF x {n_pts} pts ({len(prob['obs_kf'])} obs): wall median {med:.0f} ms "
+            f"  {n_kf:2d} KF x {n_pts} pts ({prob.n_obs} obs): wall median {med:.0f} ms "
             f"(min {mn:.0f}), CPU {cpu:.0f} ms, {res.iterations} LM iterations, "
             f"rms {res.initial_rms_px:.2f} -> {res.final_rms_px:.2f} px"
         )
@@ -205,12 +206,12 @@ def bench_loop_verify(quick: bool) -> None:
 
 def bench_global_ba(quick: bool) -> None:
     print("## global BA (gtsam LM over every keyframe and point; background = worker process)")
-    from vslam.slam.backend.global_ba import GlobalBAParams, GlobalBAProblem, solve_global_ba
+    from vslam.slam.backend.global_ba import GlobalBAParams
 
     for n_kf, n_pts in [(30, 3000)] if quick else [(30, 3000), (100, 10000)]:
         p = ba_problem(n_kf, n_pts)
-        prob = GlobalBAProblem(
-            loop_kf=n_kf - 1,
+        prob = BAProblem(
+            iterations=GlobalBAParams().iterations,
             kf_ids=np.arange(n_kf),
             kf_poses_cw=p["kf_poses_cw"],
             kf_fixed=np.arange(n_kf) == 0,
@@ -223,14 +224,14 @@ def bench_global_ba(quick: bool) -> None:
             obs_row=np.arange(len(p["obs_kf"])),
             inv_level_sigma2=p["inv_level_sigma2"],
         )
-        med, _mn, cpu = timeit(lambda pr=prob: solve_global_ba(CAM, pr), 1 if quick else 2)
+        med, _mn, cpu = timeit(lambda pr=prob: bundle_adjust(CAM, pr), 1 if quick else 2)
         print(
             f"  {n_kf} KF x {n_pts} pts ({len(prob.obs_kf)} obs): inline wall {med:.0f} ms, "
             f"CPU {cpu:.0f} ms"
         )
     # Background: what the calling (tracking/mapping) thread pays is the process start and the
     # polls; the problem is sent from a helper thread, the worker's imports and solve run
-    # beside it. (GlobalBundleAdjuster.start does the same after snapshot_map; no Map here.)
+    # beside it. (GlobalBundleAdjuster.start does the same after map_problem; no Map here.)
     import multiprocessing as mp_
     import threading
 
@@ -242,7 +243,7 @@ def bench_global_ba(quick: bool) -> None:
     proc = ctx.Process(target=gmod._worker, args=(child,), daemon=True)
     proc.start()
     child.close()
-    payload = (CAM, prob, GlobalBAParams())
+    payload = (CAM, prob)
     threading.Thread(target=gmod._send, args=(parent, payload), daemon=True).start()
     t_start = (time.perf_counter() - t0) * 1e3
     n_polls, worst = 0, 0.0

@@ -1,5 +1,6 @@
 """The BA worker process (vslam.slam.backend.ba_worker): work goes to another process when
-enabled, runs in this one when disabled, and a local BA there equals the in-process one."""
+enabled, runs in this one when disabled, and a bundle-adjustment problem solved there equals
+the in-process solve."""
 
 from __future__ import annotations
 
@@ -13,7 +14,7 @@ from vslam.slam.backend.ba_worker import BAWorker
 def test_disabled_worker_runs_in_this_process_and_never_spawns() -> None:
     w = BAWorker(False)
     assert w.run(os.getpid) == os.getpid()
-    assert w.local_ba((), {}) is None  # the caller runs the BA itself
+    assert w.solve(None, None) is None  # type: ignore[arg-type]  # the caller solves it
     assert not w.started
     w.set_abort()  # no process: a no-op, not an error
     w.shutdown()
@@ -34,7 +35,8 @@ def test_local_ba_in_the_worker_equals_the_in_process_one() -> None:
     """A two-keyframe window with one fixed pose: the worker's result is the same solve."""
     from slam_keyframes import CAM
 
-    from vslam.slam.backend.local_ba import local_bundle_adjust
+    from vslam.slam.backend.ba_problem import BAProblem
+    from vslam.slam.backend.local_ba import bundle_adjust
 
     rng = np.random.default_rng(4)
     pts = rng.uniform([-2, -1, 4], [2, 1, 8], (40, 3))
@@ -45,15 +47,14 @@ def test_local_ba_in_the_worker_equals_the_in_process_one() -> None:
     pc = np.concatenate([pts @ p[:3, :3].T + p[:3, 3] for p in poses])
     obs_uvr = CAM.project(pc) + rng.normal(0, 0.5, (80, 3))
     noisy = pts + rng.normal(0, 0.05, pts.shape)
-    args = (CAM, poses, np.array([True, False]), noisy, obs_kf, obs_pt, obs_uvr,
-            np.zeros(80, np.int64), np.ones(8))
-    kwargs = {"iterations": 10}
+    problem = BAProblem(poses, np.array([True, False]), noisy, obs_kf, obs_pt, obs_uvr,
+                        np.zeros(80, np.int64), np.ones(8), iterations=10)
     w = BAWorker(True)
     try:
-        remote = w.local_ba(args, kwargs)
+        remote = w.solve(CAM, problem)
     finally:
         w.shutdown()
-    local = local_bundle_adjust(*args, **kwargs)
+    local = bundle_adjust(CAM, problem)
     assert remote is not None
     np.testing.assert_allclose(remote.kf_poses_cw, local.kf_poses_cw, atol=1e-9)
     np.testing.assert_allclose(remote.points_w, local.points_w, atol=1e-9)

@@ -9,14 +9,14 @@ from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 from slam_keyframes import CAM, observing_keyframe
 
+from vslam.slam.backend.ba_problem import map_problem
 from vslam.slam.backend.global_ba import (
     GlobalBAError,
     GlobalBAParams,
     GlobalBundleAdjuster,
     merge_global_ba,
-    snapshot_map,
-    solve_global_ba,
 )
+from vslam.slam.backend.local_ba import bundle_adjust
 from vslam.slam.backend.map import KeyFrame, Map
 from vslam.slam.frontend.frame import Pyramid
 from vslam.slam.geometry import invert
@@ -61,7 +61,7 @@ def drifted_map(n_kf: int = 6, seed: int = 0) -> tuple[Map, NDArray, NDArray, ND
 
 def test_snapshot_holds_every_live_observation_and_fixes_the_root() -> None:
     mp, _truth, _est, _pts = drifted_map()
-    prob = snapshot_map(mp, loop_kf=5)
+    prob = map_problem(mp)
     assert prob.kf_ids.tolist() == list(range(6))
     assert prob.kf_fixed.tolist() == [True] + [False] * 5
     n = mp.n_obs_rows
@@ -82,6 +82,7 @@ def test_inline_global_ba_removes_the_drift() -> None:
     assert gba.start(mp, loop_kf=5) and gba.running
     merged = gba.poll(mp)
     assert merged is not None and not gba.running
+    assert merged.loop_kf == 5
     assert merged.n_kf_optimised == 6 and merged.n_kf_propagated == 0
     err_before = np.linalg.norm(est[:, :3, 3] - truth[:, :3, 3], axis=1)
     out = np.stack([mp.keyframes[k].T_wc for k in range(6)])
@@ -90,10 +91,23 @@ def test_inline_global_ba_removes_the_drift() -> None:
     assert err_after.max() < 0.01
 
 
+def test_whole_map_problem_holds_only_the_root_and_returns_the_rest_to_truth() -> None:
+    """The solve itself (what the worker runs): the root comes back bit for bit, every other
+    keyframe from up to 8 cm of drift to within 1 cm of the truth."""
+    mp, truth, est, _pts = drifted_map()
+    prob = map_problem(mp)
+    res = bundle_adjust(CAM, prob)
+    np.testing.assert_array_equal(res.kf_poses_cw[0], prob.kf_poses_cw[0])
+    out = invert(res.kf_poses_cw)
+    assert np.abs(est[1:, :3, 3] - truth[1:, :3, 3]).max() > 0.05
+    assert np.abs(out[1:, :3, 3] - truth[1:, :3, 3]).max() < 0.01
+    assert res.final_rms_px < res.initial_rms_px
+
+
 def test_merge_keeps_keyframes_and_points_added_while_it_ran() -> None:
     mp, truth, est, pts = drifted_map()
-    prob = snapshot_map(mp, loop_kf=5)
-    res = solve_global_ba(CAM, prob)
+    prob = map_problem(mp)
+    res = bundle_adjust(CAM, prob)
     # Meanwhile tracking went on: keyframe 6 with parent 5 and a point of its own.
     rng = np.random.default_rng(3)
     T6 = truth_poses(7)[6]

@@ -1,8 +1,10 @@
-"""Local bundle adjustment: error decreases, a perturbed keyframe returns to truth, outliers go."""
+"""The bundle-adjustment solver (local_ba.bundle_adjust on a BAProblem): error decreases, a
+perturbed keyframe returns to truth, outliers go, bad problems are refused."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import pytest
@@ -11,14 +13,13 @@ from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
 from vslam.camera import StereoCamera
-from vslam.slam.backend.local_ba import (
+from vslam.slam.backend.ba_problem import (
+    BAProblem,
+    BAResult,
     BundleAdjustmentError,
     LocalBAParams,
-    LocalBAResult,
-    _keys,
-    invert_poses,
-    local_bundle_adjust,
 )
+from vslam.slam.backend.local_ba import _keys, bundle_adjust, invert_poses
 
 CAM = StereoCamera(fx=450.0, fy=450.0, cx=376.0, cy=240.0, baseline=0.32, width=752, height=480)
 SIGMA2 = 1.2 ** (2 * np.arange(8))  # ORB-SLAM level sigma^2 for scaleFactor 1.2
@@ -84,24 +85,31 @@ def perturb(T_wc: NDArray[np.float64], i: int, dt: float, deg: float) -> NDArray
     return out
 
 
-def run(
+def problem(
     scene: Scene,
     T_wc0: NDArray[np.float64],
     pts0: NDArray[np.float64],
     fixed: NDArray[np.bool_],
     uvr: NDArray[np.float64] | None = None,
-) -> LocalBAResult:
-    return local_bundle_adjust(
-        CAM,
-        invert_poses(T_wc0),
-        fixed,
-        pts0,
-        scene.kf,
-        scene.pt,
-        scene.uvr if uvr is None else uvr,
-        scene.octave,
-        1.0 / SIGMA2,
+    params: LocalBAParams | None = None,
+) -> BAProblem:
+    """The scene as a bundle-adjustment problem from initial poses/points."""
+    return BAProblem(
+        kf_poses_cw=invert_poses(T_wc0),
+        kf_fixed=fixed,
+        points_w=pts0,
+        obs_kf=scene.kf,
+        obs_pt=scene.pt,
+        obs_uvr=scene.uvr if uvr is None else uvr,
+        obs_octave=scene.octave,
+        inv_level_sigma2=1.0 / SIGMA2,
+        params=params or LocalBAParams(),
     )
+
+
+def run(*args: Any, **kwargs: Any) -> BAResult:
+    """Solve ``problem(*args, **kwargs)``."""
+    return bundle_adjust(CAM, problem(*args, **kwargs))
 
 
 def rot_err_deg(A: NDArray[np.float64], B: NDArray[np.float64]) -> float:
@@ -169,13 +177,11 @@ def test_should_stop_skips_the_second_pass() -> None:
     uvr[bad, :2] += 30.0  # outliers, so the second pass has something to do
     fixed = np.array([True, False, False, False, False, False])
     T0 = perturb(scene.T_wc, 3, dt=0.03, deg=0.5)
-    args = (CAM, invert_poses(T0), fixed, scene.points, scene.kf, scene.pt, uvr, scene.octave,
-            1.0 / SIGMA2)
     calls: list[int] = []
-    two = LocalBAParams(second_pass_iterations=10)
-    full = local_bundle_adjust(*args, params=two, should_stop=lambda: calls.append(1) is not None)
-    stopped = local_bundle_adjust(*args, params=two, should_stop=lambda: True)
-    first_only = local_bundle_adjust(*args)  # the default: one pass
+    two = problem(scene, T0, scene.points, fixed, uvr, LocalBAParams(second_pass_iterations=10))
+    full = bundle_adjust(CAM, two, should_stop=lambda: calls.append(1) is not None)
+    stopped = bundle_adjust(CAM, two, should_stop=lambda: True)
+    first_only = bundle_adjust(CAM, problem(scene, T0, scene.points, fixed, uvr))  # one pass
     assert LocalBAParams().second_pass_iterations == 0
     assert calls == [1]  # polled once, between the passes
     assert stopped.iterations == first_only.iterations < full.iterations
@@ -226,17 +232,16 @@ def test_under_constrained_point_is_left_unchanged() -> None:
     pt = np.append(scene.pt, len(pts) - 1)
     uvr = np.vstack([scene.uvr, [uv[0] + 2.0, uv[1], -1.0]])
     octave = np.append(scene.octave, 0)
-    res = local_bundle_adjust(
-        CAM,
-        invert_poses(scene.T_wc),
-        np.array([True] + [False] * 5),
-        pts,
-        kf,
-        pt,
-        uvr,
-        octave,
-        1.0 / SIGMA2,
-    )
+    res = bundle_adjust(CAM, BAProblem(
+        kf_poses_cw=invert_poses(scene.T_wc),
+        kf_fixed=np.array([True] + [False] * 5),
+        points_w=pts,
+        obs_kf=kf,
+        obs_pt=pt,
+        obs_uvr=uvr,
+        obs_octave=octave,
+        inv_level_sigma2=1.0 / SIGMA2,
+    ))
     np.testing.assert_array_equal(res.points_w[-1], p_new[0])
 
 
@@ -248,6 +253,8 @@ def test_under_constrained_point_is_left_unchanged() -> None:
         ("obs_uvr", None, "obs_uvr"),
         ("obs_octave", None, "obs_octave"),
         ("points_w", None, "points_w"),
+        ("obs_row", np.arange(3), "obs_"),
+        ("kf_ids", np.arange(5), "kf_ids"),
     ],
 )
 def test_bad_inputs_raise_one_line_errors(field: str, value: object, needle: str) -> None:
@@ -268,8 +275,9 @@ def test_bad_inputs_raise_one_line_errors(field: str, value: object, needle: str
         "obs_octave": scene.octave + 20,
         "points_w": scene.points[:, :2],
     }
+    assert BAProblem(**args).n_obs == len(scene.kf)  # type: ignore[arg-type]  # valid as given
     args[field] = value if value is not None else bad[field]
     with pytest.raises(BundleAdjustmentError, match=needle) as info:
-        local_bundle_adjust(CAM, **args)  # type: ignore[arg-type]
+        BAProblem(**args)  # type: ignore[arg-type]
     assert "\n" not in str(info.value)
     assert isinstance(info.value, ValueError)

@@ -320,7 +320,7 @@ def test_busy_mapper_orbslam_rule_queues_at_most_three_and_hooks_run_in_order(
     order, with the map lock held (a consistent map)."""
     import threading
 
-    from vslam.slam.backend.local_ba import local_bundle_adjust
+    from vslam.slam.backend.local_ba import bundle_adjust
 
     seq, frames = corridor
     seen: list[int] = []
@@ -335,10 +335,10 @@ def test_busy_mapper_orbslam_rule_queues_at_most_three_and_hooks_run_in_order(
     gate = threading.Event()
     aborted: list[bool] = []
 
-    def stuck_ba(*args: object, should_stop: object = None, **kw: object) -> object:
+    def stuck_ba(camera: StereoCamera, problem: object, should_stop: object = None) -> object:
         gate.wait(timeout=60)
         aborted.append(bool(should_stop()))  # type: ignore[operator]
-        return local_bundle_adjust(*args, should_stop=should_stop, **kw)  # type: ignore[arg-type]
+        return bundle_adjust(camera, problem, should_stop=should_stop)  # type: ignore[arg-type]
 
     slam.mapper._ba = stuck_ba
     queue_lens = []

@@ -45,3 +45,32 @@ def test_rows_with_points_are_the_live_rows_of_those_points() -> None:
     mp.erase_points(np.array([0]))
     assert mp.rows_with_points(np.array([0])).size == 0  # dead rows are not returned
     assert mp.n_point_slots == n0 and mp.n_points == n0 - 1  # a slot is not reused
+
+
+def test_observation_queries_equal_a_row_by_row_reading_of_the_table() -> None:
+    """The public queries tracking and loop closing use instead of the table's arrays."""
+    mp, n0, _ = _two_keyframe_map()
+    mp.erase_points(np.array([2]))
+    live = [r for r in range(mp.n_obs_rows) if mp.obs_alive[r]]
+    assert mp.live_rows().tolist() == live
+    pts = np.array([0, 2, 5, n0 - 1])
+    kfs, pids = mp.observations(pts)
+    want = [(int(mp.obs_kf[r]), int(mp.obs_pt[r])) for r in live if mp.obs_pt[r] in {0, 5, n0 - 1}]
+    assert list(zip(kfs.tolist(), pids.tolist(), strict=True)) == want
+    # keyframe 0 sees all three live points, keyframe 1 only point 0 and 5: 0 first
+    assert mp.observing_keyframes(pts) == [0, 1]
+    assert mp.observing_keyframes(np.array([0])) == [0, 1]  # a tie: by id
+    assert mp.observing_keyframes(np.array([n0 - 1])) == [0]
+
+
+def test_graph_queries_are_the_covisibility_and_spanning_tree_edges() -> None:
+    mp, _, n1 = _two_keyframe_map()
+    assert mp.covisibility_edges() == []  # nothing connected yet
+    assert mp.spanning_tree() == [] and mp.parent_of(1) is None
+    mp.update_connections(1)
+    # fewer than 15 shared points, but a keyframe keeps its best neighbour, once (a < b)
+    assert mp.covisibility_edges() == [(0, 1, n1)]
+    assert mp.covisibility_edges(min_weight=n1 + 1) == []
+    # the new keyframe's parent is its strongest neighbour; the root has none
+    assert mp.parent_of(1) == 0 and mp.parent_of(0) is None
+    assert mp.spanning_tree() == [(1, 0)]

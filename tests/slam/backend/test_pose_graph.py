@@ -7,8 +7,6 @@ import pytest
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
-from vslam.camera import StereoCamera
-from vslam.slam.backend.local_ba import invert_poses
 from vslam.slam.backend.pose_graph import (
     EDGE_COVIS,
     EDGE_LOOP,
@@ -16,7 +14,6 @@ from vslam.slam.backend.pose_graph import (
     PoseGraphError,
     PoseGraphParams,
     correct_points,
-    global_bundle_adjust,
     optimize_essential_graph,
     relative_poses,
 )
@@ -140,29 +137,6 @@ def test_correct_points_moves_points_with_reference_keyframe() -> None:
         np.testing.assert_allclose(q, expect, atol=1e-9)
     # Points of unchanged keyframes do not move; their position relative to the keyframe holds.
     np.testing.assert_allclose(out[ref != 3], pts[ref != 3], atol=1e-12)
-
-
-def test_global_bundle_adjust_holds_only_the_first_keyframe() -> None:
-    cam = StereoCamera(450.0, 450.0, 376.0, 240.0, 0.32, 752, 480)
-    rng = np.random.default_rng(2)
-    T_wc = np.tile(np.eye(4), (4, 1, 1))
-    T_wc[:, 0, 3] = np.arange(4) * 0.5
-    pts = np.column_stack(
-        [rng.uniform(-4, 6, 300), rng.uniform(-2, 2, 300), rng.uniform(4, 12, 300)]
-    )
-    kf = np.repeat(np.arange(4), 300)
-    pt = np.tile(np.arange(300), 4)
-    T_cw = invert_poses(T_wc)
-    pc = np.einsum("mij,mj->mi", T_cw[kf, :3, :3], pts[pt]) + T_cw[kf, :3, 3]
-    uvr = cam.project(pc) + rng.normal(0.0, 0.3, (len(kf), 3))
-    T0 = T_wc.copy()
-    T0[1:, :3, 3] += np.array([0.03, -0.02, 0.04])
-    res = global_bundle_adjust(
-        cam, invert_poses(T0), pts, kf, pt, uvr, np.zeros(len(kf), int), np.ones(8)
-    )
-    out = invert_poses(res.kf_poses_cw)
-    np.testing.assert_array_equal(res.kf_poses_cw[0], invert_poses(T0)[0])
-    assert np.abs(out[1:, :3, 3] - T_wc[1:, :3, 3]).max() < 0.01
 
 
 @pytest.mark.parametrize(

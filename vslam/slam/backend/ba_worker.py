@@ -15,7 +15,11 @@ import multiprocessing
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from vslam.camera import StereoCamera
+    from vslam.slam.backend.ba_problem import BAProblem, BAResult
 
 __all__ = ["BAWorker"]
 
@@ -40,12 +44,13 @@ def _worker_warm() -> None:
     import vslam.slam.backend.local_ba  # noqa: F401
 
 
-def _worker_ba(args: tuple[Any, ...], kwargs: dict[str, Any]) -> Any:
-    """Run one local BA in the worker; the abort event skips its second pass."""
-    from vslam.slam.backend.local_ba import local_bundle_adjust
+def _worker_ba(camera: StereoCamera, problem: BAProblem) -> BAResult:
+    """Solve one bundle-adjustment problem in the worker; the abort event skips its second
+    pass."""
+    from vslam.slam.backend.local_ba import bundle_adjust
 
     stop = _WORKER_ABORT.is_set if _WORKER_ABORT is not None else None
-    return local_bundle_adjust(*args, should_stop=stop, **kwargs)
+    return bundle_adjust(camera, problem, should_stop=stop)
 
 
 class BAWorker:
@@ -120,14 +125,14 @@ class BAWorker:
                 self._give_up("worker process unavailable (%s): running in-process", err)
         return fn(*args)
 
-    def local_ba(self, args: tuple[Any, ...], kwargs: dict[str, Any]) -> Any | None:
-        """One local BA (``local_bundle_adjust(*args, **kwargs)``) in the worker; None when
-        there is no worker (the caller runs it in-process)."""
+    def solve(self, camera: StereoCamera, problem: BAProblem) -> BAResult | None:
+        """One bundle-adjustment problem solved in the worker (the problem is sent, the
+        result received); None when there is no worker (the caller solves it in-process)."""
         pool = self.pool()
         if pool is None:
             return None
         try:
-            return pool.submit(_worker_ba, args, kwargs).result()
+            return pool.submit(_worker_ba, camera, problem).result()
         except (BrokenProcessPool, OSError, RuntimeError) as err:
             # e.g. a script without ``if __name__ == "__main__":`` cannot spawn
             self._give_up("local BA worker process unavailable (%s): BA in-process", err)

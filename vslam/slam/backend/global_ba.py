@@ -9,10 +9,12 @@ thread for 30 s), so a thread would block tracking; the optimisation runs in a s
 process instead (``mode="background"``) and :class:`GlobalBundleAdjuster` merges the result
 on a later keyframe-hook call. ``mode="inline"`` solves at once (tests, deterministic runs).
 
-Pieces: :func:`snapshot_map` (the map as arrays, copied), :func:`solve_global_ba` (pure, runs
-in the worker), :func:`merge_global_ba` (writes a result into the live map), and
-:func:`apply_keyframe_correction` (the propagation to what was added meanwhile, shared with
-the loop correction).
+The problem is the back-end's one :class:`~vslam.slam.backend.ba_problem.BAProblem`
+(:func:`~vslam.slam.backend.ba_problem.map_problem`, the whole map copied), solved by
+:func:`~vslam.slam.backend.local_ba.bundle_adjust` in the worker and written back by
+:func:`merge_global_ba` (``write_back(..., propagate=True)``: what was added meanwhile moves
+with the corrected keyframes, as :func:`apply_keyframe_correction` does for the loop
+correction).
 """
 
 from __future__ import annotations
@@ -22,7 +24,6 @@ import logging
 import multiprocessing as mp_
 import threading
 import time
-from collections import deque
 from dataclasses import dataclass, field
 from multiprocessing.connection import Connection
 from typing import Literal
@@ -32,21 +33,24 @@ from numpy.typing import NDArray
 
 from vslam.camera import StereoCamera
 from vslam.errors import VslamError
-from vslam.slam.backend.local_ba import LocalBAParams, local_bundle_adjust
+from vslam.slam.backend.ba_problem import (
+    BAProblem,
+    BAResult,
+    LocalBAParams,
+    apply_keyframe_correction,
+    map_problem,
+    write_back,
+)
+from vslam.slam.backend.local_ba import bundle_adjust
 from vslam.slam.backend.map import Map
-from vslam.slam.geometry import invert, orthonormalize
 
 __all__ = [
     "GlobalBAError",
     "GlobalBAMerge",
     "GlobalBAParams",
-    "GlobalBAProblem",
-    "GlobalBAResult",
     "GlobalBundleAdjuster",
     "apply_keyframe_correction",
     "merge_global_ba",
-    "snapshot_map",
-    "solve_global_ba",
 ]
 
 log = logging.getLogger(__name__)
@@ -78,48 +82,6 @@ class GlobalBAParams:
             raise GlobalBAError(f"global BA iterations must be >= 1, got {self.iterations}")
 
 
-@dataclass(frozen=True, eq=False)
-class GlobalBAProblem:
-    """A copy of the whole map as bundle-adjustment arrays, taken when the BA starts.
-
-    ``kf_ids`` (K,) map keyframe ids with ``kf_poses_cw`` (K,4,4) and ``kf_fixed`` (K,);
-    ``point_ids`` (P,) map point ids with ``points_w`` (P,3); observations index those arrays
-    (``obs_kf``, ``obs_pt``) and carry ``obs_uvr`` (M,3), ``obs_octave`` (M,) and their map
-    table rows ``obs_row`` (M,). ``loop_kf`` is the keyframe whose loop triggered it.
-    """
-
-    loop_kf: int
-    kf_ids: I64 = field(repr=False)
-    kf_poses_cw: F64 = field(repr=False)
-    kf_fixed: NDArray[np.bool_] = field(repr=False)
-    point_ids: I64 = field(repr=False)
-    points_w: F64 = field(repr=False)
-    obs_kf: I64 = field(repr=False)
-    obs_pt: I64 = field(repr=False)
-    obs_uvr: F64 = field(repr=False)
-    obs_octave: I64 = field(repr=False)
-    obs_row: I64 = field(repr=False)
-    inv_level_sigma2: F64 = field(repr=False)
-
-    @property
-    def n_keyframes(self) -> int:
-        """Keyframes in the problem."""
-        return len(self.kf_ids)
-
-
-@dataclass(frozen=True, eq=False)
-class GlobalBAResult:
-    """Optimised ``T_cw`` (K,4,4) and points (P,3) of a problem, the inlier mask (M,), the
-    final RMS reprojection error (px) and the solve time (s, in the worker)."""
-
-    kf_poses_cw: F64 = field(repr=False)
-    points_w: F64 = field(repr=False)
-    inlier_mask: NDArray[np.bool_] = field(repr=False)
-    initial_rms_px: float
-    final_rms_px: float
-    seconds: float
-
-
 @dataclass(frozen=True, slots=True)
 class GlobalBAMerge:
     """What a merge did: keyframes set from the BA / moved with their parent, points set from
@@ -135,121 +97,8 @@ class GlobalBAMerge:
     wait_s: float
 
 
-def snapshot_map(mp: Map, loop_kf: int, inv_level_sigma2: F64 | None = None) -> GlobalBAProblem:
-    """Every keyframe, live point and live observation of ``mp`` as copied arrays; the map's
-    root keyframe (else the oldest) is held fixed."""
-    ids = np.array(sorted(mp.keyframes), dtype=np.int64)
-    if ids.size == 0:
-        raise GlobalBAError("global BA: the map has no keyframes")
-    n = mp.n_obs_rows
-    rows = np.flatnonzero(mp.obs_alive[:n])
-    rows = rows[mp.alive[mp.obs_pt[rows]] & np.isin(mp.obs_kf[rows], ids)]
-    pts = np.unique(mp.obs_pt[rows])
-    kf_index = np.searchsorted(ids, mp.obs_kf[rows])
-    pt_index = np.searchsorted(pts, mp.obs_pt[rows])
-    feats = mp.obs_feat[rows]
-    # Gather keypoints of all keyframes through one concatenation (no loop over observations).
-    kfs = [mp.keyframes[int(k)] for k in ids]
-    sizes = np.array([len(k.xy) for k in kfs], dtype=np.int64)
-    offs = np.concatenate([[0], np.cumsum(sizes)[:-1]])
-    flat = offs[kf_index] + feats
-    xy = np.concatenate([k.xy for k in kfs])
-    ur = np.concatenate([k.u_right for k in kfs])
-    octv = np.concatenate([k.octave for k in kfs]).astype(np.int64)
-    uvr = np.column_stack([xy[flat], ur[flat]]).astype(np.float64)
-    fixed = np.zeros(len(ids), dtype=bool)
-    root = mp.root if mp.root is not None and mp.root in mp.keyframes else int(ids[0])
-    fixed[int(np.searchsorted(ids, root))] = True
-    sig = mp.pyramid.inv_level_sigma2 if inv_level_sigma2 is None else inv_level_sigma2
-    return GlobalBAProblem(
-        loop_kf=int(loop_kf),
-        kf_ids=ids,
-        kf_poses_cw=np.stack([k.T_cw for k in kfs]).astype(np.float64),
-        kf_fixed=fixed,
-        point_ids=pts.astype(np.int64),
-        points_w=mp.pos[pts].astype(np.float64).copy(),
-        obs_kf=kf_index.astype(np.int64),
-        obs_pt=pt_index.astype(np.int64),
-        obs_uvr=uvr,
-        obs_octave=octv[flat],
-        obs_row=rows.astype(np.int64),
-        inv_level_sigma2=np.asarray(sig, dtype=np.float64).copy(),
-    )
-
-
-def solve_global_ba(
-    camera: StereoCamera, problem: GlobalBAProblem, params: GlobalBAParams | None = None
-) -> GlobalBAResult:
-    """Bundle adjustment of a snapshot (gtsam, stereo/mono factors, Huber, outlier pass)."""
-    params = params or GlobalBAParams()
-    t0 = time.perf_counter()
-    res = local_bundle_adjust(
-        camera,
-        problem.kf_poses_cw,
-        problem.kf_fixed,
-        problem.points_w,
-        problem.obs_kf,
-        problem.obs_pt,
-        problem.obs_uvr,
-        problem.obs_octave,
-        problem.inv_level_sigma2,
-        iterations=params.iterations,
-        params=params.ba,
-    )
-    return GlobalBAResult(
-        res.kf_poses_cw,
-        res.points_w,
-        res.inlier_mask,
-        res.initial_rms_px,
-        res.final_rms_px,
-        time.perf_counter() - t0,
-    )
-
-
-def apply_keyframe_correction(
-    mp: Map, new_cw: dict[int, F64], keep_points: NDArray[np.bool_] | None = None
-) -> tuple[int, int]:
-    """Set the corrected ``T_cw`` of keyframes (``new_cw``, id -> pose) in the live map and
-    carry the correction to everything else: keyframes not in ``new_cw`` (created or not
-    optimised meanwhile) keep their pose relative to their spanning-tree parent, walked from
-    the corrected ones, and live points move rigidly with their reference keyframe, except
-    those marked in ``keep_points`` (a mask over point ids, already set). Shared by the
-    global-BA merge and the loop correction; returns (#keyframes propagated, #points moved).
-    """
-    old_cw = {k: kf.T_cw.copy() for k, kf in mp.keyframes.items()}
-    new_cw = {k: T for k, T in new_cw.items() if k in mp.keyframes}
-    n_given = len(new_cw)
-    # Propagate through the spanning tree: T_child' = (T_child T_parent^-1) T_parent'.
-    pending = deque(sorted(k for k in mp.keyframes if k not in new_cw))
-    stalled = 0
-    while pending and stalled <= len(pending):
-        k = pending.popleft()
-        par = mp.parent.get(k)
-        if par is not None and par in new_cw:
-            new_cw[k] = orthonormalize(old_cw[k] @ invert(old_cw[par]) @ new_cw[par])
-            stalled = 0
-        else:
-            pending.append(k)
-            stalled += 1
-    for k, T in new_cw.items():
-        mp.keyframes[k].T_cw = T
-    live = mp.point_ids()
-    rest = live if keep_points is None else live[~keep_points[live]]
-    ref = mp.ref_kf[rest]
-    movable = np.isin(ref, np.fromiter(new_cw, np.int64, len(new_cw)))
-    rest, ref = rest[movable], ref[movable]
-    if rest.size:
-        ref_u, inv = np.unique(ref, return_inverse=True)
-        old = np.stack([old_cw[int(r)] for r in ref_u])
-        new = invert(np.stack([new_cw[int(r)] for r in ref_u]))
-        corr = new @ old  # T_wc' T_cw: old world -> corrected world
-        p = mp.pos[rest]
-        mp.pos[rest] = np.einsum("nij,nj->ni", corr[inv, :3, :3], p) + corr[inv, :3, 3]
-    return len(new_cw) - n_given, int(rest.size)
-
-
 def merge_global_ba(
-    mp: Map, problem: GlobalBAProblem, result: GlobalBAResult, wait_s: float = 0.0
+    mp: Map, problem: BAProblem, result: BAResult, *, loop_kf: int = -1, wait_s: float = 0.0
 ) -> GlobalBAMerge:
     """Write a finished global BA into the live map without losing what was added meanwhile.
 
@@ -259,51 +108,28 @@ def merge_global_ba(
     points move rigidly with their reference keyframe. Outlier observations are dropped only
     where the map row still holds the same keyframe and point.
     """
-    new_cw: dict[int, F64] = {}
-    for k, T in zip(problem.kf_ids.tolist(), result.kf_poses_cw, strict=True):
-        if k in mp.keyframes and np.all(np.isfinite(T)):
-            new_cw[k] = orthonormalize(T)
-    n_opt = len(new_cw)
-    # Points: optimised where they were in the problem, else with the reference keyframe.
-    alive = mp.alive[problem.point_ids] & np.all(np.isfinite(result.points_w), axis=1)
-    mp.pos[problem.point_ids[alive]] = result.points_w[alive]
-    in_problem = np.zeros(len(mp.alive), dtype=bool)
-    in_problem[problem.point_ids[alive]] = True
-    n_prop, n_moved = apply_keyframe_correction(mp, new_cw, in_problem)
-    # Outliers: only rows that still mean the same observation (the table may have been
-    # compacted meanwhile, which renumbers rows).
-    bad = ~result.inlier_mask
-    out_rows = problem.obs_row[bad]
-    in_table = out_rows < mp.n_obs_rows
-    r = np.where(in_table, out_rows, 0)
-    same = (
-        in_table
-        & mp.obs_alive[r]
-        & (mp.obs_kf[r] == problem.kf_ids[problem.obs_kf[bad]])
-        & (mp.obs_pt[r] == problem.point_ids[problem.obs_pt[bad]])
-    )
-    mp.erase_observations(out_rows[same])
+    done = write_back(mp, problem, result, propagate=True)
     return GlobalBAMerge(
-        problem.loop_kf,
-        n_opt,
-        n_prop,
-        int(alive.sum()),
-        n_moved,
-        int(same.sum()),
+        loop_kf,
+        done.n_kf_optimised,
+        done.n_kf_propagated,
+        done.n_points_optimised,
+        done.n_points_moved,
+        done.n_outliers_dropped,
         result.seconds,
         wait_s,
     )
 
 
 def _worker(conn: Connection) -> None:
-    """Worker process body: receive (camera, problem, params), solve, send the result (or the
-    error text) back. One BLAS thread: the worker shares the cores with tracking."""
+    """Worker process body: receive (camera, problem), solve, send the result (or the error
+    text) back. One BLAS thread: the worker shares the cores with tracking."""
     from vslam.slam.blas import single_threaded_blas
 
     single_threaded_blas()
     try:
-        camera, problem, params = conn.recv()
-        conn.send(("ok", solve_global_ba(camera, problem, params)))
+        camera, problem = conn.recv()
+        conn.send(("ok", bundle_adjust(camera, problem)))
     except Exception as err:  # reported to the parent, which logs it
         conn.send(("error", f"{type(err).__name__}: {err}"))
     finally:
@@ -328,10 +154,11 @@ class GlobalBundleAdjuster:
         self.merges: list[GlobalBAMerge] = []
         self.aborted = 0
         self.failed = 0
-        self._problem: GlobalBAProblem | None = None
+        self._problem: BAProblem | None = None
+        self._loop_kf = -1
         self._proc: mp_.process.BaseProcess | None = None
         self._conn: Connection | None = None
-        self._inline: GlobalBAResult | None = None
+        self._inline: BAResult | None = None
         self._t_start = 0.0
 
     @property
@@ -345,13 +172,13 @@ class GlobalBundleAdjuster:
         if self.params.mode == "off" or mp.n_keyframes < self.params.min_keyframes:
             return False
         self.abort()
-        problem = snapshot_map(mp, loop_kf)
-        if problem.obs_kf.size == 0:
+        problem = map_problem(mp, params=self.params.ba, iterations=self.params.iterations)
+        if problem.n_obs == 0:
             return False
-        self._problem = problem
+        self._problem, self._loop_kf = problem, int(loop_kf)
         self._t_start = time.perf_counter()
         if self.params.mode == "inline":
-            self._inline = solve_global_ba(self.camera, problem, self.params)
+            self._inline = bundle_adjust(self.camera, problem)
             return True
         ctx = mp_.get_context("spawn")  # no fork of a multi-threaded process
         parent, child = ctx.Pipe(duplex=True)
@@ -361,13 +188,13 @@ class GlobalBundleAdjuster:
         # The problem (megabytes) goes over the pipe from a helper thread: the write blocks
         # until the worker has started and imported gtsam, which must not stall the caller.
         threading.Thread(
-            target=_send, args=(parent, (self.camera, problem, self.params)),
+            target=_send, args=(parent, (self.camera, problem)),
             name="global-ba-send", daemon=True,
         ).start()
         self._proc, self._conn = proc, parent
         log.info(
             "global BA started at keyframe %d: %d keyframes, %d points, %d obs",
-            loop_kf, problem.n_keyframes, len(problem.point_ids), len(problem.obs_kf),
+            loop_kf, problem.n_keyframes, len(problem.point_ids), problem.n_obs,
         )
         return True
 
@@ -400,7 +227,7 @@ class GlobalBundleAdjuster:
         problem = self._problem
         wait_s = time.perf_counter() - self._t_start
         self._clear()
-        merged = merge_global_ba(mp, problem, result, wait_s)
+        merged = merge_global_ba(mp, problem, result, loop_kf=self._loop_kf, wait_s=wait_s)
         self.merges.append(merged)
         log.info(
             "global BA merged (started at keyframe %d): %d keyframes optimised, %d moved with "

@@ -30,9 +30,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from vslam.camera import StereoCamera
+from vslam.slam.backend.ba_problem import BackendUnavailableError, window_problem, write_back
 from vslam.slam.backend.ba_worker import BAWorker
 from vslam.slam.backend.keyframe_db import KeyframeDatabase
-from vslam.slam.backend.map import KeyFrame, LocalWindow, Map
+from vslam.slam.backend.map import KeyFrame, Map
+from vslam.slam.constants import CHI2_MONO_95_FUSE, CHI2_STEREO_95_FUSE
 from vslam.slam.frontend.frame import Pyramid
 from vslam.slam.frontend.matching import TH_LOW, search_by_projection
 
@@ -161,7 +163,7 @@ def fuse_points(
     stereo = ur >= 0
     e2 = e2 + np.where(stereo, (proj[pi, 2] - ur) ** 2, 0.0)
     chi2 = e2 * mp.pyramid.inv_level_sigma2[kf.octave[fi]]
-    good = chi2 <= np.where(stereo, 7.8, 5.99)
+    good = chi2 <= np.where(stereo, CHI2_STEREO_95_FUSE, CHI2_MONO_95_FUSE)
     pi, fi = pi[good], fi[good]
     p_new = pts[pi]
     existing = kf.point_ids[fi]
@@ -219,6 +221,19 @@ def fuse_with_neighbours(
             fused += fuse_points(mp, kf, pts[pts >= 0], camera)[0]
         mp.update_connections(kf.id)
     return fused
+
+
+def _local_ba_solver() -> Callable[..., Any]:
+    """The gtsam bundle-adjustment solver; local BA was asked for, so a missing gtsam is an
+    error that says so (not a silent map without BA)."""
+    try:
+        from vslam.slam.backend.local_ba import bundle_adjust
+    except ImportError as err:
+        raise BackendUnavailableError(
+            f"local BA: needs gtsam, which cannot be imported ({err}); "
+            "install gtsam or turn local BA off"
+        ) from err
+    return bundle_adjust
 
 
 # ----------------------------------------------------------------------------- the mapper
@@ -282,14 +297,8 @@ class LocalMapper:
         self.database = database
         opt = self.options
         self.worker = worker if worker is not None else BAWorker(opt.threaded and opt.ba_process)
-        self._ba: Callable[..., Any] | None = None
-        if self.options.local_ba:
-            try:
-                from vslam.slam.backend.local_ba import local_bundle_adjust
-
-                self._ba = local_bundle_adjust
-            except ImportError as err:
-                log.warning("local BA unavailable: %s", err)
+        #: The bundle-adjustment solver (``bundle_adjust``) when ``local_ba`` is on.
+        self._ba: Callable[..., Any] | None = _local_ba_solver() if self.options.local_ba else None
         self._queue: queue.Queue[tuple[Map, KeyFrame] | None] = queue.Queue()
         self._busy = False
         self._abort = False
@@ -400,23 +409,10 @@ class LocalMapper:
             if opt.cull_points:
                 self.culled_points += mp.cull_recent_points(kf.id)
             nbs = mp.covisible(kf.id, opt.triangulation_neighbours) if opt.triangulate else []
-        # 2. new points by triangulation with each neighbour: matched and triangulated
-        #    outside the lock (only this thread changes old keyframes), created under it
+        # 2. new points by triangulation with each neighbour
         guard.stage = "triangulate"
         if nbs:
-            from vslam.slam.backend.triangulate import commit_pair, triangulate_pair
-
-            for nid in nbs:
-                with guard:
-                    kf2 = mp.keyframes.get(nid)
-                if kf2 is None or kf.bad:
-                    continue
-                f1, f2, X = triangulate_pair(self.pyramid, kf, kf2, self.camera)
-                with guard:
-                    self.created_points += commit_pair(mp, kf, kf2, f1, f2, X)
-            with guard:
-                if not kf.bad:
-                    mp.update_connections(kf.id)
+            self._triangulate(mp, kf, nbs, guard)
         # 3. duplicates with the neighbours; as ORB-SLAM, fusion, BA and keyframe culling wait
         #    while more keyframes are queued, so a mapper that fell behind catches up
         guard.stage = "fuse"
@@ -431,34 +427,10 @@ class LocalMapper:
         # 5. redundant keyframes among the covisible ones (never the first or unprocessed)
         guard.stage = "cull_keyframes"
         if opt.cull_keyframes and self._queue.empty():
-            with guard:
-                cands = [
-                    k
-                    for k in mp.covisible(kf.id, opt.cull_candidates)
-                    if k != mp.root and k < kf.id
-                ]
-            for k in cands:
-                with guard:
-                    if k not in mp.keyframes:
-                        continue
-                    frac = mp.redundant_fraction(k, self.th_depth, opt.redundant_observers)
-                    if frac > opt.keyframe_redundancy and mp.erase_keyframe(k):
-                        self.culled_keyframes += 1
-                        if self.database is not None:
-                            self.database.remove(k)
+            self._cull_keyframes(mp, kf, guard)
         # 6. index for relocalisation, hooks (loop closing) on a consistent map, compaction
         guard.stage = "hooks"
-        bow = self.database.words(kf) if self.database is not None else None
-        with guard:
-            if not kf.bad:
-                if self.database is not None:
-                    self.database.add(kf, bow)
-                for hook in self.hooks:
-                    hook(mp, kf)
-        # hooks that take the lock themselves for short sections (loop closing) get it
-        for locking_hook in self.locking_hooks:
-            if not kf.bad:
-                locking_hook(mp, kf, guard)
+        self._index_and_hooks(mp, kf, guard)
         guard.stage = "compact"
         with guard:
             mp.compact_observations()
@@ -467,35 +439,77 @@ class LocalMapper:
         self.max_lock_ms.append(guard.max_ms)
         self.process_ms.append((time.perf_counter() - t_start) * 1e3)
 
-    def _local_ba(self, mp: Map, kf: KeyFrame, guard: _TimedLock) -> None:
-        """Snapshot the window under the lock, optimise outside it, write back under it."""
+    def _triangulate(self, mp: Map, kf: KeyFrame, nbs: list[int], guard: _TimedLock) -> None:
+        """New points with each neighbour: matched and triangulated outside the lock (only
+        this thread changes old keyframes), created under it."""
+        from vslam.slam.backend.triangulate import commit_pair, triangulate_pair
+
+        for nid in nbs:
+            with guard:
+                kf2 = mp.keyframes.get(nid)
+            if kf2 is None or kf.bad:
+                continue
+            f1, f2, X = triangulate_pair(self.pyramid, kf, kf2, self.camera)
+            with guard:
+                self.created_points += commit_pair(mp, kf, kf2, f1, f2, X)
         with guard:
-            win: LocalWindow | None = None
             if not kf.bad:
-                win = mp.local_window(kf.id, self.options.ba_window)
-        if win is None or win.obs_kf.size < 10:
+                mp.update_connections(kf.id)
+
+    def _cull_keyframes(self, mp: Map, kf: KeyFrame, guard: _TimedLock) -> None:
+        """ORB-SLAM's keyframe culling among ``kf``'s covisible keyframes: one locked check
+        per candidate; culled ones leave the relocalisation database too."""
+        opt = self.options
+        with guard:
+            cands = [
+                k for k in mp.covisible(kf.id, opt.cull_candidates) if k != mp.root and k < kf.id
+            ]
+        for k in cands:
+            with guard:
+                if k not in mp.keyframes:
+                    continue
+                frac = mp.redundant_fraction(k, self.th_depth, opt.redundant_observers)
+                if frac > opt.keyframe_redundancy and mp.erase_keyframe(k):
+                    self.culled_keyframes += 1
+                    if self.database is not None:
+                        self.database.remove(k)
+
+    def _index_and_hooks(self, mp: Map, kf: KeyFrame, guard: _TimedLock) -> None:
+        """Index ``kf`` for relocalisation and run the hooks: the plain ones under the lock,
+        then the locking ones (loop closing), which take it for short sections themselves."""
+        bow = self.database.words(kf) if self.database is not None else None
+        with guard:
+            if not kf.bad:
+                if self.database is not None:
+                    self.database.add(kf, bow)
+                for hook in self.hooks:
+                    hook(mp, kf)
+        for locking_hook in self.locking_hooks:
+            if not kf.bad:
+                locking_hook(mp, kf, guard)
+
+    def _local_ba(self, mp: Map, kf: KeyFrame, guard: _TimedLock) -> None:
+        """Snapshot the window under the lock, optimise outside it (in the BA worker process
+        when there is one), write back under it."""
+        opt = self.options
+        with guard:
+            problem = None
+            if not kf.bad:
+                problem = window_problem(
+                    mp, kf.id, opt.ba_window,
+                    inv_level_sigma2=self.pyramid.inv_level_sigma2, iterations=opt.ba_iterations,
+                )
+        if problem is None or problem.n_obs < 10:
             return
         assert self._ba is not None
         t0 = time.perf_counter()
-        args = (
-            self.camera,
-            win.kf_poses_cw,
-            win.kf_fixed,
-            win.points_w,
-            win.obs_kf,
-            win.obs_pt,
-            win.obs_uvr,
-            win.obs_octave,
-            self.pyramid.inv_level_sigma2,
-        )
-        kwargs = {"iterations": self.options.ba_iterations}
         try:
-            res = self.worker.local_ba(args, kwargs)
+            res = self.worker.solve(self.camera, problem)
             if res is None:
-                res = self._ba(*args, should_stop=lambda: self._abort, **kwargs)
+                res = self._ba(self.camera, problem, should_stop=lambda: self._abort)
         except Exception as err:  # a failed BA must never stop mapping
             log.warning("local BA at keyframe %d failed: %s", kf.id, err)
             return
         self.ba_ms.append((time.perf_counter() - t0) * 1e3)
         with guard:
-            mp.apply_window(win, res.kf_poses_cw, res.points_w, res.inlier_mask)
+            write_back(mp, problem, res)

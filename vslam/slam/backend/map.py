@@ -20,7 +20,7 @@ from numpy.typing import NDArray
 from vslam.slam.frontend.frame import Frame, Pyramid
 from vslam.slam.geometry import invert
 
-__all__ = ["COVIS_MIN_SHARED", "KeyFrame", "LocalWindow", "Map"]
+__all__ = ["COVIS_MIN_SHARED", "KeyFrame", "Map"]
 
 log = logging.getLogger(__name__)
 
@@ -105,27 +105,6 @@ class KeyFrame:
         return -self.T_cw[:3, :3].T @ self.T_cw[:3, 3]
 
 
-@dataclass(frozen=True, slots=True)
-class LocalWindow:
-    """A window of the map as arrays, the input of a local bundle adjustment.
-
-    ``kf_ids`` (K,) with ``kf_fixed`` (K,), ``kf_poses_cw`` (K,4,4); ``point_ids`` (P,),
-    ``points_w`` (P,3); observations ``obs_kf``/``obs_pt`` index into those arrays, with
-    ``obs_uvr`` (M,3), ``obs_octave`` (M,) and ``obs_row`` (M,) rows of the map's table.
-    """
-
-    kf_ids: I64
-    kf_fixed: NDArray[np.bool_]
-    kf_poses_cw: F64
-    point_ids: I64
-    points_w: F64
-    obs_kf: I64
-    obs_pt: I64
-    obs_uvr: F64
-    obs_octave: I64
-    obs_row: I64
-
-
 class Map:
     """Keyframes, map points and their observations for one map (one origin)."""
 
@@ -202,6 +181,41 @@ class Map:
         """Live observation rows of any of ``pts`` (tracking reads their keyframes)."""
         n = self._obs_n
         return np.flatnonzero(self.obs_alive[:n] & self.point_mask(pts)[self.obs_pt[:n]])
+
+    def live_rows(self) -> I64:
+        """Every live observation row, in table order (bundle-adjustment problems)."""
+        return np.flatnonzero(self.obs_alive[: self._obs_n])
+
+    def observations(self, pts: I64) -> tuple[I64, I64]:
+        """(keyframe id, point id) of every live observation of any of ``pts``, in row order
+        (loop closing's re-association reads who saw a point when)."""
+        rows = self.rows_with_points(pts)
+        return self.obs_kf[rows], self.obs_pt[rows]
+
+    def observing_keyframes(self, pts: I64) -> list[int]:
+        """Keyframes of this map observing any of ``pts``, the most shared first (ties by id):
+        tracking's local keyframes and relocalisation candidates."""
+        ks, cnt = np.unique(self.obs_kf[self.rows_with_points(pts)], return_counts=True)
+        order = np.argsort(-cnt, kind="stable")
+        return [int(k) for k in ks[order] if int(k) in self.keyframes]
+
+    def parent_of(self, kf_id: int) -> int | None:
+        """Spanning-tree parent of a keyframe (None for the root or an unknown id)."""
+        return self.parent.get(kf_id)
+
+    def spanning_tree(self) -> list[tuple[int, int]]:
+        """(child, parent) edges of the spanning tree, in insertion order (essential graph)."""
+        return list(self.parent.items())
+
+    def covisibility_edges(self, min_weight: int = 0) -> list[tuple[int, int, int]]:
+        """(a, b, shared points) of each covisibility edge once (a < b) of at least
+        ``min_weight``, in the graph's order (the essential graph's strong edges)."""
+        return [
+            (a, b, w)
+            for a, nbs in self.covis.items()
+            for b, w in nbs.items()
+            if b > a and w >= min_weight
+        ]
 
     # ----------------------------------------------------------------- storage
     def _grow_points(self, need: int) -> None:
@@ -472,7 +486,7 @@ class Map:
 
     def compact_observations(self, min_dead_fraction: float = 0.5) -> bool:
         """Drop dead observation rows when they are at least this fraction of the table
-        (row numbers change: only when no :class:`LocalWindow` is outstanding)."""
+        (row numbers change: only when no bundle-adjustment problem is outstanding)."""
         n = self._obs_n
         if n < 4096:
             return False
@@ -559,65 +573,3 @@ class Map:
         bad_ids = ids[bad]
         self.erase_points(bad_ids)
         return int(bad_ids.size)
-
-    # ----------------------------------------------------------------- windows for BA
-    def local_window(self, kf_id: int, n_covisible: int = 10) -> LocalWindow | None:
-        """The new keyframe, its best covisible keyframes and their points as BA arrays;
-        other keyframes observing those points are included as fixed."""
-        local = [kf_id, *self.covisible(kf_id, n_covisible)]
-        local_set = set(local)
-        n = self._obs_n
-        alive_rows = np.flatnonzero(self.obs_alive[:n])
-        ok_kf = np.isin(self.obs_kf[alive_rows], np.array(local))
-        pts = np.unique(self.obs_pt[alive_rows[ok_kf]])
-        pts = pts[self.alive[pts]]
-        if pts.size == 0:
-            return None
-        rows = alive_rows[self.point_mask(pts)[self.obs_pt[alive_rows]]]
-        kfs_all = np.unique(self.obs_kf[rows])
-        kfs_all = np.array([k for k in kfs_all if int(k) in self.keyframes], dtype=np.int64)
-        rows = rows[np.isin(self.obs_kf[rows], kfs_all)]
-        fixed = np.array([int(k) not in local_set for k in kfs_all], dtype=bool)
-        if fixed.all():
-            return None
-        if not fixed.any():
-            # fix the oldest local keyframe to hold the gauge when nothing else does
-            fixed[int(np.argmin(kfs_all))] = True
-        poses = np.stack([self.keyframes[int(k)].T_cw for k in kfs_all])
-        kf_index = np.searchsorted(kfs_all, self.obs_kf[rows])
-        pt_index = np.searchsorted(pts, self.obs_pt[rows])
-        feats = self.obs_feat[rows]
-        uvr = np.zeros((rows.size, 3))
-        octv = np.zeros(rows.size, np.int64)
-        for k_i, k in enumerate(kfs_all):
-            sel = kf_index == k_i
-            kf = self.keyframes[int(k)]
-            f = feats[sel]
-            uvr[sel, :2] = kf.xy[f]
-            uvr[sel, 2] = kf.u_right[f]
-            octv[sel] = kf.octave[f]
-        return LocalWindow(
-            kf_ids=kfs_all,
-            kf_fixed=fixed,
-            kf_poses_cw=poses,
-            point_ids=pts,
-            points_w=self.pos[pts].copy(),
-            obs_kf=kf_index.astype(np.int64),
-            obs_pt=pt_index.astype(np.int64),
-            obs_uvr=uvr,
-            obs_octave=octv,
-            obs_row=rows,
-        )
-
-    def apply_window(
-        self, window: LocalWindow, poses_cw: F64, points_w: F64, inlier: NDArray[np.bool_]
-    ) -> None:
-        """Write optimised poses/points back and drop outlier observations."""
-        for k_i, k in enumerate(window.kf_ids):
-            kf = self.keyframes.get(int(k))
-            if kf is not None and not window.kf_fixed[k_i]:
-                kf.T_cw = np.array(poses_cw[k_i])
-        # points culled or fused away while the window was optimised stay dead
-        ok = np.all(np.isfinite(points_w), axis=1) & self.alive[window.point_ids]
-        self.pos[window.point_ids[ok]] = points_w[ok]
-        self.erase_observations(window.obs_row[~inlier])

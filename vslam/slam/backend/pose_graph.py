@@ -1,10 +1,11 @@
-"""Essential-graph optimisation in gtsam, map-point correction and a global-BA wrapper.
+"""Essential-graph optimisation in gtsam and map-point correction after a loop.
 
 After a verified loop, ORB-SLAM optimises the essential graph (spanning tree, strong
 covisibility edges, loop edges) and moves each map point with its reference keyframe; then a
-global bundle adjustment refines everything. Here: ``BetweenFactorPose3`` per edge with robust
-noise (stereo has metric scale, so SE(3) stands in for ORB-SLAM's Sim(3)), the first keyframe
-held, Levenberg-Marquardt. Poses are ``T_wc`` (camera in world), gtsam's convention.
+global bundle adjustment refines everything (:mod:`vslam.slam.backend.global_ba`). Here:
+``BetweenFactorPose3`` per edge with robust noise (stereo has metric scale, so SE(3) stands in
+for ORB-SLAM's Sim(3)), the first keyframe held, Levenberg-Marquardt. Poses are ``T_wc``
+(camera in world), gtsam's convention.
 """
 
 from __future__ import annotations
@@ -18,9 +19,7 @@ import numpy as np
 from gtsam.symbol_shorthand import X
 from numpy.typing import NDArray
 
-from vslam.camera import StereoCamera
 from vslam.errors import VslamError
-from vslam.slam.backend.local_ba import LocalBAParams, LocalBAResult, local_bundle_adjust
 from vslam.slam.geometry import invert
 
 __all__ = [
@@ -30,7 +29,6 @@ __all__ = [
     "PoseGraphError",
     "PoseGraphParams",
     "correct_points",
-    "global_bundle_adjust",
     "optimize_essential_graph",
     "relative_poses",
 ]
@@ -205,41 +203,3 @@ def correct_points(
     R_corr = new[:, :3, :3] @ np.swapaxes(old[:, :3, :3], 1, 2)
     local = pts - old[ref, :3, 3]
     return np.einsum("pij,pj->pi", R_corr[ref], local) + new[ref, :3, 3]
-
-
-def global_bundle_adjust(
-    camera: StereoCamera,
-    kf_poses_cw: NDArray[np.float64],
-    points_w: NDArray[np.float64],
-    obs_kf: NDArray[np.int64],
-    obs_pt: NDArray[np.int64],
-    obs_uvr: NDArray[np.float64],
-    obs_octave: NDArray[np.int64],
-    inv_level_sigma2: NDArray[np.float64],
-    iterations: int = 10,
-    fixed_kf: int = 0,
-    params: LocalBAParams | None = None,
-) -> LocalBAResult:
-    """Bundle adjustment over every keyframe and point, only ``fixed_kf`` held (after a loop).
-
-    Same inputs/outputs and conventions (``T_cw``) as
-    :func:`vslam.slam.backend.local_ba.local_bundle_adjust`.
-    """
-    k = len(np.asarray(kf_poses_cw))
-    if not 0 <= fixed_kf < max(k, 1):
-        raise PoseGraphError(f"global BA: fixed_kf must index keyframes 0..{k - 1}")
-    fixed = np.zeros(k, dtype=bool)
-    fixed[fixed_kf] = True
-    return local_bundle_adjust(
-        camera,
-        kf_poses_cw,
-        fixed,
-        points_w,
-        obs_kf,
-        obs_pt,
-        obs_uvr,
-        obs_octave,
-        inv_level_sigma2,
-        iterations=iterations,
-        params=params,
-    )

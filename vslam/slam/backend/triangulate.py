@@ -14,6 +14,7 @@ from numpy.typing import NDArray
 
 from vslam.camera import StereoCamera
 from vslam.slam.backend.map import KeyFrame, Map
+from vslam.slam.constants import CHI2_1DOF_95, CHI2_MONO_95, CHI2_STEREO_95_FUSE
 from vslam.slam.frontend.descriptors import hamming_pairs
 from vslam.slam.frontend.frame import Pyramid
 from vslam.slam.frontend.matching import TH_LOW, orientation_consistent
@@ -22,6 +23,9 @@ __all__ = ["commit_pair", "triangulate_new_points", "triangulate_pair"]
 
 F64 = NDArray[np.float64]
 I64 = NDArray[np.int64]
+
+#: Rays of a new point must be less parallel than this cosine (ORB-SLAM: 0.9998, ~1.1°).
+_MAX_PARALLAX_COS = 0.9998
 
 
 def _epipolar_pairs(l2: NDArray[np.float32], x2: F64, lim: F64) -> tuple[I64, I64]:
@@ -89,6 +93,7 @@ def _triangulate(P1: F64, P2: F64, x1: F64, x2: F64) -> F64:
 
 
 def _chi2(kf: KeyFrame, feat: I64, Xw: F64, cam: StereoCamera, inv_s2: F64) -> F64:
+    """Reprojection χ² of points in ``kf`` over ORB-SLAM's bound (< 1 passes; inf behind)."""
     pc = Xw @ kf.T_cw[:3, :3].T + kf.T_cw[:3, 3]
     z = np.where(pc[:, 2] > 1e-6, pc[:, 2], np.nan)
     u = cam.fx * pc[:, 0] / z + cam.cx
@@ -98,74 +103,69 @@ def _chi2(kf: KeyFrame, feat: I64, Xw: F64, cam: StereoCamera, inv_s2: F64) -> F
     ur = u - cam.bf / z
     e = e + np.where(ur_obs >= 0, (ur - ur_obs) ** 2, 0.0)
     chi2 = e * inv_s2[kf.octave[feat]]
-    thr = np.where(ur_obs >= 0, 7.8, 5.991)
+    thr = np.where(ur_obs >= 0, CHI2_STEREO_95_FUSE, CHI2_MONO_95)
     return np.where(np.isfinite(chi2), chi2 / thr, np.inf)
 
 
-def triangulate_pair(
+def _epipolar_matches(
     pyr: Pyramid, kf: KeyFrame, kf2: KeyFrame, camera: StereoCamera
-) -> tuple[I64, I64, F64]:
-    """Candidate new points between two keyframes: (features of ``kf`` (N,), features of
-    ``kf2`` (N,), world points (N,3)). Reads only the two keyframes (no map state), so local
-    mapping runs it outside the map lock and commits with :func:`commit_pair`."""
+) -> tuple[I64, I64]:
+    """Free features of ``kf`` and ``kf2`` matched under the epipolar constraint (away from
+    the epipole): descriptor ≤ TH_LOW, ratio 0.6, one-to-one, rotation-consistent."""
     K = camera.K
-    s = pyr.scale_factors
-    inv_s2 = pyr.inv_level_sigma2
-    empty = (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 3)))
-    c1 = kf.center
-    P1 = K @ kf.T_cw[:3]
-    c2 = kf2.center
-    if np.linalg.norm(c2 - c1) < camera.baseline:
-        return empty
     u1 = np.flatnonzero(kf.point_ids < 0)
     u2 = np.flatnonzero(kf2.point_ids < 0)
+    none = (np.zeros(0, np.int64), np.zeros(0, np.int64))
     if u1.size == 0 or u2.size == 0:
-        return empty
+        return none
     F = _fundamental(kf, kf2, K)
     # epipolar line in image 2 of each x1: l2 = F^T x1
     x1h = np.column_stack([kf.xy[u1], np.ones(u1.size)]).astype(np.float32)
     l2 = x1h @ F.astype(np.float32)  # (N,3) epipolar lines in image 2
     l2 /= np.sqrt(l2[:, 0:1] ** 2 + l2[:, 1:2] ** 2) + np.float32(1e-12)
     # the epipole region (points too close to the other camera centre) is excluded
-    ep = K @ (kf2.T_cw[:3, :3] @ c1 + kf2.T_cw[:3, 3])
+    ep = K @ (kf2.T_cw[:3, :3] @ kf.center + kf2.T_cw[:3, 3])
     if ep[2] > 1e-9:
         e_uv = ep[:2] / ep[2]
-        near = np.sum((kf2.xy[u2] - e_uv) ** 2, axis=1) < 100 * s[kf2.octave[u2]]
+        near = np.sum((kf2.xy[u2] - e_uv) ** 2, axis=1) < 100 * pyr.scale_factors[kf2.octave[u2]]
         u2 = u2[~near]
         if u2.size == 0:
-            return empty
-    lim = np.sqrt(3.84 * pyr.level_sigma2[kf2.octave[u2]])
+            return none
+    lim = np.sqrt(CHI2_1DOF_95 * pyr.level_sigma2[kf2.octave[u2]])
     rows, cols = _epipolar_pairs(l2, kf2.xy[u2], lim)
     if rows.size == 0:
-        return empty
+        return none
     dist = hamming_pairs(kf.descriptors[u1[rows]], kf2.descriptors[u2[cols]])
     i1, i2, d1 = _best_two_ratio(rows, cols, dist)
     good = d1 <= TH_LOW
     i1, i2, d1 = i1[good], i2[good], d1[good]
     if i1.size == 0:
-        return empty
+        return none
     # one-to-one: keep the best per feature in kf2
     o = np.lexsort((d1, i2))
     i1, i2 = i1[o], i2[o]
     first = np.ones(i2.size, bool)
     first[1:] = i2[1:] != i2[:-1]
-    i1, i2 = i1[first], i2[first]
-    f1, f2 = u1[i1], u2[i2]
+    f1, f2 = u1[i1[first]], u2[i2[first]]
     keep = orientation_consistent(kf.angle[f1], kf2.angle[f2])
-    f1, f2 = f1[keep], f2[keep]
-    if f1.size == 0:
-        return empty
-    P2 = K @ kf2.T_cw[:3]
-    X = _triangulate(P1, P2, kf.xy[f1], kf2.xy[f2])
+    return f1[keep], f2[keep]
+
+
+def _points_with_parallax(
+    kf: KeyFrame, kf2: KeyFrame, f1: I64, f2: I64, camera: StereoCamera
+) -> tuple[I64, I64, F64]:
+    """Matches triangulated (DLT) where the rays have enough parallax, or placed at ``kf``'s
+    stereo depth where stereo gives more parallax (as ORB-SLAM); (f1, f2, world points)."""
+    K = camera.K
+    c1, c2 = kf.center, kf2.center
+    X = _triangulate(K @ kf.T_cw[:3], K @ kf2.T_cw[:3], kf.xy[f1], kf2.xy[f2])
     finite = np.all(np.isfinite(X), axis=1)
-    # parallax between the rays (ORB-SLAM: cos < 0.9998)
     r1 = X - c1
     r2 = X - c2
     n1 = np.linalg.norm(r1, axis=1)
     n2 = np.linalg.norm(r2, axis=1)
     cos_par = np.einsum("ij,ij->i", r1, r2) / np.maximum(n1 * n2, 1e-12)
-    valid = finite & (cos_par < 0.9998) & (cos_par > 0)
-    # prefer a stereo point when stereo gives more parallax (ORB-SLAM does the same)
+    valid = finite & (cos_par < _MAX_PARALLAX_COS) & (cos_par > 0)
     has_st = kf.depth[f1] > 0
     if has_st.any():
         st_cos = np.cos(2 * np.arctan2(camera.baseline / 2, np.maximum(kf.depth[f1], 1e-6)))
@@ -174,19 +174,41 @@ def triangulate_pair(
             xc = camera.backproject(kf.xy[f1[use_st]], kf.depth[f1[use_st]])
             X[use_st] = (xc - kf.T_cw[:3, 3]) @ kf.T_cw[:3, :3]
             valid[use_st] = True
-    if not valid.any():
-        return empty
-    f1, f2, X = f1[valid], f2[valid], X[valid]
-    err1 = _chi2(kf, f1, X, camera, inv_s2)
-    err2 = _chi2(kf2, f2, X, camera, inv_s2)
-    ok2 = (err1 < 1.0) & (err2 < 1.0)
-    # scale consistency
-    d_1 = np.linalg.norm(X - c1, axis=1)
-    d_2 = np.linalg.norm(X - c2, axis=1)
+    return f1[valid], f2[valid], X[valid]
+
+
+def _consistent(
+    pyr: Pyramid, kf: KeyFrame, kf2: KeyFrame, f1: I64, f2: I64, X: F64, camera: StereoCamera
+) -> NDArray[np.bool_]:
+    """Points that reproject within the χ² bound in both views at scale-consistent octaves."""
+    s = pyr.scale_factors
+    ok = (_chi2(kf, f1, X, camera, pyr.inv_level_sigma2) < 1.0) & (
+        _chi2(kf2, f2, X, camera, pyr.inv_level_sigma2) < 1.0
+    )
+    d_1 = np.linalg.norm(X - kf.center, axis=1)
+    d_2 = np.linalg.norm(X - kf2.center, axis=1)
     ratio_dist = d_2 / np.maximum(d_1, 1e-9)
     ratio_oct = s[kf.octave[f1]] / s[kf2.octave[f2]]
-    ok2 &= (ratio_dist * 1.5 > ratio_oct) & (ratio_dist < ratio_oct * 1.5)
-    return f1[ok2], f2[ok2], X[ok2]
+    return ok & (ratio_dist * 1.5 > ratio_oct) & (ratio_dist < ratio_oct * 1.5)
+
+
+def triangulate_pair(
+    pyr: Pyramid, kf: KeyFrame, kf2: KeyFrame, camera: StereoCamera
+) -> tuple[I64, I64, F64]:
+    """Candidate new points between two keyframes: (features of ``kf`` (N,), features of
+    ``kf2`` (N,), world points (N,3)). Reads only the two keyframes (no map state), so local
+    mapping runs it outside the map lock and commits with :func:`commit_pair`."""
+    empty = (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 3)))
+    if np.linalg.norm(kf2.center - kf.center) < camera.baseline:
+        return empty
+    f1, f2 = _epipolar_matches(pyr, kf, kf2, camera)
+    if f1.size == 0:
+        return empty
+    f1, f2, X = _points_with_parallax(kf, kf2, f1, f2, camera)
+    if f1.size == 0:
+        return empty
+    ok = _consistent(pyr, kf, kf2, f1, f2, X, camera)
+    return f1[ok], f2[ok], X[ok]
 
 
 def commit_pair(mp: Map, kf: KeyFrame, kf2: KeyFrame, f1: I64, f2: I64, X: F64) -> int:
