@@ -9,20 +9,15 @@ import numpy as np
 import pytest
 
 from control_loop.actuator import DrivePair
-from control_loop.sdnn import (
-    MLP,
-    SDNN,
-    LmSettings,
+from control_loop.mlp import MLP
+from control_loop.mlp_training import LmSettings, ScgSettings, blas_threads, train_lm, train_scg
+from control_loop.sdnn import SDNN, default_sdnn, train_sdnn
+from control_loop.sdnn_data import (
     MinMaxScaler,
-    ScgSettings,
     collect_ramp_data,
-    default_sdnn,
     estimate_lag,
     hampel,
     split_and_scale,
-    train_lm,
-    train_scg,
-    train_sdnn,
 )
 from vslam.errors import ControlError, FormatError, InputFileError
 
@@ -155,3 +150,18 @@ def test_shipped_sdnn_inverts_the_drive() -> None:
     # the fast table matches the network inside the range, the network is used outside
     v = np.random.default_rng(0).uniform(-1.5, 1.5, 5000)
     np.testing.assert_allclose(model.rpm_for_speed(v), model.network_rpm(v), atol=1e-3)
+
+
+def test_blas_threads_limits_every_blas_pool_and_restores_it() -> None:
+    from threadpoolctl import threadpool_info
+
+    def blas() -> list[int]:
+        return [p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas"]
+
+    before = blas()
+    assert before, "numpy's BLAS must be visible to threadpoolctl"
+    with blas_threads(1):
+        assert blas() == [1] * len(before)
+    assert blas() == before
+    with blas_threads(None):  # None: leave the pools alone
+        assert blas() == before
