@@ -49,6 +49,27 @@ class ClosedLoopParams:
     slam_settings: Any = None
     slam_time_scale: float = 1.0
 
+    @classmethod
+    def build(cls, *, terrains: tuple[str, ...] = TERRAINS, configs: tuple[str, ...] = CONFIGS,
+              pose_source: str = "truth", laps: float = 1.0, seed: int = 0,
+              nmpc_period_ms: float = 1.0, horizon_s: float = 4.0, dt_ocp: float = 0.2,
+              solver: Literal["rti", "ipopt"] = "rti", predict_pose: bool = False,
+              pose_timeout_s: float = 0.5, barrier_margin: float | None = None,
+              gains: RsdnnGains = CLOSED_LOOP_GAINS, fault: FaultSpec | None = None,
+              slam_settings: Any = None, slam_time_scale: float = 1.0) -> ClosedLoopParams:
+        """From ``vslam closed-loop``'s flat options (its defaults): one NMPC period for the
+        NMPC and the scheduler, ``seed`` for the scheduler too."""
+        period_s = nmpc_period_ms / 1e3
+        return cls(
+            terrains=terrains, configs=configs, pose_source=pose_source, laps=laps, seed=seed,
+            nmpc=NmpcParams(horizon_s=horizon_s, dt_ocp=dt_ocp, period_s=period_s),
+            nmpc_period_ms=nmpc_period_ms, solver=solver,
+            scheduler=SchedulerParams(nmpc_period_s=period_s, predict_pose=predict_pose,
+                                      seed=seed),
+            safety=SafetyParams(pose_timeout_s=pose_timeout_s, measurement_margin=barrier_margin),
+            gains=gains, fault=fault, slam_settings=slam_settings,
+            slam_time_scale=slam_time_scale)
+
 
 def _pose_source(params: ClosedLoopParams) -> tuple[Any, Any]:
     """The pose source of one run and the SLAM behind it (None without SLAM)."""

@@ -85,9 +85,6 @@ def _gains(value: float | None) -> Any:
 def _params(args: argparse.Namespace) -> Any:
     """The parsed flags as the library's :class:`control_loop.batch.ClosedLoopParams`."""
     from control_loop.batch import ClosedLoopParams
-    from control_loop.nmpc import NmpcParams
-    from control_loop.safety import SafetyParams
-    from control_loop.scheduler import SchedulerParams
 
     laps = _positive("laps", float(args.laps))
     period_s = _positive("nmpc-period-ms", float(args.nmpc_period_ms)) / 1e3
@@ -103,16 +100,13 @@ def _params(args: argparse.Namespace) -> Any:
         from control_loop.faults import parse_fault
 
         fault = parse_fault(args.fault)
-    return ClosedLoopParams(
+    return ClosedLoopParams.build(
         terrains=_TERRAINS if args.terrain == "all" else (args.terrain,),
         configs=_CONFIGS if args.config == "all" else (args.config,),
         pose_source=args.pose_source, laps=laps, seed=args.seed,
-        nmpc=NmpcParams(horizon_s=horizon, dt_ocp=dt_ocp, period_s=period_s),
-        nmpc_period_ms=args.nmpc_period_ms, solver=args.solver,
-        scheduler=SchedulerParams(nmpc_period_s=period_s, predict_pose=args.predict_pose,
-                                  seed=args.seed),
-        safety=SafetyParams(pose_timeout_s=pose_timeout, measurement_margin=margin),
-        gains=gains, fault=fault, slam_settings=slam_settings,
+        nmpc_period_ms=args.nmpc_period_ms, horizon_s=horizon, dt_ocp=dt_ocp,
+        solver=args.solver, predict_pose=args.predict_pose, pose_timeout_s=pose_timeout,
+        barrier_margin=margin, gains=gains, fault=fault, slam_settings=slam_settings,
         slam_time_scale=float(args.slam_time_scale))
 
 
