@@ -26,9 +26,11 @@ if TYPE_CHECKING:
 
 __all__ = [
     "Actuation",
+    "DrivesLike",
     "HighLevel",
     "LoopMetrics",
     "LoopRecorder",
+    "LowLevel",
     "LyapunovCheck",
     "PosePredictor",
     "WheelSensors",
@@ -40,14 +42,8 @@ _BRAKE = SupervisorState.BRAKE
 _RUN = SupervisorState.RUN
 
 
-class _Drives(Protocol):
-    """The drives' measured wheel speeds (``DrivePair``)."""
-
-    wheel_speed: FloatArray
-
-
-class _LowLevel(Protocol):
-    """Wheel-speed controller (see :class:`control_loop.scheduler.LowLevel`)."""
+class LowLevel(Protocol):
+    """Wheel-speed controller: rpm (2,) for reference and measured wheel speeds (rad/s)."""
 
     def command(
         self, theta_dot_ref: FloatArray, theta_dot_meas: FloatArray, E: float, dt: float
@@ -56,11 +52,21 @@ class _LowLevel(Protocol):
         ...
 
 
+class DrivesLike(Protocol):
+    """What the loop needs from the drives (``DrivePair``)."""
+
+    wheel_speed: FloatArray
+
+    def step(self, rpm_cmd: FloatArray, load: FloatArray, dt: float) -> FloatArray:
+        """Advance under rpm commands and loads; returns wheel speeds."""
+        ...
+
+
 class WheelSensors:
     """Measured wheel speeds: the drives' speeds plus seeded white noise; a non-finite
     reading counts as a dropout and reads 0."""
 
-    def __init__(self, drives: _Drives, noise_std: float, n_steps: int, seed: int) -> None:
+    def __init__(self, drives: DrivesLike, noise_std: float, n_steps: int, seed: int) -> None:
         self.drives = drives
         rng = np.random.default_rng(seed)
         self._noise = rng.normal(0.0, noise_std, (n_steps + 1, 2)) if noise_std > 0.0 else None
@@ -141,7 +147,7 @@ class Actuation:
     at a (near-)zero command or a stop, an E-stop on a non-finite rpm."""
 
     def __init__(
-        self, supervisor: SafetySupervisor, low_level: _LowLevel, zero_speed_cmd: float,
+        self, supervisor: SafetySupervisor, low_level: LowLevel, zero_speed_cmd: float,
         dt: float,
     ) -> None:
         self.supervisor = supervisor

@@ -18,11 +18,11 @@ from control_loop.nmpc import NmpcParams, make_solver
 from control_loop.plant import FloatArray
 from control_loop.pose_monitor import PoseGateParams, source_noise
 from control_loop.pose_source import PoseSource, make_pose_source
-from control_loop.reference import LemniscateParams, lemniscate_path
+from control_loop.reference import LemniscateParams, ReferencePath, lemniscate_path
 from control_loop.robot import RobotParams, SkidSteerRobot
 from control_loop.rsdnn import RSDNN, RsdnnGains, estimate_d_star
 from control_loop.safety import SafetyParams, SafetySupervisor
-from control_loop.scheduler import SchedulerParams, run_closed_loop
+from control_loop.scheduler import LoopLog, SchedulerParams, run_closed_loop
 from control_loop.sdnn import default_sdnn
 from control_loop.terrain import Terrain, make_terrain
 from control_loop.thresholds import MARGIN_SIGMAS
@@ -180,18 +180,8 @@ def run_scenario(
         raise ControlError(f"scenario laps: expected a number > 0, got {laps}")
     rp = robot_params if robot_params is not None else RobotParams()
     dp = drive_params if drive_params is not None else DriveParams()
-    if isinstance(terrain, str):
-        terrain_name = terrain
-        terrain_obj = make_terrain(terrain, seed)
-    else:
-        terrain_name = type(terrain).__name__
-        terrain_obj = terrain
-    if isinstance(pose_source, str):
-        ps_name = pose_source
-        ps = make_pose_source(pose_source, seed)
-    else:
-        ps_name = getattr(pose_source, "name", type(pose_source).__name__)
-        ps = pose_source
+    terrain_name, terrain_obj = _named_terrain(terrain, seed)
+    ps_name, ps = _named_pose_source(pose_source, seed)
     lp = (
         path_params
         if path_params is not None
@@ -202,35 +192,15 @@ def run_scenario(
     drives = DrivePair(dp, seed)
     sdnn = default_sdnn(dp, rp)
     low = RSDNN(sdnn, gains if gains is not None else CLOSED_LOOP_GAINS, adaptive=config != "sdnn")
-    np_ = (
-        nmpc_params
-        if nmpc_params is not None
-        else NmpcParams(wheel_radius=rp.wheel_radius, half_track=rp.half_track)
-    )
+    np_ = nmpc_params if nmpc_params is not None else NmpcParams.for_robot(rp)
     nmpc = None if config == "no-nmpc" else make_solver(solver, np_)
-    sp = (
-        safety_params
-        if safety_params is not None
-        else SafetyParams(
-            barrier=low.gains.barrier_O,
-            theta_dot_max=np_.theta_dot_max,
-            theta_ddot_max=np_.theta_ddot_max,
-            measurement_margin=None,
-        )
-    )
-    if sp.measurement_margin is None:  # from the pose source's declared noise
-        sp = replace(sp, measurement_margin=MARGIN_SIGMAS * source_noise(ps).sigma_xy)
+    sp = _safety_params(safety_params, low, np_, ps)
     sup = SafetySupervisor(sp)
-    lyap = None
-    bound = None
-    consts = None
-    if check_lyapunov and low.adaptive:
-        consts = low.stability_constants(estimate_d_star(sdnn, dp))
-
-        def lyap(er: float, el: float) -> float:
-            return low.lyapunov_value((er, el))
-
-        bound = (consts.mu, consts.ell)
+    consts = (
+        low.stability_constants(estimate_d_star(sdnn, dp))
+        if check_lyapunov and low.adaptive
+        else None
+    )
     log = run_closed_loop(
         robot,
         drives,
@@ -240,21 +210,92 @@ def run_scenario(
         ps,
         nmpc,
         params=scheduler_params if scheduler_params is not None else SchedulerParams(seed=seed),
-        lyapunov=lyap,
-        lyapunov_bound=bound,
+        lyapunov=None if consts is None else _lyapunov_of(low),
+        lyapunov_bound=None if consts is None else (consts.mu, consts.ell),
         cost_weights=(np_.q_x, np_.r),
         progress=progress,
         pose_gate=pose_gate if pose_gate is not None else PoseGateParams.for_terrain(
             terrain_name if isinstance(terrain, str) else "unknown"),
     )
-    fault = getattr(ps, "fault", None)
-    dev = cKDTree(ref.table[:, :2]).query(log.pose[:, :2])[0] if log.pose.size else np.zeros(0)
+    run = _RunFacts(terrain_name, config, ps_name, None if nmpc is None else solver,
+                    getattr(ps, "fault", None), consts)
+    return _summarise(run, log, ref, sp, sup)
+
+
+def _named_terrain(terrain: str | Terrain, seed: int) -> tuple[str, Terrain]:
+    """(name, terrain): a name is built with ``seed``; a user's terrain is named by its type."""
+    if isinstance(terrain, str):
+        return terrain, make_terrain(terrain, seed)
+    return type(terrain).__name__, terrain
+
+
+def _named_pose_source(pose_source: str | PoseSource, seed: int) -> tuple[str, PoseSource]:
+    """(name, source): a name is built with ``seed``; a user's source keeps its own name."""
+    if isinstance(pose_source, str):
+        return pose_source, make_pose_source(pose_source, seed)
+    return getattr(pose_source, "name", type(pose_source).__name__), pose_source
+
+
+def _safety_params(
+    given: SafetyParams | None, low: RSDNN, nmpc: NmpcParams, source: PoseSource
+) -> SafetyParams:
+    """The supervisor's settings: ``given``, or the barrier O of the RSDNN gains and the
+    NMPC's speed bounds; a margin left None comes from the source's declared noise."""
+    sp = (
+        given
+        if given is not None
+        else SafetyParams(
+            barrier=low.gains.barrier_O,
+            theta_dot_max=nmpc.theta_dot_max,
+            theta_ddot_max=nmpc.theta_ddot_max,
+            measurement_margin=None,
+        )
+    )
+    if sp.measurement_margin is None:
+        sp = replace(sp, measurement_margin=MARGIN_SIGMAS * source_noise(source).sigma_xy)
+    return sp
+
+
+def _lyapunov_of(low: RSDNN) -> Callable[[float, float], float]:
+    """V̄(e_R, e_L) of the RSDNN's current adaptive state."""
+
+    def lyap(er: float, el: float) -> float:
+        return low.lyapunov_value((er, el))
+
+    return lyap
+
+
+@dataclass(frozen=True)
+class _RunFacts:
+    """What a scenario run was, besides its log: names, solver, injected fault, and the
+    stability constants the Lyapunov check used (None: not checked)."""
+
+    terrain: str
+    config: str
+    pose_source: str
+    solver: str | None
+    fault: Any
+    consts: Any
+
+
+def _detected_at(log: LoopLog, fault: Any) -> float | None:
+    """First pose rejection or start of braking, whichever came first (at or after the
+    fault's onset when a fault was injected); None if neither happened."""
     marks = [x for x in (log.first_rejection_s, log.brake_s) if x is not None]
     if fault is not None:
         marks = [x for x in marks if x >= fault.t - 1e-9]
+    return min(marks) if marks else None
+
+
+def _summarise(
+    run: _RunFacts, log: LoopLog, ref: ReferencePath, sp: SafetyParams, sup: SafetySupervisor
+) -> ScenarioResult:
+    """The :class:`ScenarioResult` of a finished loop."""
+    dev = cKDTree(ref.table[:, :2]).query(log.pose[:, :2])[0] if log.pose.size else np.zeros(0)
+    consts = run.consts
     return ScenarioResult(
-        terrain=terrain_name,
-        config=config,
+        terrain=run.terrain,
+        config=run.config,
         completed=log.completed,
         stopped_by=log.stopped_by,
         max_E=log.max_e,
@@ -264,8 +305,8 @@ def run_scenario(
         wheel_rmse=log.wheel_rmse,
         nmpc_ms_p50=_pct(log.nmpc_ms, 50),
         nmpc_ms_p99=_pct(log.nmpc_ms, 99),
-        pose_source=ps_name,
-        solver=None if nmpc is None else solver,
+        pose_source=run.pose_source,
+        solver=run.solver,
         tracking_cost=log.tracking_cost,
         max_E_true=log.max_e_true,
         sim_time_s=log.sim_time_s,
@@ -274,8 +315,8 @@ def run_scenario(
         lyapunov_violation_fraction=log.lyapunov_violation_fraction,
         lyapunov_mu=None if consts is None else consts.mu,
         lyapunov_ell=None if consts is None else consts.ell,
-        fault=None if fault is None else str(fault),
-        detected_at_s=min(marks) if marks else None,
+        fault=None if run.fault is None else str(run.fault),
+        detected_at_s=_detected_at(log, run.fault),
         poses_rejected=log.poses_rejected,
         gate_max_d2=log.gate_max_d2,
         brake_s=log.brake_s,

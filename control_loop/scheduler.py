@@ -18,9 +18,11 @@ import numpy as np
 
 from control_loop.loop_stages import (
     Actuation,
+    DrivesLike,
     HighLevel,
     LoopMetrics,
     LoopRecorder,
+    LowLevel,
     LyapunovCheck,
     PosePredictor,
     WheelSensors,
@@ -45,16 +47,6 @@ __all__ = [
 ]
 
 
-class LowLevel(Protocol):
-    """Wheel-speed controller: rpm (2,) for reference and measured wheel speeds (rad/s)."""
-
-    def command(
-        self, theta_dot_ref: FloatArray, theta_dot_meas: FloatArray, E: float, dt: float
-    ) -> FloatArray:
-        """PMSM rpm command (2,)."""
-        ...
-
-
 class RobotLike(Protocol):
     """What the loop needs from the simulated robot (``SkidSteerRobot``); its ``params``
     give the geometry the pose monitor dead-reckons with."""
@@ -68,16 +60,6 @@ class RobotLike(Protocol):
 
     def turning_load(self, theta_dot: FloatArray) -> FloatArray:
         """Normalised drive load (2,)."""
-        ...
-
-
-class DrivesLike(Protocol):
-    """What the loop needs from the drives (``DrivePair``)."""
-
-    wheel_speed: FloatArray
-
-    def step(self, rpm_cmd: FloatArray, load: FloatArray, dt: float) -> FloatArray:
-        """Advance under rpm commands and loads; returns wheel speeds."""
         ...
 
 
@@ -203,24 +185,12 @@ def run_closed_loop(
     n_steps = math.ceil(t_end / dt)
     k_nmpc = round(p.nmpc_period_s / dt)
     k_ll = round(p.lowlevel_period_s / dt)
-    wheels = WheelSensors(drives, p.wheel_noise_std, n_steps, p.seed)
-    monitor = PoseMonitor(
-        pose_gate if pose_gate is not None else PoseGateParams(),
-        source_noise(pose_source),
-        np.asarray(robot.pose, dtype=np.float64),
-        dt,
-        n_steps,
-        robot.params.kinematics,
-        predict=p.predict_pose,
-    )
-    poses = PosePredictor(pose_source, monitor)
-    high = HighLevel(nmpc, reference, n_steps // k_nmpc + 2)
-    act = Actuation(supervisor, low_level, p.zero_speed_cmd, k_ll * dt)
+    st = _Stages.build(robot, drives, low_level, reference, supervisor, pose_source, nmpc, p,
+                       n_steps, pose_gate)
+    wheels, poses, high, act, monitor = st.wheels, st.poses, st.high, st.act, st.poses.monitor
     metrics = LoopMetrics(cost_weights)
-    rec = LoopRecorder(n_steps // p.log_every + 2)
     lyap = None if lyapunov is None else LyapunovCheck(
         lyapunov, lyapunov_bound, p.log_every * dt)
-
     cmd = safe = (0.0, 0.0)
     rpm = np.zeros(2)
     wall0 = time.perf_counter()
@@ -250,8 +220,8 @@ def run_closed_loop(
             metrics.add(t, state, err, err_true, wheel_err, (dxt, dyt, pa - ar), safe)
             if k % p.log_every == 0:
                 V = None if lyap is None else lyap.sample(wheel_err[0], wheel_err[1], state)
-                rec.record(t, (px, py, pa), (ex, ey, ea), (xr, yr, ar), (err, err_true),
-                           state, safe, (wr, wl), rpm, V)
+                st.rec.record(t, (px, py, pa), (ex, ey, ea), (xr, yr, ar), (err, err_true),
+                              state, safe, (wr, wl), rpm, V)
                 if progress is not None and t >= next_progress:
                     progress(t, t_end)
                     next_progress = t + 1.0
@@ -260,19 +230,56 @@ def run_closed_loop(
             # Physics (1 kHz): drives under the load, then the robot on the actual speeds.
             load = robot.turning_load(drives.wheel_speed)
             robot.step(drives.step(rpm, load, dt), dt)
-    return _loop_log(rec, metrics, lyap, high, monitor, supervisor, dt, k + 1, t,
-                     time.perf_counter() - wall0)
+    return _loop_log(st, metrics, lyap, supervisor, dt, k + 1, t, time.perf_counter() - wall0)
+
+
+@dataclass(frozen=True)
+class _Stages:
+    """The loop's stages for one run (see :mod:`control_loop.loop_stages`)."""
+
+    wheels: WheelSensors
+    poses: PosePredictor
+    high: HighLevel
+    act: Actuation
+    rec: LoopRecorder
+
+    @staticmethod
+    def build(
+        robot: RobotLike, drives: DrivesLike, low_level: LowLevel, reference: ReferencePath,
+        supervisor: SafetySupervisor, pose_source: PoseSource, nmpc: NmpcSolver | None,
+        p: SchedulerParams, n_steps: int, pose_gate: PoseGateParams | None,
+    ) -> _Stages:
+        """Stages sized for ``n_steps`` physics steps; the pose monitor starts at the robot's
+        pose and dead-reckons on the robot's own kinematics."""
+        monitor = PoseMonitor(
+            pose_gate if pose_gate is not None else PoseGateParams(),
+            source_noise(pose_source),
+            np.asarray(robot.pose, dtype=np.float64),
+            p.dt,
+            n_steps,
+            robot.params.kinematics,
+            predict=p.predict_pose,
+        )
+        k_nmpc = round(p.nmpc_period_s / p.dt)
+        k_ll = round(p.lowlevel_period_s / p.dt)
+        return _Stages(
+            wheels=WheelSensors(drives, p.wheel_noise_std, n_steps, p.seed),
+            poses=PosePredictor(pose_source, monitor),
+            high=HighLevel(nmpc, reference, n_steps // k_nmpc + 2),
+            act=Actuation(supervisor, low_level, p.zero_speed_cmd, k_ll * p.dt),
+            rec=LoopRecorder(n_steps // p.log_every + 2),
+        )
 
 
 def _loop_log(
-    rec: LoopRecorder, metrics: LoopMetrics, lyap: LyapunovCheck | None, high: HighLevel,
-    monitor: PoseMonitor, supervisor: SafetySupervisor, dt: float, n_done: int, t: float,
-    wall: float,
+    st: _Stages, metrics: LoopMetrics, lyap: LyapunovCheck | None,
+    supervisor: SafetySupervisor, dt: float, n_done: int, t: float, wall: float,
 ) -> LoopLog:
     """The run's :class:`LoopLog` from its stages once the loop has ended at time ``t``."""
     completed = metrics.stop_t is None
+    high, monitor = st.high, st.poses.monitor
     return LoopLog(
-        **rec.series(),
+        **st.rec.series(),
         nmpc_ms=high.solve_ms[: high.n_solves],
         completed=completed,
         stopped_by=None if completed else (supervisor.stop_reason or "safe stop"),
