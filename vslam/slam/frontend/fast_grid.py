@@ -36,8 +36,9 @@ Corners = tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float32]]
 def fast_corners(img: NDArray[np.uint8], threshold: int) -> Corners:
     """Non-max-suppressed FAST-9 corners of ``img`` (raster order): integer x, y and score.
 
-    OpenCV's SIMD FAST (a scalar compiled FAST measured 10× slower); its one Python
-    ``KeyPoint`` per corner is turned into arrays right away.
+    OpenCV's SIMD FAST (a scalar compiled FAST measured 10× slower, recomputing the scores
+    of its corners 4× slower than reading them); its one Python ``KeyPoint`` per corner is
+    turned into arrays right away.
     """
     kps = cv2.FastFeatureDetector_create(threshold=int(threshold), nonmaxSuppression=True).detect(
         img

@@ -54,7 +54,8 @@ def centroid_moments(
 ) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
     """Moments m01 = Σ v·I and m10 = Σ u·I over the circular patch around each (x, y).
 
-    ``img`` must be C-contiguous; the sums are exact (integers).
+    Rows ±v are read together (the patch is symmetric), as OpenCV's ICAngle does; ``img`` must
+    be C-contiguous; the sums are exact (integers).
     """
     n = xs.shape[0]
     r = umax.shape[0] - 1
@@ -63,19 +64,20 @@ def centroid_moments(
     m01 = np.zeros(n, dtype=np.int64)
     m10 = np.zeros(n, dtype=np.int64)
     for i in range(n):
-        a = 0
+        centre = ys[i] * w + xs[i]
         b = 0
-        for v in range(-r, r + 1):
-            half = umax[abs(v)]
-            row = (ys[i] + v) * w + xs[i]
-            row_sum = 0
-            row_mom = 0
+        for u in range(-r, r + 1):
+            b += u * np.int64(flat[centre + u])
+        a = 0
+        for v in range(1, r + 1):
+            half = umax[v]
+            v_sum = 0
             for u in range(-half, half + 1):
-                val = np.int64(flat[row + u])
-                row_sum += val
-                row_mom += u * val
-            a += v * row_sum
-            b += row_mom
+                lo = np.int64(flat[centre - v * w + u])
+                hi = np.int64(flat[centre + v * w + u])
+                v_sum += hi - lo
+                b += u * (hi + lo)
+            a += v * v_sum
         m01[i] = a
         m10[i] = b
     return m01, m10
