@@ -210,6 +210,135 @@ def _band_candidates(
     return pair_slot // 3, entry_right[pos]
 
 
+def _best_hamming(
+    left: Features,
+    right: Features,
+    pl: NDArray[np.int64],
+    pr: NDArray[np.int64],
+    max_hamming: int,
+) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:
+    """(left index, distance, right index) of each left keypoint's best candidate below the
+    threshold: smallest Hamming distance, the smallest right index among equals."""
+    dist = hamming_distance(left.descriptors[pl], right.descriptors[pr]).astype(np.int64)
+    n_r = len(right)
+    key = dist * (n_r + 1) + pr
+    group_start = np.flatnonzero(np.r_[True, pl[1:] != pl[:-1]])
+    best_key = np.minimum.reduceat(key, group_start)
+    cand_left = pl[group_start]
+    best_dist = best_key // (n_r + 1)
+    best_right = best_key % (n_r + 1)
+    good = best_dist < min(max_hamming, TH_HIGH)
+    return cand_left[good], best_dist[good], best_right[good]
+
+
+def _sad_curves(
+    pyr_l: Sequence[NDArray[np.uint8]],
+    pyr_r: Sequence[NDArray[np.uint8]],
+    lev: NDArray[np.int64],
+    su_l: NDArray[np.int64],
+    sv_l: NDArray[np.int64],
+    su_r0: NDArray[np.int64],
+    w: int,
+    big_l: int,
+) -> NDArray[np.int64]:
+    """SAD of the (2w+1)² windows (each minus its centre pixel) at every shift −L..L: (k, 2L+1).
+
+    One gather per image over all matches and levels (the pyramids as flat buffers), then one
+    shift at a time over all matches (cache-sized passes, not a loop over features).
+    """
+    flat_l, start_l, _, cols_l = flat_pyramid(pyr_l)
+    flat_r, start_r, _, cols_r = flat_pyramid(pyr_r)
+    k = lev.shape[0]
+    side = 2 * w + 1
+    n_shift = 2 * big_l + 1
+    c_l = cols_l[lev][:, None]
+    c_r = cols_r[lev][:, None]
+    dy, dx = (a.ravel() for a in np.mgrid[-w : w + 1, -w : w + 1])
+    # left windows minus their centre pixel: (k, side, side)
+    at_l = start_l[lev] + sv_l * c_l[:, 0] + su_l
+    win_l = flat_l[at_l[:, None] + dy * c_l + dx].astype(np.int16).reshape(k, side, side)
+    win_l -= win_l[:, w : w + 1, w : w + 1]
+    # right strips (k, side, side + 2L); the window of shift s starts at strip column s
+    sx = np.arange(-(big_l + w), big_l + w + 1)
+    at_r = start_r[lev] + sv_l * c_r[:, 0] + su_r0
+    ry = np.arange(-w, w + 1)
+    strip = flat_r[
+        at_r[:, None, None] + (ry[None, :] * c_r)[:, :, None] + sx[None, None, :]
+    ].astype(np.int16)
+    sad = np.empty((k, n_shift), dtype=np.int64)
+    tmp = np.empty((k, side, side), dtype=np.int16)
+    for sh in range(n_shift):  # 2L+1 shifts, not a loop over features
+        np.subtract(win_l, strip[:, :, sh : sh + side], out=tmp)
+        tmp += strip[:, w : w + 1, sh + w : sh + w + 1]  # + the right window's centre
+        np.abs(tmp, out=tmp)
+        sad[:, sh] = tmp.reshape(k, side * side).sum(axis=-1, dtype=np.int32)
+    return sad
+
+
+def _parabola_fit(
+    sad: NDArray[np.int64], big_l: int
+) -> tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.bool_]]:
+    """Best shift, sub-pixel offset of the parabola through it and its neighbours, and whether
+    the fit is accepted (minimum not at the search edge, vertex within 1 px)."""
+    n_shift = sad.shape[1]
+    inc = np.argmin(sad, axis=1)
+    rk = np.arange(sad.shape[0])
+    inc_c = np.clip(inc, 1, n_shift - 2)
+    d1 = sad[rk, inc_c - 1].astype(np.float64)
+    d2 = sad[rk, inc_c].astype(np.float64)
+    d3 = sad[rk, inc_c + 1].astype(np.float64)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        delta = (d1 - d3) / (2.0 * (d1 + d3 - 2.0 * d2))
+    fit_ok = (inc > 0) & (inc < n_shift - 1) & np.isfinite(delta) & (np.abs(delta) <= 1.0)
+    return inc, delta, fit_ok
+
+
+def _refine_sad(
+    left: Features,
+    right: Features,
+    pyr_l: Sequence[NDArray[np.uint8]],
+    pyr_r: Sequence[NDArray[np.uint8]],
+    cand_left: NDArray[np.int64],
+    best_right: NDArray[np.int64],
+    sf: NDArray[np.float64],
+    p: StereoParams,
+) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
+    """Sub-pixel right column and best SAD of every candidate (NaN / −1 where refused).
+
+    The SAD search runs on the left keypoint's level; windows that leave the image are refused.
+    """
+    w = p.sad_half_window
+    big_l = p.sad_search
+    lev = left.octave.astype(np.int64)[cand_left]
+    inv = 1.0 / sf[lev]
+    su_l = np.rint(left.xy[cand_left, 0].astype(np.float64) * inv).astype(np.int64)
+    sv_l = np.rint(left.xy[cand_left, 1].astype(np.float64) * inv).astype(np.int64)
+    su_r0 = np.rint(right.xy[best_right, 0].astype(np.float64) * inv).astype(np.int64)
+    rows_l = np.array([lv.shape[0] for lv in pyr_l], dtype=np.int64)[lev]
+    c_l = np.array([lv.shape[1] for lv in pyr_l], dtype=np.int64)[lev]
+    c_r = np.array([lv.shape[1] for lv in pyr_r], dtype=np.int64)[lev]
+    inside = (
+        (su_r0 - big_l - w >= 0)
+        & (su_r0 + big_l + w + 1 < c_r)
+        & (sv_l - w >= 0)
+        & (sv_l + w < rows_l)
+        & (su_l - w >= 0)
+        & (su_l + w < c_l)
+    )
+    u_best = np.full(cand_left.shape[0], np.nan)
+    sad_best = np.full(cand_left.shape[0], -1, dtype=np.int64)
+    idx = np.flatnonzero(inside)
+    if idx.shape[0] == 0:
+        return u_best, sad_best
+    lev, su_r0 = lev[idx], su_r0[idx]
+    sad = _sad_curves(pyr_l, pyr_r, lev, su_l[idx], sv_l[idx], su_r0, w, big_l)
+    inc, delta, fit_ok = _parabola_fit(sad, big_l)
+    u_sub = sf[lev] * (su_r0 + (inc - big_l) + delta)
+    u_best[idx[fit_ok]] = u_sub[fit_ok]
+    sad_best[idx[fit_ok]] = sad[np.arange(idx.shape[0]), inc][fit_ok]
+    return u_best, sad_best
+
+
 def match_stereo(
     left: Features,
     right: Features,
@@ -236,98 +365,21 @@ def match_stereo(
         raise SettingsError(
             f"left and right images differ in size: {pyr_l[0].shape} vs {pyr_r[0].shape}"
         )
-    n_rows = int(pyr_l[0].shape[0])
     n_lev = int(sf.shape[0])
     bf = float(camera.bf)
-    min_z = float(camera.baseline)
-    max_d = bf / min_z  # = fx
+    max_d = bf / float(camera.baseline)  # minZ = baseline: disparities up to fx
     min_d = 0.0
-
     # 1. candidates in the row band, octave within ±1, disparity in [min_d, max_d]
-    pl, pr = _band_candidates(left, right, n_rows, sf, p.band_factor, min_d, max_d)
-    oct_l = left.octave.astype(np.int64)
-    u_l = left.xy[:, 0].astype(np.float64)
-    u_r = right.xy[:, 0].astype(np.float64)
+    pl, pr = _band_candidates(left, right, int(pyr_l[0].shape[0]), sf, p.band_factor, min_d, max_d)
     if pl.shape[0] == 0:
         return _no_matches(n_l)
-
-    # 2. best Hamming distance per left keypoint (smallest right index among equals)
-    dist = hamming_distance(left.descriptors[pl], right.descriptors[pr]).astype(np.int64)
-    n_r = len(right)
-    key = dist * (n_r + 1) + pr
-    group_start = np.flatnonzero(np.r_[True, pl[1:] != pl[:-1]])
-    best_key = np.minimum.reduceat(key, group_start)
-    cand_left = pl[group_start]
-    best_dist = best_key // (n_r + 1)
-    best_right = best_key % (n_r + 1)
-    good = best_dist < min(p.max_hamming, TH_HIGH)
-    cand_left, best_dist, best_right = cand_left[good], best_dist[good], best_right[good]
-
-    # 3. SAD refinement on the left keypoint's level, all levels in one gather
-    w = p.sad_half_window
-    big_l = p.sad_search
-    side = 2 * w + 1
-    n_shift = 2 * big_l + 1
-    flat_l, start_l, rows_l, cols_l = flat_pyramid(pyr_l[:n_lev])
-    flat_r, start_r, _, cols_r = flat_pyramid(pyr_r[:n_lev])
-    lev = oct_l[cand_left]
-    inv = 1.0 / sf[lev]
-    su_l = np.rint(u_l[cand_left] * inv).astype(np.int64)
-    sv_l = np.rint(left.xy[cand_left, 1].astype(np.float64) * inv).astype(np.int64)
-    su_r0 = np.rint(u_r[best_right] * inv).astype(np.int64)
-    c_l = cols_l[lev]
-    c_r = cols_r[lev]
-    inside = (
-        (su_r0 - big_l - w >= 0)
-        & (su_r0 + big_l + w + 1 < c_r)
-        & (sv_l - w >= 0)
-        & (sv_l + w < rows_l[lev])
-        & (su_l - w >= 0)
-        & (su_l + w < c_l)
+    # 2. best Hamming distance per left keypoint; 3. SAD refinement on its level
+    cand_left, best_dist, best_right = _best_hamming(left, right, pl, pr, p.max_hamming)
+    u_best, sad_best = _refine_sad(
+        left, right, pyr_l[:n_lev], pyr_r[:n_lev], cand_left, best_right, sf, p
     )
-    m = cand_left.shape[0]
-    u_best = np.full(m, np.nan)
-    sad_best = np.full(m, -1, dtype=np.int64)
-    idx = np.flatnonzero(inside)
-    k = idx.shape[0]
-    if k:
-        lev, su_l, sv_l, su_r0 = lev[idx], su_l[idx], sv_l[idx], su_r0[idx]
-        c_l, c_r = c_l[idx, None], c_r[idx, None]
-        dy, dx = (a.ravel() for a in np.mgrid[-w : w + 1, -w : w + 1])
-        # left windows minus their centre pixel: (k, side, side)
-        at_l = start_l[lev] + sv_l * c_l[:, 0] + su_l
-        win_l = flat_l[at_l[:, None] + dy * c_l + dx].astype(np.int16).reshape(k, side, side)
-        win_l -= win_l[:, w : w + 1, w : w + 1]
-        # right strips (k, side, side + 2L); the window of shift s starts at strip column s
-        sx = np.arange(-(big_l + w), big_l + w + 1)
-        at_r = start_r[lev] + sv_l * c_r[:, 0] + su_r0
-        ry = np.arange(-w, w + 1)
-        strip = flat_r[
-            at_r[:, None, None] + (ry[None, :] * c_r)[:, :, None] + sx[None, None, :]
-        ].astype(np.int16)
-        # SAD of every shift, one shift at a time over all matches (cache-sized passes)
-        sad = np.empty((k, n_shift), dtype=np.int64)
-        tmp = np.empty((k, side, side), dtype=np.int16)
-        for sh in range(n_shift):  # 2L+1 shifts, not a loop over features
-            np.subtract(win_l, strip[:, :, sh : sh + side], out=tmp)
-            tmp += strip[:, w : w + 1, sh + w : sh + w + 1]  # + the right window's centre
-            np.abs(tmp, out=tmp)
-            sad[:, sh] = tmp.reshape(k, side * side).sum(axis=-1, dtype=np.int32)
-        inc = np.argmin(sad, axis=1)
-        rk = np.arange(k)
-        inc_c = np.clip(inc, 1, n_shift - 2)
-        d1 = sad[rk, inc_c - 1].astype(np.float64)
-        d2 = sad[rk, inc_c].astype(np.float64)
-        d3 = sad[rk, inc_c + 1].astype(np.float64)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            delta = (d1 - d3) / (2.0 * (d1 + d3 - 2.0 * d2))
-        fit_ok = (inc > 0) & (inc < n_shift - 1) & np.isfinite(delta) & (np.abs(delta) <= 1.0)
-        u_sub = sf[lev] * (su_r0 + (inc - big_l) + delta)
-        u_best[idx[fit_ok]] = u_sub[fit_ok]
-        sad_best[idx[fit_ok]] = sad[rk, inc][fit_ok]
-
     # 4. disparity range, depth, median-SAD outlier rejection
-    u_left_c = u_l[cand_left]
+    u_left_c = left.xy[cand_left, 0].astype(np.float64)
     disp = u_left_c - u_best
     acc = np.isfinite(disp) & (disp >= min_d) & (disp < max_d)
     tiny = acc & (disp <= 0)
@@ -335,8 +387,7 @@ def match_stereo(
     u_best = np.where(tiny, u_left_c - 0.01, u_best)
     if np.any(acc):
         sads = np.sort(sad_best[acc])
-        th_sad = p.sad_median_factor * float(sads[sads.shape[0] // 2])
-        acc &= sad_best <= th_sad
+        acc &= sad_best <= p.sad_median_factor * float(sads[sads.shape[0] // 2])
     out = _no_matches(n_l)
     sel = cand_left[acc]
     out.u_right[sel] = u_best[acc].astype(np.float32)
