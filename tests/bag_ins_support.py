@@ -1,5 +1,5 @@
 """Tiny hand-made stereo bags with INS topics (NavSatFix, Imu, /tf_static) for the INS tests
-and the bad-input corpus: no rendering, a few 64×48 frames."""
+and the bad-input corpus: no rendering, a few 320×240 noise frames."""
 
 from __future__ import annotations
 
@@ -13,8 +13,10 @@ from vslam.io.writers import BagStereoWriter
 
 __all__ = ["CAM", "write_ins_bag"]
 
-CAM = StereoCamera(fx=50.0, fy=50.0, cx=31.5, cy=23.5, baseline=0.3, width=64, height=48)
-_IMG = (np.arange(64 * 48, dtype=np.uint32).reshape(48, 64) * 7 % 251).astype(np.uint8)
+#: 320×240: the SLAM's default pyramid (8 levels at 1.2) needs >= 240 px per side, so a run
+#: gets past the images to what the case is about.
+CAM = StereoCamera(fx=200.0, fy=200.0, cx=159.5, cy=119.5, baseline=0.3, width=320, height=240)
+_IMG = np.random.default_rng(7).integers(0, 256, (240, 320), dtype=np.uint8)
 
 
 def write_ins_bag(path: Path, fixes: Sequence[str] = ("/ins/fix",), imus: Sequence[str] = (

@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 
 from tests.bad_input import Case, check_case
+from tests.bag_ins_support import write_ins_bag
 from tests.conftest import SHARED_DATA
 
 SHARED_OR_NONE = SHARED_DATA if SHARED_DATA.is_dir() else None
@@ -165,6 +166,13 @@ def _run(name: str, argv: str, *expect: str) -> Case:
                 expect=expect, setup=_settings_files, tags=("run",))
 
 
+def _ins_bag(**kw: object) -> Callable[[Path], None]:
+    """Setup writing the tiny INS bag ``{tmp}/b`` (``tests/bag_ins_support.write_ins_bag``)."""
+    def setup(tmp: Path) -> None:
+        write_ins_bag(tmp / "b", **kw)  # type: ignore[arg-type]
+    return setup
+
+
 OUT = "--out {tmp}/o"
 KITTI_ARGS = ["run", "kitti:{tmp}/kitti#90", "--out", "{tmp}/o", "--strict", "--quiet",
               "--no-local-ba", "--no-loop-closure"]
@@ -234,6 +242,23 @@ CASES: list[Case] = [
     Case("sweep_realtime_with_optuna",
          ["sweep", "synthetic:lemniscate", "--realtime", "--search", "optuna", "--out",
           "{tmp}/s"], ("--realtime", "not available with --search optuna"), tags=("sweep",)),
+    # the INS of a bag (issue 14 item 5): which topic, and a fix that is one
+    Case("bag_two_navsatfix_topics", ["run", "bag:{tmp}/b", "--out", "{tmp}/o", "--quiet"],
+         ("2 NavSatFix topics", "/gps_a/fix, /gps_b/fix", "give ins=TOPIC"),
+         setup=_ins_bag(fixes=("/gps_a/fix", "/gps_b/fix")),
+         tags=("run", "bag")),
+    Case("bag_navsatfix_without_fix", ["run", "bag:{tmp}/b", "--out", "{tmp}/o", "--quiet"],
+         ("/ins/fix", "no NavSatFix message has a fix", "STATUS_NO_FIX"),
+         setup=_ins_bag(status=-1), tags=("run", "bag")),
+    Case("bag_ins_topic_not_navsatfix",
+         ["run", "bag:{tmp}/b?ins=/cam0/image_raw", "--out", "{tmp}/o", "--quiet"],
+         ("ins=/cam0/image_raw", "expected a NavSatFix topic", "NavSatFix topics: /ins/fix"),
+         setup=_ins_bag(), tags=("run", "bag")),
+    Case("bag_without_ins_reference_ins",
+         ["run", "bag:{tmp}/b", "--out", "{tmp}/o", "--quiet", "--reference", "ins"],
+         ("--reference ins", "no INS channel"),
+         setup=_ins_bag(fixes=(), imus=()),
+         tags=("run", "bag")),
     # closed-loop reads --settings through the same loader
     Case("closed_loop_unparsable_settings",
          ["closed-loop", "--settings", "{tmp}/unparsable.yaml", "--out", "{tmp}/cl"],
