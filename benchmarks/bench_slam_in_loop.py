@@ -1,11 +1,13 @@
 """Cost of the SLAM in the closed loop: per-capture render ms and track ms at 752×480 for
 nFeatures 1000 and 2000, the projected wall time of a closed-loop lap with SLAM in the loop,
-a demo-sized lap fraction, and (``--loop-laps``) one short real closed-loop run fed by SLAM.
+a demo-sized lap fraction, (``--loop-laps``) one short real closed-loop run fed by SLAM, and
+(``--compare-workers``) the demo's closed loop (config full, 0.12 laps, asphalt and soft soil)
+with the SLAM inline vs on its background thread: real-time factor, NMPC p50/p99, outcome.
 
 Captures drive the closed loop's lemniscate (``control_loop.reference``) at the cruise speed
 from its start. The machine may be shared: the load average is printed, figures are
 pessimistic then. Run: ``.venv/bin/python benchmarks/bench_slam_in_loop.py [--captures N]
-[--loop-laps F]``.
+[--loop-laps F] [--compare-workers [--laps 0.12]]``.
 """
 
 from __future__ import annotations
@@ -91,6 +93,35 @@ def short_loop(world: SyntheticWorld, laps: float, config: str, terrain: str,
     print(json.dumps({k: m[k] for k in keys}, indent=1))
 
 
+def compare_workers(laps: float, configs: list[str], terrains: list[str]) -> None:
+    """The demo's closed loop fed by SLAM, inline vs background thread, same conditions."""
+    from control_loop.safety import SafetyParams
+    from control_loop.scenarios import run_scenario
+    from control_loop.slam_source import make_slam_pose_source
+
+    print(f"\nclosed loop with SLAM ({laps} laps, SLAM defaults, queue latest, time scale 1, "
+          "pose timeout 0.5 s as the CLI):")
+    for terrain in terrains:
+        for config in configs:
+            for worker in ("inline", "thread"):
+                load0 = os.getloadavg()[0]
+                src = make_slam_pose_source(Settings(), params=SlamSourceParams(worker=worker))
+                w0 = time.perf_counter()
+                res = run_scenario(terrain, config, pose_source=src, laps=laps,
+                                   safety_params=SafetyParams(pose_timeout_s=0.5))
+                wall = time.perf_counter() - w0
+                src.close()
+                st = src.stats()
+                print(f"  {terrain:9s} {config:8s} {worker:6s}: {res.sim_time_s:5.1f} s sim in "
+                      f"{wall:5.1f} s wall = {res.sim_time_s / wall:.2f}x real time; NMPC ms "
+                      f"p50 {res.nmpc_ms_p50 or float('nan'):.2f} p99 "
+                      f"{res.nmpc_ms_p99 or float('nan'):.2f}; completed={res.completed} "
+                      f"stopped_by={res.stopped_by} max_E={res.max_E:.3f} m; frames {st.frames}"
+                      f"/{st.captures}, delay p50 {st.delay_ms_p50 or float('nan'):.0f} ms, "
+                      f"late {st.late} (max {st.late_ms_max:.0f} ms); load "
+                      f"{load0:.1f}->{os.getloadavg()[0]:.1f}", flush=True)
+
+
 def main() -> None:
     """Parse options, run the benchmarks, print the figures."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -104,8 +135,17 @@ def main() -> None:
     ap.add_argument("--time-scale", type=float, default=1.0,
                     help="scale on the measured track time for the loop run")
     ap.add_argument("--skip-capture", action="store_true", help="only the loop run")
+    ap.add_argument("--compare-workers", action="store_true",
+                    help="only the demo loop, SLAM inline vs on its background thread")
+    ap.add_argument("--laps", type=float, default=0.12, help="laps for --compare-workers")
+    ap.add_argument("--configs", default="full", help="comma list for --compare-workers")
+    ap.add_argument("--terrains", default="asphalt,soft-soil",
+                    help="comma list for --compare-workers")
     args = ap.parse_args()
     print(f"load average before: {os.getloadavg()}, cpus: {os.cpu_count()}")
+    if args.compare_workers:
+        compare_workers(args.laps, args.configs.split(","), args.terrains.split(","))
+        return
     w0 = time.perf_counter()
     world = control_world(LP)
     print(f"world build (around the control lemniscate): {time.perf_counter() - w0:.1f} s")

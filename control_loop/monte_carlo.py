@@ -361,7 +361,7 @@ def run_one(spec: McRunSpec, progress: Callable[[float], None] | None = None) ->
         )
         explained = None
         if inner is not None:
-            from control_loop.slam_source import explain_stale_stop
+            from control_loop.slam_results import explain_stale_stop
 
             explained = explain_stale_stop(inner, res.stopped_by, res.brake_s,
                                            o.pose_timeout_s)

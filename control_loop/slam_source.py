@@ -26,7 +26,6 @@ from __future__ import annotations
 import bisect
 import logging
 import math
-import time
 from collections import deque
 from dataclasses import asdict, dataclass, replace
 from typing import Any, Literal
@@ -35,12 +34,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from control_loop.reference import LemniscateParams, lemniscate_path
-from vslam.camera import StereoCamera, StereoFrame
-from vslam.errors import AssociationError, ControlError
+from control_loop.slam_results import explain_stale_stop, received_pose_metrics
+from control_loop.slam_worker import FrameOutcome, SlamWorker, track_frame
+from vslam.camera import StereoCamera
+from vslam.errors import ControlError
 from vslam.io.synthetic import CameraMount, SyntheticWorld, WorldParams, camera_pose_from_robot
 from vslam.io.synthetic.paths import site_xy
 from vslam.io.synthetic.rig import robot_poses
-from vslam.metrics import ape, rpe
 from vslam.slam.settings import Settings
 from vslam.slam.system import Slam
 from vslam.trajectory import Trajectory
@@ -62,7 +62,9 @@ log = logging.getLogger(__name__)
 
 F64 = NDArray[np.float64]
 QueuePolicy = Literal["latest", "all", "independent"]
+WorkerKind = Literal["thread", "inline"]
 _QUEUES = ("latest", "all", "independent")
+_WORKERS = ("thread", "inline")
 _EPS = 1e-9
 
 
@@ -81,6 +83,9 @@ class SlamSourceParams:
     the whole ``track`` call counts). ``delay_hint_s`` is
     exposed as ``delay_s`` (the scheduler keeps that much wheel history, plus 0.5 s, for
     replaying odometry from a pose's stamp), so set it near the worst delay you expect.
+    ``worker``: ``"thread"`` renders and tracks on a background thread while the loop simulates
+    on (it waits only where a pose could be due or the next capture needs the SLAM's state),
+    ``"inline"`` inside ``measure`` (the loop stands still meanwhile); the delays are the same.
     """
 
     rate_hz: float = 20.0
@@ -89,6 +94,7 @@ class SlamSourceParams:
     queue: QueuePolicy = "latest"
     delay_hint_s: float = 0.5
     mapping_in_thread: bool = True
+    worker: WorkerKind = "thread"
 
     def __post_init__(self) -> None:
         checks = (
@@ -101,10 +107,11 @@ class SlamSourceParams:
             v = float(val)
             if not (math.isfinite(v) and ok(v)):
                 raise ControlError(f"SlamSourceParams.{name}: out of range, got {val}")
-        if self.queue not in _QUEUES:
-            raise ControlError(
-                f"SlamSourceParams.queue: expected one of {', '.join(_QUEUES)}, got {self.queue!r}"
-            )
+        for name, val, allowed in (("queue", self.queue, _QUEUES),
+                                   ("worker", self.worker, _WORKERS)):
+            if val not in allowed:
+                raise ControlError(f"SlamSourceParams.{name}: expected one of "
+                                   f"{', '.join(allowed)}, got {val!r}")
 
 
 @dataclass(frozen=True, slots=True)
@@ -117,8 +124,10 @@ class CaptureRecord:
     busy), ``"unanchored"`` (pose from a map other than the anchored one), ``"superseded"``
     (a newer pose was ready first) or ``"pending"`` (ready after the last ``measure`` call).
     ``ready`` is the simulation time the result is available (stamp + queueing + proc time ×
-    scale + latency); ``delivered_at`` the
-    ``measure`` time that returned it.
+    scale + latency); ``delivered_at`` the ``measure`` time that returned it; ``late_ms`` how
+    long after ``ready`` the loop learnt the result when it had already stepped past ``ready``
+    without it (0 otherwise; only a background worker's keyframe frame can be late: its
+    insertion time is not known until the frame is done, see :class:`SlamSourceStats`).
     """
 
     index: int
@@ -131,6 +140,7 @@ class CaptureRecord:
     proc_ms: float = math.nan
     ready: float = math.nan
     delivered_at: float = math.nan
+    late_ms: float = 0.0
     pose: F64 | None = None
     T_w_cam: F64 | None = None
 
@@ -142,7 +152,10 @@ class SlamSourceStats:
     ``captures``: 20 Hz capture times reached; ``frames``: frames fed to the SLAM (captures
     minus ``dropped_busy``); ``tracked``: frames with a pose; ``track_ms``: the whole
     ``Slam.track`` call; ``proc_ms``: its part that delays the pose; ``delay_ms``: delivery
-    time − capture stamp of delivered poses (queueing + proc × scale + latency)."""
+    time − capture stamp of delivered poses (queueing + proc × scale + latency); ``late``:
+    delivered poses the loop learnt of more than one step after their ready time (a keyframe
+    frame on the background worker: its insertion time is not known until the frame is done),
+    ``late_ms_max`` the most such a pose came late by (0 when none)."""
 
     captures: int
     frames: int
@@ -163,6 +176,8 @@ class SlamSourceStats:
     delay_ms_p50: float | None
     delay_ms_p95: float | None
     delay_ms_max: float | None
+    late: int = 0
+    late_ms_max: float = 0.0
 
     def to_json(self) -> dict[str, Any]:
         """All fields as a JSON-safe dict."""
@@ -251,14 +266,20 @@ class SlamPoseSource:
         self._records: list[CaptureRecord] = []
         self._last_stamp = -math.inf
         self._last_yaw: float | None = None
+        self._worker = SlamWorker(world, slam) if self.params.worker == "thread" else None
+        self._in_flight: tuple[int, float] | None = None  # (record index, processing start)
+        self._t_prev = -math.inf  # the previous measure() time
 
     # ------------------------------------------------------------------ protocol
     def measure(self, t: float, true_pose: F64) -> tuple[F64, float] | None:
         """Deliver ``(pose (3,), stamp)`` at time ``t`` if a SLAM result is ready, else None."""
         cap = self._k * self._period
         if t + _EPS >= cap:
+            self._collect(t, None)  # the queue decision needs the previous frame's result
             self._k += 1
-            self._capture(cap, self._check_pose(true_pose, "true_pose"))
+            self._capture(cap, self._check_pose(true_pose, "true_pose"), t)
+        self._await_due(t)
+        self._t_prev = float(t)
         q = self._pending
         out: int | None = None
         while q and t + _EPS >= q[0][0]:
@@ -286,7 +307,8 @@ class SlamPoseSource:
             raise ControlError(f"SLAM pose source {what}: expected finite (x, y, yaw), got {pose}")
         return arr.copy()
 
-    def _capture(self, stamp: float, true_pose: F64) -> None:
+    def _capture(self, stamp: float, true_pose: F64, t: float) -> None:
+        """Queue decision for the frame captured at ``stamp``, then render + track it."""
         k = len(self._records)
         if self._start is None:
             self._start = true_pose.copy()
@@ -302,26 +324,59 @@ class SlamPoseSource:
         else:
             start = stamp
         T_w_c = camera_pose_from_robot(*true_pose, self._mount)
-        r0 = time.perf_counter()
-        left, right = self.world.render(T_w_c, index=k)[:2]
-        map_times = self.slam.timings.get("map", [])
-        n_map = len(map_times)
-        r1 = time.perf_counter()
-        res = self.slam.track(StereoFrame(stamp, left, right, k))
-        r2 = time.perf_counter()
-        track_ms = (r2 - r1) * 1e3
-        map_ms = float(sum(map_times[n_map:]))
-        proc_ms = max(0.0, track_ms - map_ms) if p.mapping_in_thread else track_ms
+        self._records.append(CaptureRecord(k, stamp, true_pose, "processing"))
+        self._in_flight = (k, start)
+        if self._worker is not None:
+            self._worker.submit(T_w_c, stamp, k)
+        else:
+            self._finish(track_frame(self.world, self.slam, T_w_c, stamp, k), t)
+
+    def _await_due(self, t: float) -> None:
+        """Wait for the frame in flight while its pose could be due at ``t``: tracking for E s
+        so far means at least E × time_scale of processing (all of it counts unless it turns
+        out to be a keyframe's insertion), so the loop may run on to start + that + latency."""
+        if self._in_flight is None or self._worker is None:
+            return
+        _, start = self._in_flight
+        p = self.params
+        while self._in_flight is not None:
+            tracked_s = self._worker.tracking_for_s()  # read before asking whether it is done:
+            self._collect(t, 0.0)  # still running then means track time > tracked_s
+            if self._in_flight is None:
+                return
+            ahead = (t + _EPS - start - p.latency_s) / p.time_scale - tracked_s
+            if ahead < 0.0:
+                return
+            self._collect(t, max(ahead, 1e-4))
+
+    def _collect(self, t: float, timeout: float | None) -> None:
+        """Take the in-flight frame's outcome (waiting up to ``timeout`` s; None: until done)."""
+        if self._in_flight is None:
+            return
+        if self._worker is not None:
+            out = self._worker.wait(timeout)
+            if out is None:
+                return
+            self._finish(out, t)
+
+    def _finish(self, out: FrameOutcome, t: float) -> None:
+        """Timings → processing finish and ready time; the pose mapped; queued for delivery."""
+        assert self._in_flight is not None
+        k, start = self._in_flight
+        self._in_flight = None
+        p = self.params
+        proc_ms = max(0.0, out.track_ms - out.map_ms) if p.mapping_in_thread else out.track_ms
         finish = start + proc_ms * 1e-3 * p.time_scale
         self._busy_until = finish
         ready = finish + p.latency_s
-        rec = CaptureRecord(
-            k, stamp, true_pose, "lost", render_ms=(r1 - r0) * 1e3, track_ms=track_ms,
-            map_ms=map_ms, proc_ms=proc_ms, ready=ready,
+        rec = replace(
+            self._records[k], status="lost", render_ms=out.render_ms, track_ms=out.track_ms,
+            map_ms=out.map_ms, proc_ms=proc_ms, ready=ready,
+            late_ms=(t - ready) * 1e3 if self._t_prev + _EPS >= ready else 0.0,
         )
-        if res is not None:
-            rec = self._map_pose(rec, res.T_wc)
-        self._records.append(rec)
+        if out.T_slam_cam is not None:
+            rec = self._map_pose(rec, out.T_slam_cam)
+        self._records[k] = rec
         if rec.status == "pending":
             if p.queue == "independent":
                 keys = [r for r, _ in self._pending]
@@ -358,14 +413,21 @@ class SlamPoseSource:
     def _set(self, i: int, **changes: Any) -> None:
         self._records[i] = replace(self._records[i], **changes)
 
+    def _settle(self) -> None:
+        """Finish the frame in flight (its pose stays pending, as inline after the last call)."""
+        if self._in_flight is not None:
+            self._collect(self._t_prev, None)
+
     # ------------------------------------------------------------------ results
     @property
     def records(self) -> tuple[CaptureRecord, ...]:
         """Every capture so far, in capture order."""
+        self._settle()
         return tuple(self._records)
 
     def delivered(self) -> list[tuple[float, F64, F64]]:
         """``(stamp, pose, true_pose)`` of every pose the controller received, in order."""
+        self._settle()
         return [
             (r.stamp, r.pose.copy(), r.true_pose.copy())
             for r in self._records
@@ -374,12 +436,14 @@ class SlamPoseSource:
 
     def delays(self) -> F64:
         """(N,) delay (s) of each delivered pose: delivery time − capture stamp."""
+        self._settle()
         return np.array(
             [r.delivered_at - r.stamp for r in self._records if r.status == "delivered"]
         )
 
     def received_trajectory(self, name: str = "slam_received") -> Trajectory:
         """Delivered robot base poses at their capture stamps (3-D, z = 0)."""
+        self._settle()
         d = [r for r in self._records if r.status == "delivered" and r.pose is not None]
         if not d:
             return Trajectory.empty(name)
@@ -390,6 +454,7 @@ class SlamPoseSource:
 
     def true_trajectory(self, name: str = "truth") -> Trajectory:
         """True robot base poses at every capture (3-D, z = 0)."""
+        self._settle()
         if not self._records:
             return Trajectory.empty(name)
         arr = np.stack([r.true_pose for r in self._records])
@@ -402,6 +467,7 @@ class SlamPoseSource:
     def slam_camera_trajectory(self, name: str = "slam_camera") -> Trajectory:
         """The SLAM's left-camera poses in the world frame (``T_W_cam0 · T_slam_cam``), every
         anchored tracked capture (delivered or not)."""
+        self._settle()
         d = [r for r in self._records if r.T_w_cam is not None]
         if not d:
             return Trajectory.empty(name)
@@ -413,6 +479,7 @@ class SlamPoseSource:
 
     def true_camera_trajectory(self, name: str = "camera_truth") -> Trajectory:
         """True left-camera poses ``T_w_cleft`` at every capture."""
+        self._settle()
         if not self._records:
             return Trajectory.empty(name)
         arr = np.stack([r.true_pose for r in self._records])
@@ -431,12 +498,14 @@ class SlamPoseSource:
 
     def stats(self) -> SlamSourceStats:
         """Counters and timing percentiles so far."""
+        self._settle()
         recs = self._records
         processed = [r for r in recs if r.status != "busy"]
         track = [r.track_ms for r in processed]
         proc = [r.proc_ms for r in processed]
         render = [r.render_ms for r in processed]
         delays = [1e3 * (r.delivered_at - r.stamp) for r in recs if r.status == "delivered"]
+        late = [r.late_ms for r in recs if r.status == "delivered" and r.late_ms > 0.0]
         slam = self.slam
         return SlamSourceStats(
             captures=len(recs),
@@ -458,10 +527,15 @@ class SlamPoseSource:
             delay_ms_p50=_pct(delays, 50),
             delay_ms_p95=_pct(delays, 95),
             delay_ms_max=max(delays) if delays else None,
+            late=len(late),
+            late_ms_max=max(late, default=0.0),
         )
 
     def close(self) -> None:
-        """Stop the SLAM's and the world's helper threads."""
+        """Stop the worker, the SLAM's and the world's helper threads."""
+        self._settle()
+        if self._worker is not None:
+            self._worker.close()
         self.slam.close()
         self.world.close()
 
@@ -490,111 +564,3 @@ def make_slam_pose_source(
     slam = Slam(s, w.camera, local_ba=local_ba)
     start = start_pose if start_pose is not None else lemniscate_path(path_params).start_pose
     return SlamPoseSource(slam, w, start, params)
-
-
-def _rmse(result: Any) -> float:
-    return float(result.stats.rmse)
-
-
-def received_pose_metrics(source: SlamPoseSource) -> dict[str, Any]:
-    """Accuracy of the poses the controller received, plus the SLAM's own figures and stats.
-
-    ``pose_ape_rmse``: unaligned translation APE (m) of the received base poses in the world
-    frame (the controller uses them as they are); ``pose_ape_se3_rmse``: the same after SE(3)
-    alignment; ``pose_rpe_rmse``: translation RPE over 1 m; ``pose_yaw_rmse_deg``: heading
-    error; ``slam_ape_se3_rmse``: the SLAM run's own figure (its online camera trajectory in
-    its own frame against the true camera trajectory, SE(3)-aligned, as ``vslam run`` scores
-    it); ``slam_cam_ape_rmse``: the anchored camera trajectory, unaligned. None when undefined.
-    """
-    out: dict[str, Any] = {
-        "pose_ape_rmse": None,
-        "pose_ape_se3_rmse": None,
-        "pose_rpe_rmse": None,
-        "pose_yaw_rmse_deg": None,
-        "slam_ape_se3_rmse": None,
-        "slam_cam_ape_rmse": None,
-    }
-    truth = source.true_trajectory()
-    rec = source.received_trajectory()
-    if len(rec) >= 1:
-        out["pose_ape_rmse"] = _rmse(ape(truth, rec))
-        out["pose_yaw_rmse_deg"] = _rmse(ape(truth, rec, relation="rot-deg"))
-    if len(rec) >= 3:
-        out["pose_ape_se3_rmse"] = _rmse(ape(truth, rec, align="se3"))
-        try:
-            out["pose_rpe_rmse"] = _rmse(rpe(truth, rec, delta=1.0, unit="m"))
-        except AssociationError:
-            out["pose_rpe_rmse"] = None  # shorter than 1 m
-    cam_truth = source.true_camera_trajectory()
-    cam = source.slam_camera_trajectory()
-    if len(cam) >= 1:
-        out["slam_cam_ape_rmse"] = _rmse(ape(cam_truth, cam))
-    online = source.slam.online_trajectory()
-    if len(online) >= 3:
-        out["slam_ape_se3_rmse"] = _rmse(ape(cam_truth, online, align="se3"))
-    out.update(source.stats().to_json())
-    return out
-
-
-def _round_down(x: float) -> float:
-    """``x`` rounded down to two significant figures (a flag value a user can type)."""
-    if not (math.isfinite(x) and x > 0.0):
-        return 0.0
-    mag = 10.0 ** (math.floor(math.log10(x)) - 1)
-    return math.floor(x / mag + 1e-9) * mag
-
-
-def explain_stale_stop(
-    source: Any, stopped_by: str | None, brake_s: float | None, pose_timeout_s: float
-) -> str | None:
-    """Why a SLAM-fed run stopped on a stale pose, as one sentence for the user: the
-    processing time (× ``time_scale``) of the frame that kept the next pose from arriving,
-    the run's p99, and the ``--slam-time-scale`` / ``--pose-timeout-s`` that would rerun it
-    without the stop. None when the stop was not a stale pose. ``source`` is a
-    :class:`SlamPoseSource` (or anything with its ``records`` and ``params``)."""
-    if not stopped_by or not stopped_by.startswith("stale pose"):
-        return None
-    recs: tuple[CaptureRecord, ...] = tuple(source.records)
-    params: SlamSourceParams = source.params
-    scale = float(params.time_scale)
-    t_stop = float(brake_s) if brake_s is not None else (recs[-1].stamp if recs else 0.0)
-    done = [r for r in recs if r.status == "delivered" and r.delivered_at <= t_stop + _EPS]
-    last = done[-1].stamp if done else None
-    after = [r for r in recs if (last is None or r.stamp > last + _EPS)
-             and r.stamp <= t_stop + _EPS]
-    worked = [r for r in after if math.isfinite(r.proc_ms)]
-    all_proc = [r.proc_ms for r in recs if math.isfinite(r.proc_ms)]
-    p99 = (float(np.percentile(all_proc, 99)) * 1e-3 * scale) if all_proc else math.nan
-    since = "the start" if last is None else f"t={last:.2f} s"
-    head = (f"stale pose: no pose captured after {since} had arrived by t={t_stop:.2f} s "
-            f"(--pose-timeout-s {pose_timeout_s:g})")
-    if not worked:
-        return (f"{head}; the SLAM processed none of the {len(after)} frames captured since "
-                f"(busy with an earlier frame); rerun with a smaller --slam-time-scale or a "
-                f"larger --pose-timeout-s")
-    worst = max(worked, key=lambda r: r.proc_ms)
-    took = worst.proc_ms * 1e-3 * scale
-    lost = sum(r.status in ("lost", "unanchored") for r in after)
-    text = (f"stale pose: the SLAM took {took:.2f} s (p99 track {p99:.2f} s) for the frame "
-            f"captured at t={worst.stamp:.2f} s")
-    if scale != 1.0:
-        text += f" ({worst.proc_ms:.0f} ms measured here × --slam-time-scale {scale:g})"
-    text += (f", and no pose captured after {since} had arrived by t={t_stop:.2f} s "
-             f"(--pose-timeout-s {pose_timeout_s:g})")
-    if lost:
-        text += f"; {lost} of the {len(after)} frames since were lost by the tracker"
-    # A pose must arrive within the timeout of the last one: with one SLAM thread a frame can
-    # wait up to one processing time before its own, so aim for twice the worst within it.
-    ready = [r.ready for r in worked if r.pose is not None and math.isfinite(r.ready)]
-    gap = (min(ready) - (last if last is not None else 0.0)) if ready else math.nan
-    new_scale = _round_down(scale * 0.5 * pose_timeout_s / took) if took > 0.0 else 0.0
-    hints = []
-    if 0.0 < new_scale < scale:
-        hints.append(f"--slam-time-scale {new_scale:g} to emulate a computer "
-                     f"{1.0 / new_scale:.3g}× as fast as this one")
-    if math.isfinite(gap) and gap > pose_timeout_s:
-        hints.append(f"--pose-timeout-s {math.ceil(gap * 1.2 * 20.0) / 20.0:g} "
-                     f"(a longer wait before braking on a real pose loss)")
-    if hints:
-        text += "; rerun with " + ", or ".join(hints)
-    return text

@@ -95,6 +95,8 @@ def test_bad_params_are_rejected() -> None:
         SlamSourceParams(queue="fifo")  # type: ignore[arg-type]
     with pytest.raises(ControlError, match="rate_hz"):
         SlamSourceParams(rate_hz=0.0)
+    with pytest.raises(ControlError, match="worker"):
+        SlamSourceParams(worker="process")  # type: ignore[arg-type]
 
 
 # ----------------------------------------------------------------------- perfect fake SLAM
@@ -118,9 +120,11 @@ class PerfectSlam:
     """A SLAM that returns the exact camera pose in its first camera's frame after sleeping
     ``work_s`` (so the measured track time is known to be at least that)."""
 
-    def __init__(self, world: FakeWorld, work_s: Callable[[int], float]) -> None:
+    def __init__(self, world: FakeWorld, work_s: Callable[[int], float],
+                 map_s: Callable[[int], float] = lambda k: 0.0) -> None:
         self.world = world
         self.work_s = work_s
+        self.map_s = map_s  # an inline keyframe part (timed into timings["map"])
         self.T0: np.ndarray | None = None
         self.n = 0
         self.n_maps, self.relocalizations, self.n_keyframes = 1, 0, 0
@@ -128,6 +132,10 @@ class PerfectSlam:
 
     def track(self, frame: object) -> Pose | None:
         time.sleep(self.work_s(self.n))
+        if (m := self.map_s(self.n)) > 0.0:
+            t0 = time.perf_counter()
+            time.sleep(m)
+            self.timings["map"].append((time.perf_counter() - t0) * 1e3)
         self.n += 1
         T = self.world.last
         assert T is not None
@@ -139,15 +147,20 @@ class PerfectSlam:
         pass
 
 
-def fake_source(queue: str, work_s: Callable[[int], float]) -> SlamPoseSource:
+def fake_source(queue: str, work_s: Callable[[int], float], worker: str = "thread",
+                map_s: Callable[[int], float] = lambda k: 0.0) -> SlamPoseSource:
     world = FakeWorld()
-    slam = PerfectSlam(world, work_s)
-    return SlamPoseSource(slam, world, lemniscate_pose(0.0),  # type: ignore[arg-type]
-                          SlamSourceParams(queue=queue, latency_s=0.004))  # type: ignore[arg-type]
+    slam = PerfectSlam(world, work_s, map_s)
+    params = SlamSourceParams(queue=queue, latency_s=0.004, worker=worker)  # type: ignore[arg-type]
+    return SlamPoseSource(slam, world, lemniscate_pose(0.0), params)  # type: ignore[arg-type]
 
 
-def test_perfect_slam_gives_the_true_pose_late_by_track_time() -> None:
-    src = fake_source("independent", lambda k: 0.012)
+WORKERS = pytest.mark.parametrize("worker", ["thread", "inline"])
+
+
+@WORKERS
+def test_perfect_slam_gives_the_true_pose_late_by_track_time(worker: str) -> None:
+    src = fake_source("independent", lambda k: 0.012, worker)
     assert isinstance(src, PoseSource)
     got = drive(src, 1.04)  # captures at 0, 0.05, …, 1.0, all delivered by 1.04
     stamps = np.array([s for _, _, s in got])
@@ -163,10 +176,11 @@ def test_perfect_slam_gives_the_true_pose_late_by_track_time() -> None:
     assert (st.captures, st.delivered, st.lost, st.dropped_busy) == (21, 21, 0, 0)
 
 
-def test_latest_queue_drops_frames_while_busy() -> None:
+@WORKERS
+def test_latest_queue_drops_frames_while_busy(worker: str) -> None:
     # 70 ms of work per frame > the 50 ms period: a frame captured while busy waits for the
     # SLAM, is replaced if a newer one comes first, and each delay includes the wait.
-    src = fake_source("latest", lambda k: 0.07)
+    src = fake_source("latest", lambda k: 0.07, worker)
     got = drive(src, 1.0)
     recs = src.records
     busy = [r for r in recs if r.status == "busy"]
@@ -182,6 +196,75 @@ def test_latest_queue_drops_frames_while_busy() -> None:
         r = next(x for x in recs if x.stamp == stamp)
         assert r.ready - 1e-9 <= t < r.ready + DT + 1e-9
     assert max(t - s for t, _, s in got) < 0.05 + 0.07 + 0.05  # delays stay bounded
+
+
+def _steps_during_tracking(src: SlamPoseSource) -> tuple[list[int], list]:
+    """Drive ``src`` for 1 s; per tracked frame, how many ``measure`` calls ran meanwhile."""
+    steps: list[int] = []
+    calls = [0]
+    measure, track = src.measure, src.slam.track
+
+    def counted(t: float, pose: np.ndarray) -> tuple[np.ndarray, float] | None:
+        calls[0] += 1
+        return measure(t, pose)
+
+    def timed_track(frame: object) -> Pose | None:
+        c0 = calls[0]
+        out = track(frame)  # type: ignore[arg-type]
+        steps.append(calls[0] - c0)
+        return out
+
+    src.slam.track = timed_track  # type: ignore[method-assign]
+    src.measure = counted  # type: ignore[method-assign]
+    return steps, drive(src, 1.0)
+
+
+@WORKERS
+def test_background_worker_lets_the_loop_run_while_it_tracks(worker: str) -> None:
+    # The loop keeps stepping while the SLAM works (inline it stands still), yet every pose
+    # arrives at the first step at or after its ready time, never before.
+    src = fake_source("latest", lambda k: 0.03, worker)
+    steps, got = _steps_during_tracking(src)
+    assert (max(steps) > 0) is (worker == "thread"), steps
+    recs = {r.stamp: r for r in src.records}
+    for t, _, stamp in got:
+        assert recs[stamp].ready - 1e-9 <= t < recs[stamp].ready + DT + 1e-9
+    assert len(got) >= 15 and src.stats().late == 0
+    src.close()
+
+
+def test_keyframe_insertion_never_makes_a_pose_early_and_lateness_is_reported() -> None:
+    # Every 3rd frame has a 40 ms inline keyframe part that does not count as delay: the loop
+    # cannot know that until the frame is done, so such a pose may come late (reported), never
+    # early; the others arrive on time.
+    src = fake_source("latest", lambda k: 0.01, "thread", lambda k: 0.04 if k % 3 == 0 else 0.0)
+    got = drive(src, 1.5)
+    recs = {r.stamp: r for r in src.records}
+    late = 0
+    for t, _, stamp in got:
+        r = recs[stamp]
+        assert t >= r.ready - 1e-9
+        if r.late_ms > 0.0:
+            late += 1
+            assert r.map_ms > 0.0 and t == pytest.approx(r.ready + r.late_ms / 1e3, abs=1e-9)
+        else:
+            assert t < r.ready + DT + 1e-9
+    assert any(recs[stamp].map_ms > 0.0 for _, _, stamp in got)  # keyframe poses were checked
+    st = src.stats()
+    assert st.late == late and (late == 0) == (st.late_ms_max == 0.0)
+    src.close()
+
+
+def test_worker_error_reaches_the_loop() -> None:
+    def work(k: int) -> float:
+        if k == 3:
+            raise ValueError("tracker blew up")
+        return 0.001
+
+    src = fake_source("latest", work, "thread")
+    with pytest.raises(ValueError, match="tracker blew up"):
+        drive(src, 1.0)
+    src.close()
 
 
 def test_all_queue_processes_every_frame_and_delays_grow() -> None:
