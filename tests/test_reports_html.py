@@ -98,3 +98,18 @@ def test_missing_folder_is_exit_2(tmp_path: Path, capsys) -> None:
     assert main(["report", str(tmp_path / "nope"), "--out", str(tmp_path / "r")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "nope: result folder not found" in err[0]
+
+
+def test_old_closed_loop_file_is_listed_as_unreadable_not_guessed(tmp_path: Path,
+                                                                   capsys) -> None:
+    _result_set(tmp_path)
+    path = tmp_path / "closed_loop" / "closed_loop.json"
+    doc = json.loads(path.read_text())
+    del doc["format_version"]  # as written before the format had a version
+    path.write_text(json.dumps(doc))
+    out = tmp_path / "report"
+    assert main(["report", str(tmp_path), "--out", str(out)]) == 0
+    html = (out / "index.html").read_text()
+    assert 'id="closed-loop-table"' not in html and "barrier_soft-soil.png" not in html
+    err = capsys.readouterr().err
+    assert f"missing: {path}: format_version: expected 1" in err
