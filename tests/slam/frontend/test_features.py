@@ -20,6 +20,7 @@ from vslam.slam.frontend.features import (
     features_per_level,
     intensity_centroid_angles,
     pyramid_shapes,
+    rbrief_descriptors,
 )
 from vslam.slam.frontend.quadtree import distribute_quadtree
 
@@ -510,6 +511,27 @@ def test_descriptors_are_rotation_invariant() -> None:
     h = np.unpackbits(fa.descriptors[same] ^ fb.descriptors[j[same]], axis=1).sum(axis=1)
     rand = np.unpackbits(fa.descriptors[same] ^ fa.descriptors[same][::-1], axis=1).sum(axis=1)
     assert np.median(h) < 20 < np.median(rand) - 60
+
+
+def test_rbrief_equals_opencv_orb_compute() -> None:
+    # independent truth: OpenCV's own ORB descriptor on the same keypoints, angles at random
+    # (and at the multiples of 45° where the rotated pattern lands on rounding ties)
+    rng = np.random.default_rng(21)
+    orb = cv2.ORB_create(nfeatures=10, nlevels=1, edgeThreshold=EDGE_THRESHOLD, patchSize=31)
+    for seed, contrast in ((30, 1.0), (31, 0.3)):
+        img = textured_image((200, 300), seed=seed, contrast=contrast)
+        n = 3000
+        x = rng.integers(EDGE_THRESHOLD, 300 - EDGE_THRESHOLD, n)
+        y = rng.integers(EDGE_THRESHOLD, 200 - EDGE_THRESHOLD, n)
+        angle = rng.uniform(0.0, 360.0, n).astype(np.float32)
+        angle[:300] = (rng.integers(0, 8, 300) * 45.0).astype(np.float32)
+        kps = [
+            cv2.KeyPoint(float(a), float(b), 31, float(t), 1.0, 0)
+            for a, b, t in zip(x, y, angle, strict=True)
+        ]
+        out_kps, ref = orb.compute(img, kps)
+        assert len(out_kps) == n
+        np.testing.assert_array_equal(rbrief_descriptors(img, x, y, angle), ref)
 
 
 # --- recorded reference ----------------------------------------------------------------------
