@@ -13,8 +13,7 @@ from __future__ import annotations
 
 import logging
 import math
-import re
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -24,6 +23,7 @@ from numpy.typing import NDArray
 
 from vslam.camera import StereoCamera
 from vslam.errors import CalibrationError, FormatError, InputFileError
+from vslam.io.opencv_yaml import open_opencv_yaml, read_matrix, read_real, read_string
 
 __all__ = [
     "DistortionModel",
@@ -285,111 +285,6 @@ def rectify(rig: StereoRig, alpha: float = 0.0) -> tuple[StereoCamera, Rectifica
 # ---------------------------------------------------------------------------- ORB-SLAM3
 
 
-def _fs_real(fs: Any, key: str, path: Path, required: bool = True) -> float | None:
-    node = fs.getNode(key)
-    if node.empty() or node.isNone():
-        if required:
-            raise FormatError(f"{path}: missing {key} (ORB-SLAM3 settings)")
-        return None
-    if node.isString():
-        try:
-            return float(node.string())
-        except ValueError as err:
-            raise FormatError(f"{path}: {key} must be a number, got {node.string()!r}") from err
-    if not (node.isInt() or node.isReal()):  # real() of a list or mapping is DBL_MAX
-        raise FormatError(f"{path}: {key} must be a number, got a list or mapping")
-    return float(node.real())
-
-
-def _fs_mat(fs: Any, key: str, path: Path, required: bool = True) -> F64 | None:
-    import cv2
-
-    node = fs.getNode(key)
-    if node.empty() or node.isNone():
-        if required:
-            raise FormatError(f"{path}: missing {key} (ORB-SLAM3 settings, !!opencv-matrix)")
-        return None
-    try:
-        mat = node.mat() if node.isMap() else None
-    except cv2.error:  # a mapping that is not a valid !!opencv-matrix (rows/cols/dt/data)
-        mat = None
-    if mat is None:
-        raise FormatError(f"{path}: {key} must be an !!opencv-matrix")
-    return np.asarray(mat, dtype=np.float64)
-
-
-def _fs_str(fs: Any, key: str) -> str:
-    node = fs.getNode(key)
-    return node.string() if not node.empty() and node.isString() else ""
-
-
-_TOP_KEY = re.compile(r"^([A-Za-z_][\w.\-]*)\s*:")
-_CV_PARSE_ERROR = re.compile(r"\((\d+)\): ([^'\n]+)")
-
-
-def _top_keys(lines: list[str]) -> list[tuple[int, str]]:
-    """(0-based line, name) of every top-level ``name:`` line of an OpenCV YAML text."""
-    return [(i, m.group(1)) for i, ln in enumerate(lines) if (m := _TOP_KEY.match(ln))]
-
-
-def open_opencv_yaml(
-    path: str | Path, droppable: Callable[[str], bool] | None = None,
-) -> tuple[Any, list[str]]:
-    """Open an OpenCV YAML file (ORB-SLAM3 settings): ``(cv2.FileStorage, dropped keys)``.
-
-    Reads what ORB-SLAM3's own OpenCV reads: comment lines before ``%YAML:1.0`` and a UTF-8
-    byte-order mark are fine. A parse error is one :class:`FormatError` naming the line and the
-    top-level entry it is in, unless ``droppable(entry)`` says the entry is one the caller does
-    not read: that entry is left out (its name returned) and the rest parsed, as for the
-    malformed IMU ``Tbc`` matrix of ORB-SLAM3's legacy Stereo-Inertial ``EuRoC.yaml``.
-    """
-    import cv2
-
-    path = Path(path)
-    if not path.is_file():
-        raise InputFileError(f"{path}: calibration file not found")
-    raw = path.read_bytes()
-    try:
-        text = raw.decode("utf-8").removeprefix("\ufeff")
-    except UnicodeDecodeError:
-        raise FormatError(f"{path}: not a text file; expected an OpenCV YAML settings file "
-                          "(%YAML:1.0)") from None
-    if not text.strip():
-        raise FormatError(f"{path}: empty file; expected an OpenCV YAML settings file "
-                          "(%YAML:1.0)")
-    lines = text.splitlines()
-    dropped: list[str] = []
-    for _ in range(20):  # at most this many malformed entries are left out
-        fs = cv2.FileStorage()
-        try:
-            fs.open("\n".join(lines) + "\n", cv2.FILE_STORAGE_READ | cv2.FILE_STORAGE_MEMORY)
-        except cv2.error as err:
-            m = _CV_PARSE_ERROR.search(str(err))
-            lineno = int(m.group(1)) if m else 0
-            what = m.group(2).strip() if m else str(err).strip().splitlines()[-1][:120]
-            keys = [(i, k) for i, k in _top_keys(lines) if i < max(lineno, 1)]
-            entry = keys[-1] if keys else None
-            if entry is not None and droppable is not None and droppable(entry[1]):
-                nxt = [i for i, _ in _top_keys(lines) if i > entry[0]]
-                end = nxt[0] if nxt else len(lines)
-                log.debug("%s:%d: %s in %s (not read): left out", path, lineno, what, entry[1])
-                lines = lines[: entry[0]] + lines[end:]
-                dropped.append(entry[1])
-                continue
-            where = f" (in {entry[1]})" if entry is not None else ""
-            raise FormatError(f"{path}:{lineno}: not valid OpenCV YAML{where}: {what}; "
-                              "expected an ORB-SLAM3 settings file (%YAML:1.0)") from None
-        break
-    else:
-        raise FormatError(f"{path}: too many malformed entries; expected an OpenCV YAML "
-                          "settings file (%YAML:1.0)")
-    if not fs.isOpened() or not fs.root().isMap():
-        fs.release()
-        raise FormatError(f"{path}: expected a mapping of settings (NAME: value lines), as in "
-                          "an ORB-SLAM3 settings file (%YAML:1.0)")
-    return fs, dropped
-
-
 def _open_fs(path: Path) -> Any:
     return open_opencv_yaml(path)[0]
 
@@ -399,11 +294,11 @@ _MAX_SIDE = 16384
 
 
 def _size(fs: Any, path: Path, prefix: str = "Camera") -> tuple[int, int]:
-    w = _fs_real(fs, f"{prefix}.width", path, required=False)
-    h = _fs_real(fs, f"{prefix}.height", path, required=False)
+    w = read_real(fs, f"{prefix}.width", path, required=False)
+    h = read_real(fs, f"{prefix}.height", path, required=False)
     if w is None or h is None:
-        w = _fs_real(fs, "LEFT.width", path, required=False)
-        h = _fs_real(fs, "LEFT.height", path, required=False)
+        w = read_real(fs, "LEFT.width", path, required=False)
+        h = read_real(fs, "LEFT.height", path, required=False)
     if w is None or h is None:
         raise FormatError(f"{path}: missing Camera.width/Camera.height (ORB-SLAM3 settings)")
     if not all(math.isfinite(v) and v == int(v) and 1 <= v <= _MAX_SIDE for v in (w, h)):
@@ -450,18 +345,18 @@ def orbslam3_calibration_from_storage(fs: Any, path: Path) -> StereoRig | Stereo
     """:func:`read_orbslam3_calibration` on an already open ``cv2.FileStorage`` (``path``
     names it in messages); the caller releases ``fs``."""
     src = str(path)
-    ctype = _fs_str(fs, "Camera.type").strip().lower()
+    ctype = read_string(fs, "Camera.type").strip().lower()
     if not fs.getNode("Camera1.fx").empty():
         width, height = _size(fs, path)
-        intr = [_fs_real(fs, f"Camera1.{k}", path) for k in ("fx", "fy", "cx", "cy")]
+        intr = [read_real(fs, f"Camera1.{k}", path) for k in ("fx", "fy", "cx", "cy")]
         if ctype == "rectified":
-            b = _fs_real(fs, "Stereo.b", path)
+            b = read_real(fs, "Stereo.b", path)
             assert b is not None
             if not b > 0:
                 raise CalibrationError(f"{path}: Stereo.b must be > 0 m, got {b}")
             return StereoCamera(*[float(v) for v in intr if v is not None], baseline=b,
                                 width=width, height=height)
-        intr2 = [_fs_real(fs, f"Camera2.{k}", path) for k in ("fx", "fy", "cx", "cy")]
+        intr2 = [read_real(fs, f"Camera2.{k}", path) for k in ("fx", "fy", "cx", "cy")]
         if ctype in ("kannalabrandt8", "kannala_brandt8", "fisheye"):
             model: DistortionModel = "equidistant"
             keys = ("k1", "k2", "k3", "k4")
@@ -473,11 +368,11 @@ def orbslam3_calibration_from_storage(fs: Any, path: Path) -> StereoRig | Stereo
                               "KannalaBrandt8 or Rectified")
 
         def dist(cam: str) -> F64:
-            vals = [_fs_real(fs, f"{cam}.{k}", path, required=k != "k3" or model ==
+            vals = [read_real(fs, f"{cam}.{k}", path, required=k != "k3" or model ==
                              "equidistant") for k in keys]
             return np.array([v for v in vals if v is not None], dtype=np.float64)
 
-        t12 = _fs_mat(fs, "Stereo.T_c1_c2", path)
+        t12 = read_matrix(fs, "Stereo.T_c1_c2", path)
         assert t12 is not None
         if t12.shape != (4, 4):
             if t12.shape == (3, 4):
@@ -494,20 +389,20 @@ def orbslam3_calibration_from_storage(fs: Any, path: Path) -> StereoRig | Stereo
                          t_c1_c0, width, height, model, source=src)
     # legacy ORB-SLAM2 / ORB-SLAM3 0.x format
     width, height = _size(fs, path)
-    lk = _fs_mat(fs, "LEFT.K", path, required=False)
+    lk = read_matrix(fs, "LEFT.K", path, required=False)
     if lk is not None:
-        mats = {f"{side}.{m}": _fs_mat(fs, f"{side}.{m}", path)
+        mats = {f"{side}.{m}": read_matrix(fs, f"{side}.{m}", path)
                 for side in ("LEFT", "RIGHT") for m in ("K", "D", "R", "P")}
         given = GivenRectification(mats["LEFT.R"], mats["LEFT.P"], mats["RIGHT.R"],
                                    mats["RIGHT.P"])  # type: ignore[arg-type]
         model = "equidistant" if ctype in ("kannalabrandt8", "fisheye") else "radtan"
         return _rig_from_given(mats["LEFT.K"], mats["LEFT.D"], mats["RIGHT.K"],  # type: ignore[arg-type]
                                mats["RIGHT.D"], given, width, height, model, src)  # type: ignore[arg-type]
-    fx, fy, cx, cy, bf = (_fs_real(fs, f"Camera.{k}", path)
+    fx, fy, cx, cy, bf = (read_real(fs, f"Camera.{k}", path)
                           for k in ("fx", "fy", "cx", "cy", "bf"))
     assert fx is not None and fy is not None and cx is not None and cy is not None
     assert bf is not None
-    ks = [_fs_real(fs, f"Camera.{k}", path, required=False) for k in ("k1", "k2", "p1", "p2")]
+    ks = [read_real(fs, f"Camera.{k}", path, required=False) for k in ("k1", "k2", "p1", "p2")]
     if any(v for v in ks if v is not None):
         log.warning("%s: Camera.k1..p2 are non-zero but no LEFT./RIGHT. rectification is "
                     "given; images are assumed already rectified and distortion ignored",

@@ -1,8 +1,9 @@
 """SLAM settings under their ORB-SLAM3 names: typed, frozen, validated, loadable from YAML.
 
 ``load_settings(path)`` reads an ORB-SLAM3 stereo settings file as is (OpenCV ``%YAML:1.0``,
-legacy ``Camera.*``/``Camera.bf``/``ThDepth`` or v1 ``Camera1.*``/``Stereo.*``; the camera
-through :mod:`vslam.io.calibration`), warning once about keys it does not read;
+legacy ``Camera.*``/``Camera.bf``/``ThDepth`` or v1 ``Camera1.*``/``Stereo.*``; the file opened
+by :mod:`vslam.io.opencv_yaml`, the camera read by :mod:`vslam.io.calibration`), warning once
+about keys it does not read;
 ``apply_overrides(settings, ["ORBextractor.nFeatures=2000"])`` changes keys by name, rejecting
 unknown keys (listing the valid ones) and out-of-range values with :class:`SettingsError`.
 """
@@ -308,7 +309,7 @@ def load_settings(path: str | Path, *, strict: bool = False) -> Settings:
     (the IMU ``Tbc`` matrix of ORB-SLAM3's legacy Stereo-Inertial ``EuRoC.yaml``) is left out
     and named in the warning; a file with no key a run reads is refused.
     """
-    from vslam.io.calibration import open_opencv_yaml
+    from vslam.io.opencv_yaml import open_opencv_yaml
 
     p = Path(path)
     if not p.is_file():
