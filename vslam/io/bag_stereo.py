@@ -379,10 +379,8 @@ class BagStereoSequence(BaseSequence):
         if gt is not None and gt.lower() == "none":
             return None
         if gt is None:
-            try:
-                from vslam.io.bag_poses import POSE_MSGTYPES
-            except ImportError:
-                return None
+            from vslam.io.bag_poses import POSE_MSGTYPES
+
             cands = [t for t, m in types.items() if m in POSE_MSGTYPES and _GT_NAME.search(t)]
             if len(cands) != 1:
                 return None
