@@ -13,7 +13,7 @@ import json
 import math
 import zipfile
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -35,9 +35,6 @@ __all__ = [
 
 #: Version of the ``closed_loop.json`` + ``.npz`` layout; ``load`` refuses any other.
 FORMAT_VERSION = 1
-#: The arrays of one run's ``.npz`` time series (100 Hz, see ``ScenarioResult``).
-SERIES_KEYS: tuple[str, ...] = ("t", "pose", "ref", "E", "state", "wheel_ref", "wheel_meas",
-                                "nmpc_ms")
 #: The SLAM figures a SLAM-fed run adds to its summary (from ``received_pose_metrics``).
 SLAM_KEYS: tuple[str, ...] = ("pose_ape_rmse", "pose_ape_se3_rmse", "pose_rpe_rmse",
                               "pose_yaw_rmse_deg", "slam_ape_se3_rmse")
@@ -86,6 +83,10 @@ class RunSeries:
         return cls(**arrays)
 
 
+#: The arrays of one run's ``.npz`` time series (100 Hz, see ``ScenarioResult``).
+SERIES_KEYS: tuple[str, ...] = tuple(f.name for f in fields(RunSeries))
+
+
 @dataclass(frozen=True)
 class SlamFigures:
     """Accuracy of the SLAM poses a run's controller received, and the SLAM's own figures."""
@@ -108,27 +109,24 @@ class SlamFigures:
         return {**{k: getattr(self, k) for k in SLAM_KEYS}, "slam": dict(self.slam)}
 
 
-#: Run fields by JSON kind: checked on load (``?``: null allowed).
-_KINDS: dict[str, str] = {
+#: The summary of ``ScenarioResult.to_json`` (the ``--json`` output), in its order, by the
+#: JSON kind ``load`` checks (``?``: null allowed).
+_SUMMARY_KINDS: dict[str, str] = {
     "terrain": "str", "config": "str", "completed": "bool", "stopped_by": "str?",
     "max_E": "float", "rms_E": "float", "min_margin": "float", "time_capped_s": "float",
     "wheel_rmse": "float", "nmpc_ms_p50": "float?", "nmpc_ms_p99": "float?",
     "max_E_true": "float", "fault": "str?", "detected_at_s": "float?", "poses_rejected": "int",
+}
+#: What ``closed_loop.json`` adds per run after the summary, in the order it always had.
+_RECORD_KINDS: dict[str, str] = {
     "pose_source": "str", "tracking_cost": "float", "lyapunov_worst_margin": "float?",
     "lyapunov_violation_fraction": "float?", "lyapunov_mu": "float?", "lyapunov_ell": "float?",
     "realtime_factor": "float", "max_path_dev_true": "float", "barrier_margin": "float",
     "gate_max_d2": "float", "transitions": "list", "stop_explained": "str?",
 }
-#: The summary keys of ``ScenarioResult.to_json`` (the ``--json`` output), in its order.
-SUMMARY_KEYS: tuple[str, ...] = (
-    "terrain", "config", "completed", "stopped_by", "max_E", "rms_E", "min_margin",
-    "time_capped_s", "wheel_rmse", "nmpc_ms_p50", "nmpc_ms_p99", "max_E_true", "fault",
-    "detected_at_s", "poses_rejected")
-#: The keys ``closed_loop.json`` adds per run after the summary, in the order it always had.
-RECORD_KEYS: tuple[str, ...] = (
-    "pose_source", "tracking_cost", "lyapunov_worst_margin", "lyapunov_violation_fraction",
-    "lyapunov_mu", "lyapunov_ell", "realtime_factor", "max_path_dev_true", "barrier_margin",
-    "gate_max_d2", "transitions", "stop_explained")
+_KINDS = {**_SUMMARY_KINDS, **_RECORD_KINDS}
+SUMMARY_KEYS: tuple[str, ...] = tuple(_SUMMARY_KINDS)
+RECORD_KEYS: tuple[str, ...] = tuple(_RECORD_KINDS)
 
 
 @dataclass(frozen=True)
@@ -271,9 +269,13 @@ class ClosedLoopReport:
 
     @classmethod
     def load(cls, path: str | Path,
-             on_missing_series: Callable[[Path], None] | None = None) -> ClosedLoopReport:
-        """Read what ``save`` wrote (``path``: the folder or its ``closed_loop.json``). A run
-        whose ``.npz`` is absent gets ``series=None`` (and ``on_missing_series(path)``)."""
+             on_series_error: Callable[[Path, FormatError | None], None] | None = None,
+             ) -> ClosedLoopReport:
+        """Read what ``save`` wrote (``path``: the folder or its ``closed_loop.json``).
+
+        A run's ``.npz`` that is absent gives ``series=None``; one that is broken raises,
+        unless ``on_series_error(npz, err)`` is given (``err`` None: absent): then that run
+        gets ``series=None`` too and the rest of the report still loads."""
         p = Path(path)
         p = p / JSON_NAME if p.is_dir() else p
         doc = _read_doc(p)
@@ -284,13 +286,25 @@ class ClosedLoopReport:
         runs = []
         for i, item in enumerate(top.pop("runs")):
             run = ClosedLoopRun.from_json(item, f"{p}: runs[{i}]")
-            npz = p.parent / f"{run.name}.npz"
-            if npz.exists():
-                run = replace(run, series=RunSeries.load(npz))
-            elif on_missing_series is not None:
-                on_missing_series(npz)
-            runs.append(run)
+            runs.append(replace(run, series=_series(p.parent / f"{run.name}.npz",
+                                                    on_series_error)))
         return cls(**top, runs=tuple(runs))
+
+
+def _series(npz: Path, on_error: Callable[[Path, FormatError | None], None] | None
+            ) -> RunSeries | None:
+    """The series in ``npz``; None when absent or (with ``on_error``) broken."""
+    if not npz.exists():
+        if on_error is not None:
+            on_error(npz, None)
+        return None
+    try:
+        return RunSeries.load(npz)
+    except FormatError as err:
+        if on_error is None:
+            raise
+        on_error(npz, err)
+        return None
 
 
 def _read_doc(path: Path) -> dict[str, Any]:
