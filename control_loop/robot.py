@@ -4,6 +4,7 @@ per-side longitudinal slip, lateral drift in turns, and turning resistance on th
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -58,14 +59,11 @@ class RobotParams:
             val = getattr(self, name)
             if not (np.isfinite(val) and val >= 0.0):
                 raise ControlError(f"RobotParams.{name}: expected a finite value >= 0, got {val}")
-        object.__setattr__(
-            self, "_kinematics", SkidSteerKinematics(self.wheel_radius, self.half_track)
-        )
 
-    @property
+    @functools.cached_property
     def kinematics(self) -> SkidSteerKinematics:
         """The skid-steer equations on this robot's geometry (the one source of r and c)."""
-        return self._kinematics  # type: ignore[attr-defined, no-any-return]
+        return SkidSteerKinematics(self.wheel_radius, self.half_track)
 
 
 def wheel_jacobian(params: RobotParams) -> FloatArray:
