@@ -17,15 +17,17 @@ TINY = ["--set", "duration=0.1", "--set", "width=64", "--set", "height=48", "--s
 
 
 def test_synth_mcap_compressed_jpeg(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    """--format mcap --compressed jpeg --compression zstd --compression-mode storage: a ROS 2
-    folder with one .mcap file, CompressedImage topics, the INS; stdout is the bag path."""
+    """--format mcap --compressed jpeg --compression zstd: a ROS 2 folder with one .mcap file
+    compressed by MCAP itself (the default mode for mcap), CompressedImage topics, the INS;
+    stdout is the bag path."""
     rc, out, _ = run_cli(["synth", "straight", "--out", str(tmp_path), "--format", "mcap",
-                          "--compressed", "jpeg", "--compression", "zstd",
-                          "--compression-mode", "storage", *TINY], capsys)
+                          "--compressed", "jpeg", "--compression", "zstd", *TINY], capsys)
     assert rc == 0
     bag = tmp_path / "straight"
     assert out.strip() == str(bag)
     assert sorted(p.suffix for p in bag.iterdir()) == [".mcap", ".yaml"]
+    assert b"zstd" in next(bag.glob("*.mcap")).read_bytes()  # MCAP chunk compression
+    assert "compression_mode: ''" in (bag / "metadata.yaml").read_text()
     meta = json.loads((tmp_path / "synthetic.json").read_text())
     assert meta["format"] == "mcap" and meta["frames"] == 3
     with open_sequence(f"bag:{bag}") as seq:
@@ -44,6 +46,9 @@ def test_synth_mcap_compressed_jpeg(tmp_path: Path, capsys: pytest.CaptureFixtur
          "only with MCAP storage"),
         (["--compressed"], "only for bag formats"),
         (["--compression", "lz4"], "only for bag formats"),
+        (["--format", "mcap", "--compression-mode", "file"], "only with --compression zstd"),
+        (["--format", "rosbag1", "--compression", "lz4", "--compression-mode", "file"],
+         "only with --compression zstd"),
     ],
 )
 def test_synth_bag_option_errors(tmp_path: Path, capsys: pytest.CaptureFixture[str],

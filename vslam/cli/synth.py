@@ -70,9 +70,9 @@ def register(subparsers: Any) -> None:
                    "default; or jpeg) on …/image_raw/compressed")
     p.add_argument("--compression", default="none", choices=("none", "bz2", "lz4", "zstd"),
                    help="bag compression: rosbag1 bz2 or lz4 chunks; rosbag2/mcap zstd")
-    p.add_argument("--compression-mode", default="message",
+    p.add_argument("--compression-mode", default=None,
                    choices=("file", "message", "storage"),
-                   help="rosbag2/mcap zstd: per file, per message, or (mcap) MCAP's own chunk "
-                   "compression")
+                   help="with --compression zstd: per file, per message, or (mcap only) MCAP's "
+                   "own chunk compression (default: storage for mcap, message for rosbag2)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run_synth)

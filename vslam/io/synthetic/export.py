@@ -30,13 +30,14 @@ FORMATS = ("euroc", "rosbag1", "rosbag2", "mcap")
 class SynthOptions:
     """How :func:`synth` writes: ``fmt`` (one of :data:`FORMATS`), ``image_format`` (bags:
     None = raw ``Image``, ``png``/``jpeg`` = ``CompressedImage``), ``compression`` (``none``;
-    rosbag1 ``bz2``/``lz4``; rosbag2/mcap ``zstd``) and ``compression_mode`` (rosbag2/mcap:
-    ``file``, ``message`` or, for mcap, ``storage``)."""
+    rosbag1 ``bz2``/``lz4``; rosbag2/mcap ``zstd``) and ``compression_mode`` (with zstd:
+    ``file``, ``message`` or, for mcap, ``storage``; None: ``storage`` for mcap, MCAP's own
+    chunk compression as ``ros2 bag record`` does, else ``message``)."""
 
     fmt: str = "euroc"
     image_format: Literal["png", "jpeg"] | None = None
     compression: str = "none"
-    compression_mode: str = "message"
+    compression_mode: str | None = None
 
     def __post_init__(self) -> None:
         if self.fmt not in FORMATS:
@@ -44,6 +45,16 @@ class SynthOptions:
         if self.fmt == "euroc" and (self.image_format or self.compression != "none"):
             raise SequenceError("--compressed/--compression: only for bag formats (rosbag1, "
                                 "rosbag2, mcap), not euroc")
+        if self.compression_mode is not None and self.compression in ("none", "bz2", "lz4"):
+            raise SequenceError(f"--compression-mode {self.compression_mode}: only with "
+                                "--compression zstd (rosbag2, mcap)")
+
+    @property
+    def mode(self) -> str:
+        """The effective rosbag2 compression mode (see the class docstring)."""
+        if self.compression_mode is not None:
+            return self.compression_mode
+        return "storage" if self.fmt == "mcap" else "message"
 
 
 class _Counted:
@@ -100,7 +111,7 @@ def synth(name: str, out: str | os.PathLike[str], params: dict[str, str] | None 
     version: Literal["rosbag1", "rosbag2"] = "rosbag1" if opts.fmt == "rosbag1" else "rosbag2"
     storage: Literal["sqlite3", "mcap"] = "mcap" if opts.fmt == "mcap" else "sqlite3"
     if opts.fmt != "euroc":
-        check_bag_compression(version, storage, opts.compression, opts.compression_mode)
+        check_bag_compression(version, storage, opts.compression, opts.mode)
     seq = open_synthetic(name, params or {})
     target = synth_target(name, out, opts.fmt)
     if opts.fmt != "euroc" and target.exists():
@@ -113,7 +124,7 @@ def synth(name: str, out: str | os.PathLike[str], params: dict[str, str] | None 
         else:
             bag_opts = RobotBagOptions(version=version, storage=storage,
                                        compression=opts.compression,
-                                       compression_mode=opts.compression_mode,
+                                       compression_mode=opts.mode,
                                        image_format=opts.image_format)
             written = write_robot_bag(seq, target, bag_opts, on_frame=tick)
         write_trajectory(seq.ins, out / "ins_left_cam.tum", "tum")
