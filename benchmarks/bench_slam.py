@@ -11,7 +11,9 @@ target is ≥ 15 frames/s median at 752×480 with nFeatures 2000; issue 5's that
 never blocks tracking for longer than one frame period. Prints per-frame tracking time
 p50/p95/max, the time tracking waited for the map lock and for room in the mapper's queue
 (backpressure), local BA and whole local-mapping time
-per keyframe, the longest map-lock hold of the mapper, and RSS. Asserts nothing.
+per keyframe, the longest map-lock hold of the mapper, RSS, and issue 19's ORB-SLAM3 stand-in
+(1.6 × two sequential ``cv2.ORB_create(nFeatures)`` calls on each pair, timed in the same run
+between frames). Asserts nothing.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -51,6 +54,14 @@ def _stream(source: str, n: int) -> tuple[Iterator[Any], Any, Any, Any]:
     return frames(), seq.camera, seq.ground_truth, cm
 
 
+def _standin_ms(orb: Any, frame: Any) -> float:
+    """Issue 19's ORB-SLAM3 stand-in for one frame: 1.6 x two sequential detectAndCompute."""
+    t0 = time.perf_counter()
+    orb.detectAndCompute(frame.left, None)
+    orb.detectAndCompute(frame.right, None)
+    return 1.6e3 * (time.perf_counter() - t0)
+
+
 def _pct(v: list[float], q: float) -> float:
     return float(np.percentile(v, q)) if v else float("nan")
 
@@ -73,6 +84,8 @@ def main() -> None:
     ap.add_argument("--sync", action="store_true", help="local mapping inline (not threaded)")
     ap.add_argument("--no-backpressure", action="store_true",
                     help="ORB-SLAM's rule: a full mapper queue drops the keyframe (no waiting)")
+    ap.add_argument("--no-standin", action="store_true",
+                    help="skip the ORB-SLAM3 stand-in timing (two cv2 ORB calls per frame)")
     ap.add_argument("--ba-in-thread", action="store_true",
                     help="threaded mapping with the BA in the mapper thread, not a worker process")
     args = ap.parse_args()
@@ -88,12 +101,16 @@ def main() -> None:
     rss = []
     wall = 0.0
     n = 0
+    standin: list[float] = []
+    orb = cv2.ORB_create(settings.n_features)
     for f in frames:
         t0 = time.perf_counter()
         slam.track(f)
         wall += time.perf_counter() - t0
         n += 1
         rss.append(proc.memory_info().rss / 2**20)
+        if not args.no_standin:
+            standin.append(_standin_ms(orb, f))
     t0 = time.perf_counter()
     slam.close()
     drain = time.perf_counter() - t0
@@ -115,6 +132,11 @@ def main() -> None:
     for k in ("extract", "stereo", "track"):
         v = tm[k]
         print(f"  {k:8s} p50 {np.median(v):6.1f}  p95 {_pct(v, 95):6.1f}  max {max(v):6.1f}")
+    if standin:
+        st = float(np.median(standin))
+        print(f"  ORB-SLAM3 stand-in (1.6 x two sequential cv2.ORB_create(nFeatures) calls on the "
+              f"same pair, measured after each frame): p50 {st:.1f} ms; ours / stand-in "
+              f"{med / st:.2f} (median), {1000.0 * wall / n / float(np.mean(standin)):.2f} (mean)")
     lw = tm["lock_wait"]
     print(f"  waited for the map lock: p50 {_pct(lw, 50):.2f}  p95 {_pct(lw, 95):.2f}  "
           f"max {max(lw) if lw else float('nan'):.1f} ms"
