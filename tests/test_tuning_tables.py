@@ -63,3 +63,31 @@ def test_one_table_per_depth_with_best_marked() -> None:
     assert rows[0][:4] == ["sequence", "ORBextractor.iniThFAST", "ORBextractor.nFeatures",
                            "Stereo.ThDepth"]
     assert len(rows) == 4
+
+
+def test_best_settings_is_the_lowest_mean_ape_against_truth_where_runs_have_it() -> None:
+    from tuning.ranking import accuracy_key, best_settings
+    from vslam.errors import SweepError
+
+    cells = summarize(ROWS)  # no truth figures: ranked on APE odometry (2 x APE KF here)
+    assert accuracy_key(cells) == "ape_odom_mm"
+    assert best_settings(cells)["ORBextractor.nFeatures"] == 2000  # 16 mm vs 24 and 40 mm
+    truth = [_row(1000, 40, 0, 0.010), _row(2000, 40, 0, 0.008)]
+    truth[0].metrics["ape_odom_rmse_truth"] = 0.001  # worse against the INS, best on truth
+    truth[1].metrics["ape_odom_rmse_truth"] = 0.005
+    cells = summarize(truth)
+    assert accuracy_key(cells) == "ape_odom_truth_mm"
+    assert best_settings(cells)["ORBextractor.nFeatures"] == 1000
+    with pytest.raises(SweepError, match=r"s\.json: no successful sweep run"):
+        best_settings(summarize([_row(1000, 40, 0, 0.0, status="failed")]), source="s.json")
+
+
+def test_every_format_prints_the_same_row_texts() -> None:
+    from tuning.tables import HEADERS, row_texts
+
+    group = tables_by_depth(summarize(ROWS))[("synthetic:x", "40")]
+    md = render_markdown(group).replace("**", "")
+    lines = [ln for ln in md.splitlines() if ln.startswith("| ")]
+    assert lines[0] == "| " + " | ".join(HEADERS) + " |"
+    assert lines[1:] == ["| " + " | ".join(row_texts(c)) + " |" for c in group]
+    assert row_texts(group[0])[:2] == ["1", "20"]  # nFeatures in thousands, iniThFAST
