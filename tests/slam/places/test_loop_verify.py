@@ -274,7 +274,7 @@ def test_synthetic_repetitive_world_revisits_accepted_lookalikes_rejected() -> N
 def test_guided_search_equals_dense_brute_force() -> None:
     """The k-d tree search picks, per projected point, the same keypoint as checking every
     keypoint: within the octave-scaled radius, lowest Hamming distance, then lowest index."""
-    from vslam.slam.places.loop_verify import _search
+    from vslam.slam.places.descriptor_search import best_within_radius
 
     rng = np.random.default_rng(11)
     for trial in range(30):
@@ -288,7 +288,7 @@ def test_guided_search_equals_dense_brute_force() -> None:
         k = min(n, m)
         d_dst[:k] = flip_bits(d_src[:k], 8, rng) if k else d_dst[:k]
         octave = rng.integers(0, 8, m)
-        got = _search(uv_p, d_src, uv_d, octave, d_dst, 7.5, 1.2, 50)
+        got = best_within_radius(uv_p, d_src, uv_d, octave, d_dst, 7.5, 1.2, 50)
         want = np.full(n, -1)
         bits_s, bits_d = np.unpackbits(d_src, axis=1), np.unpackbits(d_dst, axis=1)
         for i in range(n):

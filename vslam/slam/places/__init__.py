@@ -10,16 +10,16 @@ from __future__ import annotations
 from vslam.slam._exports import lazy_getattr
 
 _LAZY = {
-    "EssentialGraph": "loop_closing",
+    "EssentialGraph": "loop_correction",
     "LoopClosedEvent": "loop_closing",
     "LoopCloser": "loop_closing",
     "LoopClosingParams": "loop_closing",
     "LoopConsistency": "loop_verify",
     "LoopKeyframe": "loop_verify",
     "LoopVerification": "loop_verify",
-    "LoopVerifyError": "loop_verify",
+    "LoopVerifyError": "se3_ransac",
     "LoopVerifyParams": "loop_verify",
-    "estimate_se3_ransac": "loop_verify",
+    "estimate_se3_ransac": "se3_ransac",
     "verify_loop": "loop_verify",
     "PlaceIndex": "place_index",
     "PlaceIndexError": "vocabulary",

@@ -53,14 +53,8 @@ from vslam.slam.backend.global_ba import (
     apply_keyframe_correction,
 )
 from vslam.slam.backend.map import KeyFrame, Map
-from vslam.slam.backend.pose_graph import (
-    EDGE_COVIS,
-    EDGE_LOOP,
-    EDGE_TREE,
-    optimize_essential_graph,
-    relative_poses,
-)
 from vslam.slam.geometry import invert, orthonormalize, so3_log, transform
+from vslam.slam.places.loop_correction import EssentialGraph, essential_graph, fuse_loop_points
 from vslam.slam.places.loop_verify import (
     LoopConsistency,
     LoopKeyframe,
@@ -142,37 +136,6 @@ class LoopClosedEvent:
     n_inliers: int
     n_fused: int
     ms: float
-
-
-@dataclass(frozen=True, eq=False)
-class EssentialGraph:
-    """The essential graph of a loop, copied under the map lock, optimised outside it.
-
-    ``kf_ids`` (K,) sorted keyframe ids; ``old_wc`` (K,4,4) their ``T_wc`` at the snapshot and
-    ``init_wc`` the initial guess (the current covisible ``group`` moved by the loop
-    correction); edges ``ei``/``ej`` (E,) index ``kf_ids`` with measurements ``rel`` (E,4,4)
-    and ``kind`` (E,) ``EDGE_*`` codes; ``fixed`` indexes the held keyframe.
-    """
-
-    current_kf: int
-    loop_kf: int
-    kf_ids: I64 = field(repr=False)
-    old_wc: F64 = field(repr=False)
-    init_wc: F64 = field(repr=False)
-    ei: I64 = field(repr=False)
-    ej: I64 = field(repr=False)
-    rel: F64 = field(repr=False)
-    kind: I64 = field(repr=False)
-    fixed: int
-    group: tuple[int, ...]
-
-    def optimize(self, run: Callable[..., Any] | None = None) -> F64:
-        """Optimised (K,4,4) ``T_wc`` (gtsam; needs no map or lock). ``run(fn, *args)``
-        runs the solve elsewhere (a worker process: gtsam holds the GIL while it solves)."""
-        args = (self.init_wc, self.ei, self.ej, self.rel, self.kind, self.fixed)
-        if run is None:
-            return optimize_essential_graph(*args)
-        return np.asarray(run(optimize_essential_graph, *args), dtype=np.float64)
 
 
 class LoopCloser:
@@ -312,7 +275,9 @@ class LoopCloser:
             self.reassociations.append((kf.id, min(old)))
             log.info(
                 "keyframe %d re-observes keyframes %s (>= %.0f m of travel back): global BA",
-                kf.id, sorted(old)[:5], p.reassociation_min_path_m,
+                kf.id,
+                sorted(old)[:5],
+                p.reassociation_min_path_m,
             )
             if p.global_ba.mode == "inline":
                 self._merge_global_ba(mp)
@@ -456,7 +421,6 @@ class LoopCloser:
         guard: AbstractContextManager[Any],
     ) -> None:
         """Verify the candidates on snapshots (unlocked), close the first accepted loop."""
-        p = self.params
         with self._locked(guard, "loop_snapshot"):
             if kf.bad or kf.id not in mp.keyframes:
                 return
@@ -470,66 +434,114 @@ class LoopCloser:
         for c, cand, T_wc_cand, travelled in snaps:
             self._unlocked(mp, "verify", kf.id, c)
             tv = time.perf_counter()
-            res = verify_loop(self.camera, cur, cand, params=p.verify)
+            res = verify_loop(self.camera, cur, cand, params=self.params.verify)
             self.unlocked_ms.setdefault("verify", []).append((time.perf_counter() - tv) * 1e3)
             if not res.accepted:
                 self.rejected.append((kf.id, c, res.reason))
                 log.debug("loop %d-%d rejected: %s", kf.id, c, res.reason)
                 continue
-            # corrected current pose: T_wc_cur' = T_wc_cand · T_cur_cand^-1
-            T_wc_new = orthonormalize(T_wc_cand @ invert(res.T_cur_cand))
-            corr = invert(T_wc_cur) @ T_wc_new
-            d_t = float(np.linalg.norm(T_wc_new[:3, 3] - T_wc_cur[:3, 3]))
-            d_r = float(np.degrees(np.linalg.norm(so3_log(corr[:3, :3]))))
-            bound = p.drift_allowance_m + p.max_drift_fraction * travelled
-            if d_t > bound or d_r > p.max_drift_rot_deg:
-                reason = f"correction {d_t:.2f} m / {d_r:.1f} deg above {bound:.2f} m"
-                self.rejected.append((kf.id, c, reason))
-                log.info("loop %d-%d rejected: %s", kf.id, c, reason)
+            d_t, d_r = self._plausible(kf.id, c, res, T_wc_cur, T_wc_cand, travelled)
+            if d_t is None:
                 continue
-            with self._locked(guard, "loop_graph"):
-                graph = None
-                if self._alive(mp, kf.id, c):
-                    # from the live candidate pose (the same unless moved meanwhile)
-                    T_wc_new = orthonormalize(mp.keyframes[c].T_wc @ invert(res.T_cur_cand))
-                    graph = self._essential_graph(mp, kf, c, T_wc_new)
-            if graph is None:
-                self._abandon(kf.id, c, "keyframe culled during verification")
+            n_fused = self._close(mp, kf, c, res, guard)
+            if n_fused is None:
                 continue
-            tp = time.perf_counter()
-            big = len(graph.kf_ids) >= p.pose_graph_worker_keyframes
-            new_wc = graph.optimize(self.offload if big else None)
-            self.unlocked_ms.setdefault("pose_graph", []).append((time.perf_counter() - tp) * 1e3)
-            self._unlocked(mp, "pose_graph", kf.id, c)
-            with self._locked(guard, "loop_apply"):
-                if not self._alive(mp, kf.id, c):
-                    closed = False
-                else:
-                    closed = True
-                    self.gba.abort()  # ORB-SLAM: a new loop stops the running global BA
-                    n_fused = self._apply(mp, kf, mp.keyframes[c], graph, new_wc, res)
-                    self._last_loop_kf = kf.id
-                    self._reassoc_armed = False  # the loop's fusion re-observes the loop kf
-                    self.consistency.reset()
-                    if self.on_correction is not None:
-                        self.on_correction()
-            if not closed:
-                self._abandon(kf.id, c, "keyframe culled during the pose graph")
-                continue
-            ms = (time.perf_counter() - t0) * 1e3
-            self.loop_ms.append(ms)
-            ev = LoopClosedEvent(kf.id, c, d_t, d_r, res.n_guided_inliers, n_fused, ms)
-            self.events.append(ev)
-            log.info(
-                "loop closed: keyframe %d with %d (%d inliers), correction %.3f m %.2f deg",
-                kf.id, c, res.n_guided_inliers, d_t, d_r,
-            )
-            with self._locked(guard, "loop_start_gba"):
-                if self.gba.start(mp, kf.id):
-                    self._gba_map = mp
-                    if self.params.global_ba.mode == "inline":
-                        self._merge_global_ba(mp)
+            self._closed(mp, kf, c, res, (d_t, d_r), n_fused, t0, guard)
             return
+
+    def _plausible(
+        self,
+        kf_id: int,
+        c: int,
+        res: LoopVerification,
+        T_wc_cur: F64,
+        T_wc_cand: F64,
+        travelled: float,
+    ) -> tuple[float, float] | tuple[None, None]:
+        """The loop's implied correction (m, deg), or (None, None) when it is above the drift
+        bound for the distance ``travelled`` since the candidate (rejected, recorded)."""
+        p = self.params
+        # corrected current pose: T_wc_cur' = T_wc_cand · T_cur_cand^-1
+        T_wc_new = orthonormalize(T_wc_cand @ invert(res.T_cur_cand))
+        corr = invert(T_wc_cur) @ T_wc_new
+        d_t = float(np.linalg.norm(T_wc_new[:3, 3] - T_wc_cur[:3, 3]))
+        d_r = float(np.degrees(np.linalg.norm(so3_log(corr[:3, :3]))))
+        bound = p.drift_allowance_m + p.max_drift_fraction * travelled
+        if d_t > bound or d_r > p.max_drift_rot_deg:
+            reason = f"correction {d_t:.2f} m / {d_r:.1f} deg above {bound:.2f} m"
+            self.rejected.append((kf_id, c, reason))
+            log.info("loop %d-%d rejected: %s", kf_id, c, reason)
+            return None, None
+        return d_t, d_r
+
+    def _close(
+        self,
+        mp: Map,
+        kf: KeyFrame,
+        c: int,
+        res: LoopVerification,
+        guard: AbstractContextManager[Any],
+    ) -> int | None:
+        """Snapshot the essential graph, optimise it unlocked, write it back and fuse the
+        loop's points; #points fused, None when a keyframe was culled meanwhile (abandoned)."""
+        with self._locked(guard, "loop_graph"):
+            graph = None
+            if self._alive(mp, kf.id, c):
+                # from the live candidate pose (the same unless moved meanwhile)
+                T_wc_new = orthonormalize(mp.keyframes[c].T_wc @ invert(res.T_cur_cand))
+                graph = self._essential_graph(mp, kf, c, T_wc_new)
+        if graph is None:
+            self._abandon(kf.id, c, "keyframe culled during verification")
+            return None
+        tp = time.perf_counter()
+        big = len(graph.kf_ids) >= self.params.pose_graph_worker_keyframes
+        new_wc = graph.optimize(self.offload if big else None)
+        self.unlocked_ms.setdefault("pose_graph", []).append((time.perf_counter() - tp) * 1e3)
+        self._unlocked(mp, "pose_graph", kf.id, c)
+        n_fused = None
+        with self._locked(guard, "loop_apply"):
+            if self._alive(mp, kf.id, c):
+                self.gba.abort()  # ORB-SLAM: a new loop stops the running global BA
+                n_fused = self._apply(mp, kf, mp.keyframes[c], graph, new_wc, res)
+                self._last_loop_kf = kf.id
+                self._reassoc_armed = False  # the loop's fusion re-observes the loop kf
+                self.consistency.reset()
+                if self.on_correction is not None:
+                    self.on_correction()
+        if n_fused is None:
+            self._abandon(kf.id, c, "keyframe culled during the pose graph")
+        return n_fused
+
+    def _closed(
+        self,
+        mp: Map,
+        kf: KeyFrame,
+        c: int,
+        res: LoopVerification,
+        correction: tuple[float, float],
+        n_fused: int,
+        t0: float,
+        guard: AbstractContextManager[Any],
+    ) -> None:
+        """Record a closed loop and start the global BA it calls for."""
+        d_t, d_r = correction
+        ms = (time.perf_counter() - t0) * 1e3
+        self.loop_ms.append(ms)
+        ev = LoopClosedEvent(kf.id, c, d_t, d_r, res.n_guided_inliers, n_fused, ms)
+        self.events.append(ev)
+        log.info(
+            "loop closed: keyframe %d with %d (%d inliers), correction %.3f m %.2f deg",
+            kf.id,
+            c,
+            res.n_guided_inliers,
+            d_t,
+            d_r,
+        )
+        with self._locked(guard, "loop_start_gba"):
+            if self.gba.start(mp, kf.id):
+                self._gba_map = mp
+                if self.params.global_ba.mode == "inline":
+                    self._merge_global_ba(mp)
 
     @staticmethod
     def _alive(mp: Map, kf_id: int, loop_id: int) -> bool:
@@ -545,64 +557,10 @@ class LoopCloser:
     def _essential_graph(
         self, mp: Map, kf: KeyFrame, loop_id: int, T_wc_new: F64
     ) -> EssentialGraph:
-        """Copy the essential graph of ``mp`` for the loop ``kf`` -> ``loop_id`` (under the
-        lock): tree, strong covisibility and previous loop edges from the current estimates
-        (as ORB-SLAM), the new loop between the loop keyframe and the current group."""
+        """The loop's essential graph with this closer's loop edges and parameters."""
         p = self.params
-        ids = np.array(sorted(mp.keyframes), dtype=np.int64)
-        pos = {int(k): i for i, k in enumerate(ids)}
-        old_wc = invert(np.stack([mp.keyframes[int(k)].T_cw for k in ids]))
-        # initial guess: the current covisible group moved rigidly by the loop correction
-        group = tuple(g for g in (kf.id, *mp.covisible(kf.id)) if g in pos)
-        corr = T_wc_new @ invert(old_wc[pos[kf.id]])
-        init = old_wc.copy()
-        gi = np.array([pos[g] for g in group], np.int64)
-        init[gi] = corr @ old_wc[gi]
-        ei: list[int] = []
-        ej: list[int] = []
-        kind: list[int] = []
-        tree = set()
-        for child, parent in mp.parent.items():
-            if child in pos and parent in pos:
-                ei.append(pos[parent])
-                ej.append(pos[child])
-                kind.append(EDGE_TREE)
-                tree.add((min(child, parent), max(child, parent)))
-        for a, nbs in mp.covis.items():
-            if a not in pos:
-                continue
-            for b, w in nbs.items():
-                if b > a and b in pos and w >= p.strong_covis and (a, b) not in tree:
-                    ei.append(pos[a])
-                    ej.append(pos[b])
-                    kind.append(EDGE_COVIS)
-        for a, b in self.loop_edges:
-            if a in pos and b in pos:
-                ei.append(pos[a])
-                ej.append(pos[b])
-                kind.append(EDGE_LOOP)
-        rel = relative_poses(old_wc, np.array(ei, np.int64), np.array(ej, np.int64))
-        # loop connections (ORB-SLAM's): every keyframe of the loop keyframe's covisible
-        # group to every keyframe of the current group, measured on the corrected guess
-        loop_group = [loop_id, *(k for k in mp.covisible(loop_id, p.group_neighbours)
-                                 if k in pos and k not in group)]
-        li = np.array([pos[k] for k in loop_group], np.int64)
-        new_i = np.repeat(li, len(gi))
-        gi_all = np.tile(gi, len(li))
-        rel_new = relative_poses(init, new_i, gi_all)
-        root = mp.root if mp.root in pos else int(ids[0])
-        return EssentialGraph(
-            current_kf=kf.id,
-            loop_kf=loop_id,
-            kf_ids=ids,
-            old_wc=old_wc,
-            init_wc=init,
-            ei=np.concatenate([np.array(ei, np.int64), new_i]),
-            ej=np.concatenate([np.array(ej, np.int64), gi_all]),
-            rel=np.concatenate([rel.reshape(-1, 4, 4), rel_new.reshape(-1, 4, 4)]),
-            kind=np.concatenate([np.array(kind, np.int64), np.full(len(new_i), EDGE_LOOP)]),
-            fixed=pos[int(root)],  # type: ignore[index]
-            group=group,
+        return essential_graph(
+            mp, kf, loop_id, T_wc_new, self.loop_edges, p.strong_covis, p.group_neighbours
         )
 
     def _apply(
@@ -627,22 +585,7 @@ class LoopCloser:
             if k in mp.keyframes
         }
         apply_keyframe_correction(mp, new_cw)
-        # fuse the loop's matched points: the current keyframe's point becomes the loop one,
-        # a free feature of the current keyframe gains the loop point (vectorised)
-        ic, ik = res.matches[:, 0], res.matches[:, 1]
-        pk = loop_kf.point_ids[ik]
-        ok = pk >= 0
-        ok[ok] = mp.alive[pk[ok]]
-        ic, pk = ic[ok], pk[ok]
-        pc = kf.point_ids[ic]
-        has = pc >= 0
-        has[has] = mp.alive[pc[has]]
-        swap = has & (pc != pk)
-        n_fused = mp.replace_points(pc[swap], pk[swap])
-        free = ~has & ~np.isin(pk, kf.point_ids)
-        n_before = int((kf.point_ids >= 0).sum())
-        mp.add_observations(kf, ic[free], pk[free])
-        n_fused += int((kf.point_ids >= 0).sum()) - n_before
+        n_fused = fuse_loop_points(mp, kf, loop_kf, res.matches)
         for k in {kf.id, loop_kf.id, *graph.group}:
             if k in mp.keyframes:
                 mp.update_connections(k)
