@@ -73,7 +73,7 @@ def _figures(out: Path) -> dict[str, float | int | None]:
 def test_run_bag_scores_like_the_synthetic_uri(tmp_path: Path) -> None:
     """``vslam run bag:X`` against the bag's INS gives the table of ``vslam run synthetic:…``
     against its INS: APE within the run-to-run spread of two synthetic runs (+ 1 mm, the INS
-    decode tolerance), same frame and keyframe counts, scored against the INS."""
+    decode tolerance), same frame and tracked-frame counts, scored against the INS."""
     params = {"duration": "2", "width": "320", "height": "240"}
     sets = [a for k, v in params.items() for a in ("--set", f"{k}={v}")]
     assert main(["synth", "lemniscate", "--out", str(tmp_path / "s"), "--format", "rosbag1",
