@@ -233,6 +233,31 @@ def test_single_objective_search_and_rerun_adds_nothing(tmp_path: Path) -> None:
     assert len(seen) == ran and len(again.trials) == 5
 
 
+def test_search_killed_while_drawing_a_trial_resumes(tmp_path: Path) -> None:
+    """A search stopped between a trial's ask and its last suggestion leaves a RUNNING trial
+    with part of its settings (seen when SIGINT lands there): the rerun fails that trial
+    (it ran nothing) instead of crashing on the missing key, and finishes the rest once."""
+    space = SearchSpace(((NF, 500.0, 2000.0, True), (FAST, 8.0, 30.0, True)))
+    executor = LocalExecutor(1, RunCommand((sys.executable, str(_trade_fake(tmp_path)))))
+    seen: list[object] = []
+    run_search(space, (SEQ,), 2, executor, tmp_path / "r.sqlite", tmp_path,
+               on_outcome=seen.append)
+    storage = f"sqlite:///{tmp_path / 'optuna.sqlite'}"
+    (name,) = optuna.get_all_study_names(storage)
+    study = optuna.load_study(study_name=name, storage=storage)
+    cut = study.ask()
+    cut.suggest_int(NF, 500, 2000)  # ...and the search is killed before iniThFAST
+    res = run_search(space, (SEQ,), 3, executor, tmp_path / "r.sqlite", tmp_path,
+                     on_outcome=seen.append)
+    study = optuna.load_study(study_name=name, storage=storage)
+    states = {t.number: t.state for t in study.trials}
+    assert states[cut.number] == optuna.trial.TrialState.FAIL
+    assert sum(s == optuna.trial.TrialState.COMPLETE for s in states.values()) == 3
+    assert len(res.trials) == 3 and len(seen) == 3  # one run per trial, none repeated
+    with ResultsStore(tmp_path / "r.sqlite") as store:
+        assert len(store.rows("ok")) == 3
+
+
 @pytest.mark.parametrize(("text", "expected"), [
     ("ape,nope", "'nope' is not one of"),
     ("ape,ape_odom_mm", "given twice"),

@@ -108,6 +108,194 @@ def _study_name(space: SearchSpace, sequences: Sequence[str], objectives: Sequen
     return f"search-{digest}"
 
 
+def _check_objectives(objs: tuple[str, ...]) -> None:
+    """Refuse an objective that is no summary column, or one named twice."""
+    for key in objs:
+        if key not in _BETTER:
+            valid = ", ".join(c.summary_key for c in COLUMNS)
+            raise SettingsError(f"--objective {key!r} is not one of: {valid}")
+    if len(set(objs)) != len(objs):
+        raise SettingsError(f"--objectives: {','.join(objs)} names an objective twice")
+
+
+def _open_study(store_path: Path, name: str, objs: tuple[str, ...],
+                directions: tuple[str, ...], seed: int) -> Any:
+    """Create the study (TPE for one objective, NSGA-II for several) or resume it; a resumed
+    study's sampler is seeded past its stored trials, or it would replay the first draws."""
+    import optuna
+
+    def sampler(offset: int) -> optuna.samplers.BaseSampler:
+        return (optuna.samplers.TPESampler(seed=seed + offset) if len(objs) == 1
+                else optuna.samplers.NSGAIISampler(seed=seed + offset))
+
+    store_path.parent.mkdir(parents=True, exist_ok=True)
+    url = f"sqlite:///{store_path}"
+    study = optuna.create_study(storage=url, study_name=name, directions=list(directions),
+                                sampler=sampler(0), load_if_exists=True)
+    if earlier := len(study.get_trials(deepcopy=False)):
+        log.info("resuming search %s (%d trials stored in %s)", name, earlier, store_path)
+        study = optuna.load_study(study_name=name, storage=url, sampler=sampler(earlier))
+    return study
+
+
+@dataclass
+class _Search:
+    """One :func:`run_search` on an open study and results store: asks trials as the
+    executor has room, tells each when its runs are stored, and tracks those in flight."""
+
+    study: Any
+    store: ResultsStore
+    space: SearchSpace
+    objectives: tuple[str, ...]
+    trials: int
+    jobs_of_cell: Callable[[Mapping[str, Value]], list[RunJob]]
+    validate: Callable[[Mapping[str, Value]], None] | None = None
+    on_outcome: Callable[[JobOutcome], None] | None = None
+    in_flight: dict[int, set[RunKey]] = field(default_factory=dict)  # trial -> runs not done
+    owner_of: dict[RunKey, list[int]] = field(default_factory=dict)
+    all_keys: dict[int, set[RunKey]] = field(default_factory=dict)
+    ids: dict[int, int] = field(default_factory=dict)
+
+    def cell_of(self, params: Mapping[str, Any]) -> dict[str, Value]:
+        """The settings cell of a trial's parameters (integers where the range is)."""
+        cell: dict[str, Value] = dict(self.space.fixed)
+        for key, _low, _high, is_int in self.space.ranges:
+            cell[key] = int(params[key]) if is_int else float(params[key])
+        return cell
+
+    def keys_of(self, params: Mapping[str, Any]) -> set[RunKey]:
+        """The store keys of a trial's runs."""
+        return {j.key for j in self.jobs_of_cell(self.cell_of(params))}
+
+    def values_of(self, keys: set[RunKey]) -> list[float] | None:
+        """The objectives over the stored runs ``keys`` (None when any is not finite)."""
+        summary = summarize([r for r in self.store.rows()
+                             if r.key in keys and r.status in ("ok", "failed")])
+        vals = []
+        for key in self.objectives:
+            got = [c.get(key) for c in summary]
+            vals.append(sum(got) / len(got) if got else math.nan)
+        return vals if all(math.isfinite(v) for v in vals) else None
+
+    def fail(self, number: int, trial_id: int) -> None:
+        """Tell a trial failed but counted (its runs finished without figures, or its cell
+        is one the SLAM refuses)."""
+        import optuna
+
+        self.study._storage.set_trial_user_attr(trial_id, "runs_failed", True)
+        self.study.tell(number, state=optuna.trial.TrialState.FAIL)
+
+    def tell(self, number: int, trial_id: int, keys: set[RunKey]) -> None:
+        """Tell a trial its objectives from the stored runs ``keys``."""
+        vals = self.values_of(keys)
+        if vals is None:
+            self.fail(number, trial_id)
+        else:
+            self.study.tell(number, vals if len(vals) > 1 else vals[0])
+
+    def recover_running(self) -> None:
+        """A trial left RUNNING by a killed search: told from the store if its runs all
+        finished, else failed (not counted) and re-asked with the same settings; one killed
+        between its ask and its last suggestion (so it ran nothing) is failed, not re-asked."""
+        import optuna
+
+        done_keys = self.store.finished_keys()
+        names = {key for key, *_ in self.space.ranges}
+        for t in self.study.get_trials(deepcopy=False,
+                                       states=(optuna.trial.TrialState.RUNNING,)):
+            if not names <= set(t.params):
+                log.info("trial %d was stopped while its settings were drawn: failed (it "
+                         "ran nothing)", t.number)
+                self.study.tell(t.number, state=optuna.trial.TrialState.FAIL)
+                continue
+            keys = self.keys_of(t.params)
+            if keys <= done_keys:
+                log.info("trial %d: runs found in the store, told without rerunning", t.number)
+                self.tell(t.number, t._trial_id, keys)
+            else:
+                log.info("trial %d was in flight when the search stopped: asked again",
+                         t.number)
+                self.study.tell(t.number, state=optuna.trial.TrialState.FAIL)
+                self.study.enqueue_trial(dict(t.params))
+
+    def counted(self) -> int:
+        """Trials that count towards ``trials``: complete, or failed with finished runs."""
+        import optuna
+
+        state = optuna.trial.TrialState
+        return sum(1 for t in self.study.get_trials(deepcopy=False)
+                   if t.state == state.COMPLETE
+                   or (t.state == state.FAIL and t.user_attrs.get("runs_failed")))
+
+    def sample(self, trial: Any) -> dict[str, Value]:
+        """The cell a newly asked trial suggests."""
+        cell: dict[str, Value] = dict(self.space.fixed)
+        for key, low, high, is_int in self.space.ranges:
+            cell[key] = (trial.suggest_int(key, int(low), int(high)) if is_int
+                         else trial.suggest_float(key, low, high))
+        return cell
+
+    def asked(self) -> Iterator[RunJob]:
+        """Ask a trial whenever the executor has a free slot (after the finished ones
+        were told), until ``trials`` are finished or in flight."""
+        while self.counted() + len(self.in_flight) < self.trials:
+            trial = self.study.ask()
+            cell = self.sample(trial)
+            if self.validate is not None:
+                try:
+                    self.validate(cell)
+                except SettingsError as err:  # a sampled cell the SLAM refuses: a
+                    log.warning("trial %d skipped: %s", trial.number, err)  # failed trial
+                    self.fail(trial.number, trial._trial_id)
+                    continue
+            jobs = self.jobs_of_cell(cell)
+            keys = {j.key for j in jobs}
+            todo = keys - self.store.finished_keys()
+            if not todo:  # the same cell ran before (same key): reuse, do not rerun
+                self.tell(trial.number, trial._trial_id, keys)
+                continue
+            self.in_flight[trial.number] = set(todo)
+            for k in todo:
+                self.owner_of.setdefault(k, []).append(trial.number)
+            self.all_keys[trial.number] = keys
+            self.ids[trial.number] = trial._trial_id
+            yield from (job for job in jobs if job.key in todo)
+
+    def finished(self, outcome: JobOutcome) -> None:
+        """One run stored: tell every trial it completes (two trials may share a cell)."""
+        for number in self.owner_of.pop(outcome.job.key, []):
+            self.in_flight[number].discard(outcome.job.key)
+            if not self.in_flight[number]:
+                del self.in_flight[number]
+                self.tell(number, self.ids[number], self.all_keys[number])
+        if self.on_outcome is not None:
+            self.on_outcome(outcome)
+
+    def tell_held_elsewhere(self) -> None:
+        """Trials whose runs another live search holds: told from the runs stored."""
+        for number in list(self.in_flight):
+            log.warning("trial %d: %d run(s) held elsewhere; told from the runs stored",
+                        number, len(self.in_flight.pop(number)))
+            self.tell(number, self.ids[number], self.all_keys[number])
+
+    def results(self) -> tuple[list[CellSummary], list[Trial]]:
+        """The cell summaries of every counted trial and the complete trials."""
+        import optuna
+
+        state = optuna.trial.TrialState
+        wanted: set[RunKey] = set()
+        result_trials = []
+        for t in self.study.get_trials(deepcopy=False, states=(state.COMPLETE,)):
+            wanted |= self.keys_of(t.params)
+            result_trials.append(Trial(t.number, self.cell_of(t.params), tuple(t.values)))
+        for t in self.study.get_trials(deepcopy=False, states=(state.FAIL,)):
+            if t.user_attrs.get("runs_failed"):
+                wanted |= self.keys_of(t.params)
+        cells = summarize([r for r in self.store.rows()
+                           if r.key in wanted and r.status in ("ok", "failed")])
+        return cells, result_trials
+
+
 def run_search(
     space: SearchSpace,
     sequences: tuple[str, ...],
@@ -137,151 +325,32 @@ def run_search(
     import optuna
 
     objs = tuple(objectives) if objectives else (objective,)
-    for key in objs:
-        if key not in _BETTER:
-            valid = ", ".join(c.summary_key for c in COLUMNS)
-            raise SettingsError(f"--objective {key!r} is not one of: {valid}")
-    if len(set(objs)) != len(objs):
-        raise SettingsError(f"--objectives: {','.join(objs)} names an objective twice")
+    _check_objectives(objs)
     check_counts(repeat=repeat, max_frames=max_frames, timeout_s=timeout_s, trials=trials,
                  parallel=parallel)
     frames = validate_sequences(sequences, check_sequence)
     directions = tuple(_direction(k) for k in objs)
     optuna.logging.set_verbosity(optuna.logging.WARNING)
-
-    def sampler(offset: int) -> optuna.samplers.BaseSampler:
-        return (optuna.samplers.TPESampler(seed=seed + offset) if len(objs) == 1
-                else optuna.samplers.NSGAIISampler(seed=seed + offset))
-
-    store_path = storage if storage is not None else db.parent / "optuna.sqlite"
-    store_path.parent.mkdir(parents=True, exist_ok=True)
-    name = _study_name(space, sequences, objs, repeat, max_frames, launcher, seed)
-    url = f"sqlite:///{store_path}"
-    study = optuna.create_study(storage=url, study_name=name, directions=list(directions),
-                                sampler=sampler(0), load_if_exists=True)
-    if earlier := len(study.get_trials(deepcopy=False)):
-        # a resumed search: a sampler seeded as the first time would replay the first
-        # process's random draws (the same cells again), so its seed moves on
-        log.info("resuming search %s (%d trials stored in %s)", name, earlier, store_path)
-        study = optuna.load_study(study_name=name, storage=url, sampler=sampler(earlier))
-
-    def cell_of(params: Mapping[str, Any]) -> dict[str, Value]:
-        cell: dict[str, Value] = dict(space.fixed)
-        for key, _low, _high, is_int in space.ranges:
-            cell[key] = int(params[key]) if is_int else float(params[key])
-        return cell
+    study = _open_study(storage if storage is not None else db.parent / "optuna.sqlite",
+                        _study_name(space, sequences, objs, repeat, max_frames, launcher, seed),
+                        objs, directions, seed)
 
     def jobs_of(cell: Mapping[str, Value]) -> list[RunJob]:
         return make_jobs(sequences, [cell], repeat, out / "runs", max_frames, timeout_s,
                          launcher=launcher, frame_counts=frames)
 
     with ResultsStore(db) as store:
+        search = _Search(study, store, space, objs, trials, jobs_of, validate, on_outcome)
+        search.recover_running()
+        run_jobs_counted(search.asked(), store, executor, on_outcome=search.finished)
+        search.tell_held_elsewhere()
+        cells, result_trials = search.results()
+    return _search_result(study, cells, result_trials, objs, directions)
 
-        def values_of(keys: set[RunKey]) -> list[float] | None:
-            summary = summarize([r for r in store.rows()
-                                 if r.key in keys and r.status in ("ok", "failed")])
-            vals = []
-            for key in objs:
-                got = [c.get(key) for c in summary]
-                vals.append(sum(got) / len(got) if got else math.nan)
-            return vals if all(math.isfinite(v) for v in vals) else None
 
-        def tell(number: int, trial_id: int, keys: set[RunKey]) -> None:
-            vals = values_of(keys)
-            if vals is None:  # counted as a trial: its runs finished, without the figures
-                study._storage.set_trial_user_attr(trial_id, "runs_failed", True)
-                study.tell(number, state=optuna.trial.TrialState.FAIL)
-            else:
-                study.tell(number, vals if len(vals) > 1 else vals[0])
-
-        # A trial left RUNNING by a killed search: told from the store if its runs all
-        # finished, else failed (not counted) and re-asked with the same settings.
-        done_keys = store.finished_keys()
-        for t in study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.RUNNING,)):
-            keys = {j.key for j in jobs_of(cell_of(t.params))}
-            if keys <= done_keys:
-                log.info("trial %d: runs found in the store, told without rerunning", t.number)
-                tell(t.number, t._trial_id, keys)
-            else:
-                log.info("trial %d was in flight when the search stopped: asked again",
-                         t.number)
-                study.tell(t.number, state=optuna.trial.TrialState.FAIL)
-                study.enqueue_trial(dict(t.params))
-
-        def counted() -> int:
-            return sum(1 for t in study.get_trials(deepcopy=False)
-                       if t.state == optuna.trial.TrialState.COMPLETE
-                       or (t.state == optuna.trial.TrialState.FAIL
-                           and t.user_attrs.get("runs_failed")))
-
-        in_flight: dict[int, set[RunKey]] = {}  # trial number -> its runs not finished yet
-        owner_of: dict[RunKey, list[int]] = {}
-
-        def asked() -> Iterator[RunJob]:
-            """Ask a trial whenever the executor has a free slot (after the finished ones
-            were told), until ``trials`` are finished or in flight."""
-            while counted() + len(in_flight) < trials:
-                trial = study.ask()
-                cell: dict[str, Value] = dict(space.fixed)
-                for key, low, high, is_int in space.ranges:
-                    cell[key] = (trial.suggest_int(key, int(low), int(high)) if is_int
-                                 else trial.suggest_float(key, low, high))
-                if validate is not None:
-                    try:
-                        validate(cell)
-                    except SettingsError as err:  # a sampled cell the SLAM refuses: a
-                        log.warning("trial %d skipped: %s", trial.number, err)  # failed trial
-                        study._storage.set_trial_user_attr(trial._trial_id, "runs_failed",
-                                                           True)
-                        study.tell(trial.number, state=optuna.trial.TrialState.FAIL)
-                        continue
-                jobs = jobs_of(cell)
-                keys = {j.key for j in jobs}
-                todo = keys - store.finished_keys()
-                if not todo:  # the same cell ran before (same key): reuse, do not rerun
-                    tell(trial.number, trial._trial_id, keys)
-                    continue
-                in_flight[trial.number] = set(todo)
-                for k in todo:
-                    owner_of.setdefault(k, []).append(trial.number)
-                all_keys[trial.number] = keys
-                ids[trial.number] = trial._trial_id
-                for job in jobs:
-                    if job.key in todo:
-                        yield job
-
-        all_keys: dict[int, set[RunKey]] = {}
-        ids: dict[int, int] = {}
-
-        def finished(outcome: JobOutcome) -> None:
-            for number in owner_of.pop(outcome.job.key, []):  # two trials may share a cell
-                in_flight[number].discard(outcome.job.key)
-                if not in_flight[number]:
-                    del in_flight[number]
-                    tell(number, ids[number], all_keys[number])
-            if on_outcome is not None:
-                on_outcome(outcome)
-
-        run_jobs_counted(asked(), store, executor, on_outcome=finished)
-        for number in list(in_flight):  # runs held by another live search: use what exists
-            log.warning("trial %d: %d run(s) held elsewhere; told from the runs stored",
-                        number, len(in_flight.pop(number)))
-            tell(number, ids[number], all_keys[number])
-        finished_trials = [t for t in study.get_trials(deepcopy=False)
-                           if t.state == optuna.trial.TrialState.COMPLETE]
-        hashes = set()
-        result_trials = []
-        for t in finished_trials:
-            cell = cell_of(t.params)
-            hashes |= {j.key for j in jobs_of(cell)}
-            result_trials.append(Trial(t.number, cell, tuple(t.values)))
-        failed_keys = set()
-        for t in study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.FAIL,)):
-            if t.user_attrs.get("runs_failed"):
-                failed_keys |= {j.key for j in jobs_of(cell_of(t.params))}
-        wanted = hashes | failed_keys
-        cells = summarize([r for r in store.rows()
-                           if r.key in wanted and r.status in ("ok", "failed")])
+def _search_result(study: Any, cells: list[CellSummary], result_trials: list[Trial],
+                   objs: tuple[str, ...], directions: tuple[str, ...]) -> SearchResult:
+    """The result: the best cell by the first objective and, for several, optuna's front."""
     front: list[Trial] = []
     if len(objs) > 1:
         best_numbers = {t.number for t in study.best_trials}
