@@ -158,3 +158,15 @@ CASES = [
 @pytest.mark.parametrize("case", CASES, ids=[c.name for c in CASES])
 def test_cli_refuses_bad_tracking_loss_options(case: Case, tmp_path, capsys) -> None:
     check_case(case, tmp_path, None, capsys)
+
+
+def test_wheel_speeds_follow_the_path_across_a_kidnap() -> None:
+    """The robot bag's wheels turn at the path speed through the jump (no spike at T): the
+    wheels know nothing of the teleport, like a real kidnapped robot's."""
+    from vslam.io.synthetic.bagwriter import wheel_speeds
+
+    seq = open_sequence(f"{PLAIN}&kidnap=1.0&start=0.3")
+    t = np.arange(0.0, float(seq.timestamps()[-1]), 0.01)
+    w = wheel_speeds(seq, t, radius=0.5, half_track=0.6)
+    v = 0.5 * 0.5 * (w[:, 0] + w[:, 2])  # r·(left + right)/2
+    np.testing.assert_allclose(v[t > 0.01], seq.path.speed, rtol=1e-4)

@@ -135,9 +135,10 @@ def wheel_speeds(seq: SyntheticSequence, t: F64, radius: float, half_track: floa
     """(N,4) wheel angular speeds (rad/s, :data:`WHEEL_JOINTS` order) of the skid-steer base
     at times ``t``: left v − ω·c, right v + ω·c over the radius (central differences, 1 ms)."""
     h = 1e-3
-    x0, y0, yaw0 = seq.path.at(np.clip(t - h, 0.0, None))
-    x1, y1, yaw1 = seq.path.at(t + h)
-    dt = (t + h) - np.clip(t - h, 0.0, None)
+    tau = seq.path_time(np.asarray(t, dtype=np.float64))  # where on the path (start, kidnap)
+    x0, y0, yaw0 = seq.path.at(np.clip(tau - h, 0.0, None))
+    x1, y1, yaw1 = seq.path.at(tau + h)
+    dt = (tau + h) - np.clip(tau - h, 0.0, None)
     v = np.hypot(x1 - x0, y1 - y0) / dt
     w = np.angle(np.exp(1j * (yaw1 - yaw0))) / dt
     left, right = (v - w * half_track) / radius, (v + w * half_track) / radius
