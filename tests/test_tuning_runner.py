@@ -253,6 +253,42 @@ def test_database_of_the_old_schema_still_resumes(tmp_path: Path) -> None:
     assert (res.ran, res.skipped) == (3, 1)
 
 
+#: A store as the sweep code at commit 7c4da78 (one settings hash, schema 3) wrote it; made
+#: there by ``.venv/bin/python tests/data/make_sweep_schema3.py`` (2 x 2 grid, fake runs).
+SCHEMA3_FIXTURE = Path(__file__).with_name("data") / "sweep_schema3.sql"
+
+
+def test_database_of_todays_keys_resumes_without_rerunning(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The same sweep on a store written before issue 18 runs nothing: every run key the
+    current code computes (settings hash, variant) is one the store already holds, and the
+    tables hold the stored figures."""
+    import vslam
+
+    db = tmp_path / "results.sqlite"
+    con = sqlite3.connect(db)
+    con.executescript(SCHEMA3_FIXTURE.read_text())
+    stored = {r[0]: (json.loads(r[1]), json.loads(r[2])) for r in con.execute(
+        "SELECT settings_hash, settings_json, metrics_json FROM runs")}
+    (version,) = {json.loads(r[0])["version"] for r in con.execute(
+        "SELECT variant_json FROM runs")}
+    con.close()
+    assert len(stored) == len(GRID) == 4
+    monkeypatch.setattr(vslam, "__version__", version)  # the version is part of the key
+    cfg = SweepConfig(("synthetic:a",), GRID, db=db, out=tmp_path / "out")
+    res = run_sweep(cfg, LocalExecutor(2, FAKE_CMD), validate=None,
+                    check_sequence=lambda uri: 30)
+    assert (res.ran, res.skipped) == (0, 4)
+    assert {settings_hash(c) for c in GRID.cells()} == set(stored)
+    with ResultsStore(db) as store:
+        assert store.count() == 4
+    for cell in res.cells:
+        settings, metrics = stored[settings_hash(cell.settings)]
+        assert cell.settings == settings
+        assert cell.get("ape_kf_mm") == pytest.approx(metrics["ape_kf_rmse"] * 1000)
+
+
 def test_database_of_a_newer_schema_is_refused(tmp_path: Path) -> None:
     from vslam.errors import SweepError
 
