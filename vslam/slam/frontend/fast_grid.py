@@ -14,14 +14,13 @@ kept by ORB-SLAM and dropped here (a few % of the candidates).
 from __future__ import annotations
 
 import math
+import threading
 from dataclasses import dataclass
 from operator import attrgetter
 
 import cv2
 import numpy as np
 from numpy.typing import NDArray
-
-from vslam.slam.frontend.orb_kernels import fast_scores
 
 __all__ = ["CELL_SIZE", "FAST_BORDER", "LevelGrid"]
 
@@ -30,22 +29,31 @@ CELL_SIZE = 35
 FAST_BORDER = 3
 """FAST needs a 3 px ring around a candidate."""
 _RESPONSE = attrgetter("response")
-_NEIGHBOURS = ((-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1))
+_THREAD = threading.local()
 _PER_CELL_LIMIT = 24  # empty cells searched one by one up to max(24, 2/3 of the cells)
 
 Corners = tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float32]]
 
 
+def _detector(threshold: int) -> cv2.FastFeatureDetector:
+    """This thread's non-max-suppressing FAST detector at ``threshold`` (made once per thread)."""
+    cache: dict[int, cv2.FastFeatureDetector] = _THREAD.__dict__.setdefault("detectors", {})
+    det = cache.get(threshold)
+    if det is None:
+        det = cache[threshold] = cv2.FastFeatureDetector_create(
+            threshold=threshold, nonmaxSuppression=True
+        )
+    return det
+
+
 def fast_corners(img: NDArray[np.uint8], threshold: int) -> Corners:
     """Non-max-suppressed FAST-9 corners of ``img`` (raster order): integer x, y and score.
 
-    OpenCV's SIMD FAST (a scalar compiled FAST measured 10× slower, recomputing the scores
-    of its corners 4× slower than reading them); its one Python ``KeyPoint`` per corner is
-    turned into arrays right away.
+    OpenCV's SIMD FAST: a scalar compiled FAST measured 10× slower on whole levels and 2×
+    slower on the empty cells' windows; recomputing the scores of its corners 4× slower than
+    reading them. Its one Python ``KeyPoint`` per corner is turned into arrays right away.
     """
-    kps = cv2.FastFeatureDetector_create(threshold=int(threshold), nonmaxSuppression=True).detect(
-        img
-    )
+    kps = _detector(int(threshold)).detect(img)
     if not kps:
         empty = np.zeros(0, dtype=np.int64)
         return empty, empty.copy(), np.zeros(0, dtype=np.float32)
@@ -110,52 +118,32 @@ class LevelGrid:
     ) -> Corners:
         """minThFAST on each empty cell's own window (35 px + 3 px margins), as ORB-SLAM does.
 
-        A cell's window detects exactly in the cell, so its result is the cell's minThFAST
-        corners non-max-suppressed among themselves only (a neighbour in another cell counts
-        as no corner). One FAST pass without suppression, masked to the empty cells, gives
-        those corners; their scores and the per-cell suppression follow in arrays. Output is
-        cell by cell, raster order inside a cell, as ORB-SLAM's loop over cells yields them.
         A cell whose best corner reaches iniThFAST here was only emptied by the global pass
         (suppressed by a stronger corner across its border); ORB-SLAM's iniThFAST search of
         that cell finds it, so such a cell keeps its iniThFAST corners only.
         """
-        x, y = self._unsuppressed(roi, weak, min_th)
-        s = fast_scores(roi, x, y)
-        cell = self.cell_of(x, y)
-        score = np.zeros(roi.shape, dtype=np.int32)
-        score[y, x] = s
-        keep = np.ones(x.shape[0], dtype=bool)
-        for dy, dx in _NEIGHBOURS:
-            same = self.cell_of(x + dx, y + dy) == cell
-            keep &= ~same | (s > score[y + dy, x + dx])
-        order = np.argsort(cell[keep], kind="stable")
-        x, y, s, cell = x[keep][order], y[keep][order], s[keep][order], cell[keep][order]
-        if x.shape[0]:
-            start = np.flatnonzero(np.r_[True, cell[1:] != cell[:-1]])
-            best = np.maximum.reduceat(s, start)
-            strong = np.repeat(best >= ini_th, np.diff(np.r_[start, s.shape[0]]))
-            sel = ~strong | (s >= ini_th)
-            x, y, s = x[sel], y[sel], s[sel]
-        return x, y, s.astype(np.float32)
-
-    def _unsuppressed(
-        self, roi: NDArray[np.uint8], weak: NDArray[np.int64], threshold: int
-    ) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
-        """Every FAST corner (no suppression) of ``roi`` inside the cells ``weak``, raster order."""
-        h, w = roi.shape
-        in_weak = np.zeros(self.n_cells, dtype=bool)
-        in_weak[weak] = True
-        ci = np.clip((np.arange(h) - FAST_BORDER) // self.cell_h, 0, self.n_cell_rows - 1)
-        cj = np.clip((np.arange(w) - FAST_BORDER) // self.cell_w, 0, self.n_cell_cols - 1)
-        grid = in_weak.reshape(self.n_cell_rows, self.n_cell_cols)
-        mask = grid[ci[:, None], cj[None, :]].view(np.uint8)
-        det = cv2.FastFeatureDetector_create(threshold=int(threshold), nonmaxSuppression=False)
-        kps = det.detect(roi, mask)
-        if not kps:
+        roi_h, roi_w = roi.shape
+        parts: list[Corners] = []
+        for c in weak.tolist():  # textureless cells (a loop over cells, not features)
+            i, j = divmod(c, self.n_cell_cols)
+            y0, x0 = i * self.cell_h, j * self.cell_w
+            if y0 >= roi_h - FAST_BORDER or x0 >= roi_w - 2 * FAST_BORDER:
+                continue
+            y1 = min(y0 + self.cell_h + 2 * FAST_BORDER, roi_h)
+            x1 = min(x0 + self.cell_w + 2 * FAST_BORDER, roi_w)
+            cx, cy, cresp = fast_corners(roi[y0:y1, x0:x1], min_th)
+            if cx.shape[0] == 0:
+                continue
+            keep = cresp >= ini_th if cresp.max() >= ini_th else slice(None)
+            parts.append((cx[keep] + x0, cy[keep] + y0, cresp[keep]))
+        if not parts:
             empty = np.zeros(0, dtype=np.int64)
-            return empty, empty.copy()
-        pts = cv2.KeyPoint_convert(kps)
-        return pts[:, 0].astype(np.int64), pts[:, 1].astype(np.int64)
+            return empty, empty.copy(), np.zeros(0, dtype=np.float32)
+        return (
+            np.concatenate([p[0] for p in parts]),
+            np.concatenate([p[1] for p in parts]),
+            np.concatenate([p[2] for p in parts]),
+        )
 
     def _in_cells(self, roi: NDArray[np.uint8], weak: NDArray[np.int64], min_th: int) -> Corners:
         """One minThFAST pass over the whole rectangle, keeping its corners in the empty cells."""

@@ -1,4 +1,4 @@
-"""Compiled (numba) kernels of the ORB extractor: FAST scores, centroid moments, rBRIEF bits.
+"""Compiled (numba) kernels of the ORB extractor: intensity-centroid moments and rBRIEF bits.
 
 Each kernel is a per-keypoint loop over a small patch that numpy can only express through large
 gathers and temporaries, and that OpenCV only offers behind one Python ``cv2.KeyPoint`` per
@@ -14,7 +14,7 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["BRIEF_PATTERN", "centroid_moments", "fast_scores", "rbrief_bits"]
+__all__ = ["BRIEF_PATTERN", "centroid_moments", "rbrief_bits"]
 
 _PATTERN_HEX = (
     "08fd0905040207f4f509f80207f40cf302f3020c01f90106fef6fefcf3f3f5f8f3fdf4f70a040b09f3f8f8f7f507f70c"
@@ -46,37 +46,6 @@ BRIEF_PATTERN: NDArray[np.int8] = np.frombuffer(bytes.fromhex(_PATTERN_HEX), dty
 """The learned 256-pair rBRIEF pattern (x1, y1, x2, y2 per bit, bit ``k`` of byte ``k // 8``
 at position ``k % 8``): the one OpenCV's ORB and ORB-SLAM use, recovered from ``cv2.ORB.compute``
 by probing it with impulse images (``tests/slam/frontend/test_features.py`` checks every bit)."""
-
-
-# the 16-pixel Bresenham circle of radius 3 around a FAST candidate, in circular order
-_CIRCLE_X = np.array([0, 1, 2, 3, 3, 3, 2, 1, 0, -1, -2, -3, -3, -3, -2, -1], dtype=np.int64)
-_CIRCLE_Y = np.array([3, 3, 2, 1, 0, -1, -2, -3, -3, -3, -2, -1, 0, 1, 2, 3], dtype=np.int64)
-
-
-@numba.njit(cache=True, nogil=True)
-def fast_scores(
-    img: NDArray[np.uint8], xs: NDArray[np.int64], ys: NDArray[np.int64]
-) -> NDArray[np.int32]:
-    """FAST-9 score of pixels (x, y) 3+ px inside ``img``: the largest threshold at which each
-    is still a corner (max over the 16 arcs of 9 circle pixels of the arc's smallest
-    brightness difference, all brighter or all darker, minus one) — OpenCV's response."""
-    out = np.empty(xs.shape[0], dtype=np.int32)
-    d = np.empty(16, dtype=np.int64)
-    for i in range(xs.shape[0]):
-        c = np.int64(img[ys[i], xs[i]])
-        for k in range(16):
-            d[k] = np.int64(img[ys[i] + _CIRCLE_Y[k], xs[i] + _CIRCLE_X[k]]) - c
-        best = 0
-        for k in range(16):
-            lo_b = 255
-            lo_d = 255
-            for j in range(9):
-                v = d[(k + j) & 15]
-                lo_b = min(lo_b, v)
-                lo_d = min(lo_d, -v)
-            best = max(best, lo_b, lo_d)
-        out[i] = best - 1
-    return out
 
 
 @numba.njit(cache=True, nogil=True)
