@@ -54,6 +54,7 @@ __all__ = [
     "intensity_centroid_angles",
     "pyramid_shapes",
     "rbrief_descriptors",
+    "start_kernel_warmup",
 ]
 
 EDGE_THRESHOLD = 19
@@ -266,6 +267,35 @@ def intensity_centroid_angles(
     return ang.astype(np.float32)
 
 
+def _warm_kernels() -> None:
+    """Run every compiled kernel once on a tiny image (loads them from numba's disk cache)."""
+    img = np.zeros((2 * EDGE_THRESHOLD + 40, 2 * EDGE_THRESHOLD + 40), dtype=np.uint8)
+    c = np.array([EDGE_THRESHOLD + 5], dtype=np.int64)
+    intensity_centroid_angles(img, c, c, circular_patch_umax(HALF_PATCH_SIZE))
+    rbrief_descriptors(img, c, c, np.zeros(1, dtype=np.float32))
+    distribute_quadtree_levels(c, c, np.ones(1), np.zeros(1, np.int64), c, c, c)
+
+
+_WARMUP_LOCK = threading.Lock()
+_WARMUP: list[threading.Thread] = []
+
+
+def start_kernel_warmup() -> threading.Thread:
+    """Load the compiled kernels on a background thread, once per process.
+
+    The first use of each numba kernel loads its machine code and initialises LLVM (about a
+    second on a loaded machine); started when an extractor is built, this overlaps with the
+    rest of start-up (sequence, vocabulary) instead of delaying the first frame. A kernel
+    called meanwhile waits for its own load (numba's dispatcher lock), so nothing races.
+    """
+    with _WARMUP_LOCK:
+        if not _WARMUP:
+            t = threading.Thread(target=_warm_kernels, name="orb-warmup", daemon=True)
+            t.start()
+            _WARMUP.append(t)
+        return _WARMUP[0]
+
+
 def rbrief_descriptors(
     level_img: NDArray[np.uint8],
     x: NDArray[np.integer],
@@ -331,6 +361,7 @@ class OrbExtractor:
         self._search_h = np.array([g.rows - b for g in self._levels], dtype=np.int64)
         self._pool: ThreadPoolExecutor | None = None
         self._pool_lock = threading.Lock()
+        start_kernel_warmup()
 
     @staticmethod
     def _level_grids(shape: tuple[int, int], s: float, n_levels: int) -> list[LevelGrid]:
