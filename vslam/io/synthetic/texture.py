@@ -142,81 +142,85 @@ class GroundStyle:
         return s1, s2, s3
 
 
+class _Layers:
+    """Noise layers of one ground level's texel grid, faded out below the texel scale."""
+
+    def __init__(self, style: GroundStyle, x0: float, y0: float, res: float, nx: int,
+                 ny: int) -> None:
+        self.style, self.x0, self.y0, self.res, self.nx, self.ny = style, x0, y0, res, nx, ny
+        self.c = style.contrast
+
+    def fade(self, lam: float) -> float:
+        """Weight of a layer of wavelength ``lam``: 0 below 1.5 texels, 1 above 3."""
+        return float(np.clip((lam / self.res - 1.5) / 1.5, 0.0, 1.0))
+
+    def layer(self, lam: float, k: int) -> F32 | None:
+        """Lattice noise of wavelength ``lam`` and key ``k`` (None when faded out)."""
+        if self.fade(lam) <= 0.0:
+            return None
+        return lattice_field(self.x0, self.y0, self.res, self.nx, self.ny, lam,
+                             self.style.key(k))
+
+    def add_noise(self, acc: F32, lam: float, k: int, amp: float) -> None:
+        """Add smooth noise of amplitude ``amp`` (scaled by contrast and fade) in place."""
+        f = self.layer(lam, k)
+        if f is not None:
+            acc += np.float32(amp * self.c * self.fade(lam)) * f
+
+    def add_blobs(self, acc: F32, lam: float, k: int, amp: float, thr: float = 0.0) -> None:
+        """Sharp-edged blobs (thresholded noise): the corners FAST finds at scale ``lam``."""
+        mean = 0.5 * amp * self.c
+        f = self.layer(lam, k)
+        if f is None:
+            acc += np.float32(mean)
+            return
+        w = max(0.04, 2.5 * self.res / lam)
+        fd = self.fade(lam)
+        acc += np.float32(amp * self.c * fd) * smoothstep(f - np.float32(thr), w)
+        acc += np.float32(mean * (1.0 - fd))
+
+    def material(self, base: float, recipe: tuple[tuple[str, float, int, float, float], ...]
+                 ) -> F32:
+        """A material: constant ``base`` plus noise ("n") and blob ("b") layers in order."""
+        acc = np.full((self.ny, self.nx), base, np.float32)
+        for kind, lam, k, amp, thr in recipe:
+            if kind == "n":
+                self.add_noise(acc, lam, k, amp)
+            else:
+                self.add_blobs(acc, lam, k, amp, thr)
+        return acc
+
+
+#: Layers (kind, wavelength m, key, amplitude, blob threshold) of the ground materials.
+_SOIL = (("n", 3.0, 10, 16, 0), ("n", 1.0, 11, 10, 0), ("b", 0.35, 12, 40, 0.1),
+         ("b", 0.12, 13, -48, 0.2), ("b", 0.05, 14, 44, 0.25), ("b", 0.025, 15, -26, 0.35),
+         ("n", 0.02, 16, 12, 0))
+_GRAVEL = (("n", 2.0, 20, 10, 0), ("b", 0.5, 21, 26, 0.0), ("b", 0.14, 22, 40, 0.1),
+           ("b", 0.05, 23, 64, 0.15), ("b", 0.025, 24, -40, 0.3), ("n", 0.02, 25, 10, 0))
+_ASPHALT = (("n", 4.0, 30, 8, 0), ("b", 1.3, 31, 22, 0.25), ("b", 0.3, 32, -16, 0.35),
+            ("b", 0.1, 38, 30, 0.4), ("b", 0.04, 33, 44, 0.35), ("b", 0.022, 34, -40, 0.3),
+            ("n", 0.02, 36, 10, 0))
+
+
 def ground_texture(style: GroundStyle, x0: float, y0: float, res: float, nx: int, ny: int) -> U8:
     """Ground gray levels on a texel grid of size ``res`` (m) with origin corner ``(x0, y0)``.
 
     Layers whose wavelength is below 1.5 texels are replaced by their mean (fading in between
     1.5 and 3 texels), so a coarse level looks like a filtered fine level.
     """
+    L = _Layers(style, x0, y0, res, nx, ny)
     c = style.contrast
-
-    def fade(lam: float) -> float:
-        return float(np.clip((lam / res - 1.5) / 1.5, 0.0, 1.0))
-
-    def layer(lam: float, k: int) -> F32 | None:
-        if fade(lam) <= 0.0:
-            return None
-        return lattice_field(x0, y0, res, nx, ny, lam, style.key(k))
-
-    def add_noise(acc: F32, lam: float, k: int, amp: float) -> None:
-        f = layer(lam, k)
-        if f is not None:
-            acc += np.float32(amp * c * fade(lam)) * f
-
-    def add_blobs(acc: F32, lam: float, k: int, amp: float, thr: float = 0.0) -> None:
-        """Sharp-edged blobs (thresholded noise): the corners FAST finds at scale ``lam``."""
-        mean = 0.5 * amp * c
-        f = layer(lam, k)
-        if f is None:
-            acc += np.float32(mean)
-            return
-        w = max(0.04, 2.5 * res / lam)
-        fd = fade(lam)
-        acc += np.float32(amp * c * fd) * smoothstep(f - np.float32(thr), w)
-        acc += np.float32(mean * (1.0 - fd))
-
-    shape = (ny, nx)
     s1, s2, s3 = style.selectors(x0, y0, res, nx, ny)
-    rough = layer(0.6, 6)
+    rough = L.layer(0.6, 6)
     if rough is not None:
-        s1 += np.float32(0.06 * fade(0.6)) * rough
-        s2 += np.float32(0.06 * fade(0.6)) * rough
+        s1 += np.float32(0.06 * L.fade(0.6)) * rough
+        s2 += np.float32(0.06 * L.fade(0.6)) * rough
     bw = max(0.015, 1.5 * res / 3.0)
     w_soil = smoothstep(s1 - np.float32(style.t_soil), bw)
     w_grav = smoothstep(s2 - np.float32(style.t_gravel), bw)
-
-    soil = np.full(shape, 96.0, np.float32)
-    add_noise(soil, 3.0, 10, 16)
-    add_noise(soil, 1.0, 11, 10)
-    add_blobs(soil, 0.35, 12, 40, 0.1)
-    add_blobs(soil, 0.12, 13, -48, 0.2)
-    add_blobs(soil, 0.05, 14, 44, 0.25)
-    add_blobs(soil, 0.025, 15, -26, 0.35)
-    add_noise(soil, 0.02, 16, 12)
-
-    grav = np.full(shape, 112.0, np.float32)
-    add_noise(grav, 2.0, 20, 10)
-    add_blobs(grav, 0.5, 21, 26, 0.0)
-    add_blobs(grav, 0.14, 22, 40, 0.1)
-    add_blobs(grav, 0.05, 23, 64, 0.15)
-    add_blobs(grav, 0.025, 24, -40, 0.3)
-    add_noise(grav, 0.02, 25, 10)
-
-    asph = np.full(shape, 84.0, np.float32)
-    add_noise(asph, 4.0, 30, 8)
-    add_blobs(asph, 1.3, 31, 22, 0.25)
-    add_blobs(asph, 0.3, 32, -16, 0.35)
-    add_blobs(asph, 0.1, 38, 30, 0.4)
-    add_blobs(asph, 0.04, 33, 44, 0.35)
-    add_blobs(asph, 0.022, 34, -40, 0.3)
-    add_noise(asph, 0.02, 36, 10)
-    crack = layer(0.9, 35)
-    broken = layer(0.35, 37)
-    if crack is not None and broken is not None:
-        cw = max(0.012, 1.0 * res / 0.9)
-        line = 1.0 - smoothstep(np.abs(crack) - np.float32(cw), cw * 0.5)
-        line *= smoothstep(broken - np.float32(0.15), 0.1)
-        asph -= np.float32(40 * c * fade(0.9)) * line
+    soil = L.material(96.0, _SOIL)
+    grav = L.material(112.0, _GRAVEL)
+    asph = _cracked(L, L.material(84.0, _ASPHALT))
     # Blend: soil over (gravel over asphalt).
     hard = asph + w_grav * (grav - asph)
     out = hard + w_soil * (soil - hard)
@@ -224,17 +228,33 @@ def ground_texture(style: GroundStyle, x0: float, y0: float, res: float, nx: int
         w_pav = smoothstep(s3 - np.float32(style.t_paver), bw)
         out += w_pav * (_pavers(x0, y0, res, nx, ny, c) - out)
     # Large-scale stains and damp patches shared by all materials.
-    stain = layer(7.0, 40)
+    stain = L.layer(7.0, 40)
     if stain is not None:
         out *= np.float32(1.0) + np.float32(0.08 * c) * stain
-    add_blobs(out, 2.5, 41, -14, 0.35)
-    # Texel-scale grain (statistically consistent across levels: amplitude halves per level).
-    grain_amp = 9.0 * c * min(1.0, 0.01 / res)
-    if grain_amp > 0.5:
-        ix = np.floor((x0 + (np.arange(nx) + 0.5) * res) / res).astype(np.int64)
-        iy = np.floor((y0 + (np.arange(ny) + 0.5) * res) / res).astype(np.int64)
-        out += np.float32(grain_amp) * _hash_uniform(ix[None, :], iy[:, None], style.key(50))
+    L.add_blobs(out, 2.5, 41, -14, 0.35)
+    _add_grain(L, out)
     return to_u8(out)
+
+
+def _cracked(L: _Layers, asph: F32) -> F32:
+    """Asphalt with dark crack lines where it is broken (in place; returned for chaining)."""
+    crack = L.layer(0.9, 35)
+    broken = L.layer(0.35, 37)
+    if crack is not None and broken is not None:
+        cw = max(0.012, 1.0 * L.res / 0.9)
+        line = 1.0 - smoothstep(np.abs(crack) - np.float32(cw), cw * 0.5)
+        line *= smoothstep(broken - np.float32(0.15), 0.1)
+        asph -= np.float32(40 * L.c * L.fade(0.9)) * line
+    return asph
+
+
+def _add_grain(L: _Layers, out: F32) -> None:
+    """Texel-scale grain (statistically consistent across levels: amplitude halves per level)."""
+    grain_amp = 9.0 * L.c * min(1.0, 0.01 / L.res)
+    if grain_amp > 0.5:
+        ix = np.floor((L.x0 + (np.arange(L.nx) + 0.5) * L.res) / L.res).astype(np.int64)
+        iy = np.floor((L.y0 + (np.arange(L.ny) + 0.5) * L.res) / L.res).astype(np.int64)
+        out += np.float32(grain_amp) * _hash_uniform(ix[None, :], iy[:, None], L.style.key(50))
 
 
 def _pavers(x0: float, y0: float, res: float, nx: int, ny: int, c: float) -> F32:

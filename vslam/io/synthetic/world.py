@@ -11,7 +11,7 @@ from __future__ import annotations
 import hashlib
 import math
 from collections import OrderedDict
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, fields
 
 import cv2
 import numpy as np
@@ -19,6 +19,7 @@ from numpy.typing import NDArray
 
 from vslam.errors import SequenceError
 from vslam.io.synthetic import texture as tx
+from vslam.io.synthetic.scene import GroundLevel, Scene, SceneObject, SkyPlane, pyramid
 
 __all__ = [
     "PRESETS",
@@ -34,6 +35,8 @@ __all__ = [
 
 F64 = NDArray[np.float64]
 U8 = NDArray[np.uint8]
+#: Soft ground shadow ellipse (cx, cy, a, b, angle), metres and radians.
+Shadow = tuple[float, float, float, float, float]
 
 
 @dataclass(frozen=True)
@@ -107,165 +110,6 @@ def preset(name: str, **overrides: float | int) -> WorldParams:
     return WorldParams(**{**PRESETS[name], **overrides})  # type: ignore[arg-type]
 
 
-@dataclass(frozen=True, eq=False)
-class GroundLevel:
-    """One texture level of the ground: texel size ``res`` (m), corner ``(x0, y0)``, image.
-
-    Texel ``(row i, col j)`` is centred at world ``(x0 + (j+.5)·res, y0 + (i+.5)·res, 0)``.
-    """
-
-    res: float
-    x0: float
-    y0: float
-    image: U8 = field(repr=False)
-
-    @property
-    def extent(self) -> tuple[float, float, float, float]:
-        """(xmin, ymin, xmax, ymax) in metres."""
-        h, w = self.image.shape
-        return self.x0, self.y0, self.x0 + w * self.res, self.y0 + h * self.res
-
-
-@dataclass(frozen=True, eq=False)
-class SkyPlane:
-    """Cloud layer: a horizontal textured plane at ``height`` m (same texel convention)."""
-
-    height: float
-    level: GroundLevel
-
-
-@dataclass(frozen=True)
-class SceneObject:
-    """One placed object (for tests and tools): kind, ground position, yaw, size, quad range."""
-
-    kind: str
-    x: float
-    y: float
-    yaw: float
-    size: tuple[float, float, float]
-    first_quad: int
-    n_quads: int
-
-
-@dataclass(eq=False)
-class Scene:
-    """All geometry and textures of a world; built once, read by every render.
-
-    Quads (M of them) are stored as arrays: ``origin`` (M,3) is the texture's top-left corner,
-    ``edge_u``/``edge_v`` (M,3) span its width/height, ``normal`` (M,3) faces the viewer side,
-    ``two_sided`` (M,), ``texture`` (M,) indexes ``textures`` (each a mip list, storage format
-    in ``_pyramid``; ``texture_alpha`` marks the padded gray+alpha ones), ``obj`` (M,) indexes
-    ``objects``.
-    """
-
-    params: WorldParams
-    ground: list[GroundLevel]
-    sky: SkyPlane
-    textures: list[list[U8]]
-    texture_alpha: list[bool]
-    objects: list[SceneObject]
-    origin: F64
-    edge_u: F64
-    edge_v: F64
-    normal: F64
-    two_sided: NDArray[np.bool_]
-    texture: NDArray[np.int64]
-    obj: NDArray[np.int64]
-    center: F64 = field(init=False)
-    obj_center: F64 = field(init=False)
-
-    def __post_init__(self) -> None:
-        self.center = self.origin + 0.5 * (self.edge_u + self.edge_v)
-        oc = np.array([[o.x, o.y, 0.5 * o.size[2]] for o in self.objects]).reshape(-1, 3)
-        self.obj_center = oc
-
-    @property
-    def n_quads(self) -> int:
-        """Number of textured quads."""
-        return int(self.origin.shape[0])
-
-    def corners(self) -> F64:
-        """(M,4,3) quad corners in texture order: top-left, top-right, bottom-right, bottom-left."""
-        o, u, v = self.origin, self.edge_u, self.edge_v
-        return np.stack([o, o + u, o + u + v, o + v], axis=1)
-
-    def add_quad(
-        self, origin: F64, edge_u: F64, edge_v: F64, tex: U8, two_sided: bool = True,
-        kind: str = "marker",
-    ) -> int:
-        """Append one textured quad (e.g. a test marker) as its own object; returns its index.
-
-        Mutates the scene: use it on a scene from :func:`build_scene`, not :func:`cached_scene`.
-        """
-        levels, has_alpha = _pyramid(tex)
-        self.textures.append(levels)
-        self.texture_alpha.append(has_alpha)
-        o, u, v = (np.asarray(a, dtype=np.float64) for a in (origin, edge_u, edge_v))
-        n = np.cross(v, u)
-        n /= np.linalg.norm(n)
-        c = o + 0.5 * (u + v)
-        self.objects.append(SceneObject(kind, float(c[0]), float(c[1]), 0.0,
-                                        (0.0, 0.0, 2.0 * float(c[2])), self.n_quads, 1))
-        self.origin = np.vstack([self.origin, o])
-        self.edge_u = np.vstack([self.edge_u, u])
-        self.edge_v = np.vstack([self.edge_v, v])
-        self.normal = np.vstack([self.normal, n])
-        self.two_sided = np.append(self.two_sided, two_sided)
-        self.texture = np.append(self.texture, len(self.textures) - 1)
-        self.obj = np.append(self.obj, len(self.objects) - 1)
-        self.__post_init__()
-        return self.n_quads - 1
-
-
-def _pyramid(tex: U8) -> tuple[list[U8], bool]:
-    """Mip chain of a texture down to a few texels, in the renderer's storage format.
-
-    Input is (h, w) gray or (h, w, 2) gray+alpha. Returns the levels and whether the texture
-    has transparency. Opaque textures are stored as (h, w) gray. Transparent ones as
-    (h+2, w+2, 4): gray (colour bled into transparent texels so bilinear filtering never
-    darkens edges), alpha, two unused channels (4-channel warps are OpenCV's fast path;
-    2-channel ones are several times slower), padded by one transparent texel all round.
-    """
-    tex = np.asarray(tex, dtype=np.uint8)
-    if tex.ndim == 3 and tex.shape[2] == 1:
-        tex = tex[:, :, 0]
-    if tex.ndim == 2 or bool((tex[:, :, 1] >= 250).all()):
-        out = [np.ascontiguousarray(tex if tex.ndim == 2 else tex[:, :, 0])]
-        while min(out[-1].shape[:2]) >= 8:
-            out.append(_half(out[-1]))
-        return out, False
-    a = tex[:, :, 1].astype(np.float32) / 255.0
-    pm = tex[:, :, 0].astype(np.float32) * a
-    levels: list[U8] = []
-    while True:
-        levels.append(_pack_alpha(pm, a))
-        if min(a.shape) < 8:
-            return levels, True
-        pm, a = _half(pm), _half(a)
-
-
-def _half(img: NDArray[np.generic]) -> NDArray[np.generic]:
-    """Half-size level by area averaging, edges mapped to edges (``cv2.pyrDown`` centres its
-    samples on even texels, which would shift every level by half a texel)."""
-    h, w = img.shape[:2]
-    return cv2.resize(img, ((w + 1) // 2, (h + 1) // 2), interpolation=cv2.INTER_AREA)
-
-
-def _pack_alpha(pm: NDArray[np.float32], a: NDArray[np.float32]) -> U8:
-    """(h+2, w+2, 4) texture from premultiplied gray and alpha (see ``_pyramid``)."""
-    mean = float(pm.sum() / max(a.sum(), 1e-6))
-    col = pm / np.maximum(a, 1e-3)
-    sig = max(1.0, 0.02 * max(a.shape))
-    bp = cv2.GaussianBlur(pm, (0, 0), sig)
-    ba = cv2.GaussianBlur(a, (0, 0), sig)
-    bled = np.where(ba > 1e-3, bp / np.maximum(ba, 1e-3), mean)
-    g = np.where(a > 0.05, col, bled)
-    g = cv2.copyMakeBorder(g, 1, 1, 1, 1, cv2.BORDER_REPLICATE)
-    al = cv2.copyMakeBorder(a * 255.0, 1, 1, 1, 1, cv2.BORDER_CONSTANT, value=0)
-    z = np.zeros_like(g)
-    return np.ascontiguousarray(np.clip(np.dstack([g, al, z, z]) + 0.5, 0, 255).astype(np.uint8))
-
-
 # --------------------------------------------------------------------------- layout helpers
 def _dist_to_path(pts: F64, path_xy: F64) -> F64:
     """Distance (m) from (K,2) points to the polyline ``path_xy`` (vectorised over both)."""
@@ -310,7 +154,7 @@ class _Builder:
         return 0.62 + 0.38 * max(0.0, float(n @ self.sun))
 
     def texture(self, tex: U8) -> int:
-        levels, has_alpha = _pyramid(tex)
+        levels, has_alpha = pyramid(tex)
         self.textures.append(levels)
         self.texture_alpha.append(has_alpha)
         return len(self.textures) - 1
@@ -451,7 +295,7 @@ class _Builder:
 
 def _ground_levels(
     style: tx.GroundStyle, bbox: tuple[float, float, float, float], base_res: float,
-    outer: float, shadows: list[tuple[float, float, float, float, float]],
+    outer: float, shadows: list[Shadow],
 ) -> list[GroundLevel]:
     """Texture levels at base_res·2^k, each covering the path box plus a growing margin."""
     levels: list[GroundLevel] = []
@@ -475,7 +319,7 @@ def _ground_levels(
 
 
 def _bake_shadows(img: U8, x0: float, y0: float, res: float,
-                  shadows: list[tuple[float, float, float, float, float]]) -> None:
+                  shadows: list[Shadow]) -> None:
     """Darken soft elliptical shadows (cx, cy, a, b, angle) into a ground level in place."""
     h, w = img.shape
     mask = np.zeros((h, w), np.float32)
@@ -524,21 +368,37 @@ def build_scene(params: WorldParams, path_xy: F64 | None = None) -> Scene:
     bbox = (float(path_xy[:, 0].min()), float(path_xy[:, 1].min()),
             float(path_xy[:, 0].max()), float(path_xy[:, 1].max()))
     cx, cy = 0.5 * (bbox[0] + bbox[2]), 0.5 * (bbox[1] + bbox[3])
+    b = _Builder(p, _sun_direction(rng))
+    shadows: list[Shadow] = []
+    placed: list[tuple[float, float, float]] = []
+    _place_near_objects(b, rng, thin, bbox, placed, shadows)
+    _place_far_structures(b, rng, thin, (cx, cy), placed, shadows)
+    b.backdrop(rng, cx, cy, p.backdrop_radius)
+    outer = p.backdrop_radius + 0.5 * max(bbox[2] - bbox[0], bbox[3] - bbox[1]) + 20.0
+    ground = _ground_levels(_ground_style(p, bbox), bbox, p.ground_texel, outer, shadows)
+    sky = _sky(rng, cx, cy, p.sky_contrast)
+    return _scene_from(b, ground, sky)
+
+
+def _sun_direction(rng: np.random.Generator) -> F64:
+    """Unit vector toward the sun that shades the faces and casts the baked shadows."""
     sun_az = rng.uniform(0, 2 * math.pi)
     sun_el = math.radians(rng.uniform(30, 55))
-    sun = np.array([math.cos(sun_el) * math.cos(sun_az), math.cos(sun_el) * math.sin(sun_az),
-                    math.sin(sun_el)])
-    b = _Builder(p, sun)
-    shadows: list[tuple[float, float, float, float, float]] = []
+    return np.array([math.cos(sun_el) * math.cos(sun_az), math.cos(sun_el) * math.sin(sun_az),
+                     math.sin(sun_el)])
 
-    # ---- near objects: rejection sampling in the band [min_distance, max_distance] of the path.
+
+def _place_near_objects(b: _Builder, rng: np.random.Generator, thin: F64,
+                        bbox: tuple[float, float, float, float],
+                        placed: list[tuple[float, float, float]], shadows: list[Shadow]) -> None:
+    """Rejection-sample objects in the band [min_distance, max_distance] of the path."""
+    p = b.params
     span_x = bbox[2] - bbox[0] + 2 * p.max_distance
     span_y = bbox[3] - bbox[1] + 2 * p.max_distance
     area = span_x * span_y
     scale = p.density * area / 9000.0
     kinds = [("rock", 32), ("crate", 16), ("concrete", 12), ("container", 7), ("pole", 20),
              ("bush", 36), ("tree", 18)]
-    placed: list[tuple[float, float, float]] = []
     for kind, base_count in kinds:
         count = round(base_count * scale)
         tries = 0
@@ -555,15 +415,21 @@ def build_scene(params: WorldParams, path_xy: F64 | None = None) -> Scene:
             # Denser near the path: stereo-triangulable points for the SLAM.
             if rng.random() > (1.0 if d < 15.0 else 0.35):
                 continue
-            if any(math.hypot(x - qx, y - qy) < radius + qr + 0.3 for qx, qy, qr in placed):
+            if _overlaps(placed, x, y, radius, 0.3):
                 continue
             placed.append((x, y, radius))
             yaw = rng.uniform(0, 2 * math.pi)
             _place(b, rng, kind, x, y, yaw, size)
-            shadows.append(_shadow(sun, x, y, size, yaw, kind))
+            shadows.append(_shadow(b.sun, x, y, size, yaw, kind))
             made += 1
 
-    # ---- far structures: buildings and container stacks beyond max_distance.
+
+def _place_far_structures(b: _Builder, rng: np.random.Generator, thin: F64,
+                          centre: tuple[float, float], placed: list[tuple[float, float, float]],
+                          shadows: list[Shadow]) -> None:
+    """Buildings and container stacks on a ring beyond ``max_distance`` from the path."""
+    p = b.params
+    cx, cy = centre
     r_lo, r_hi = p.max_distance + 15.0, min(p.backdrop_radius - 20.0, 130.0)
     for _ in range(p.far_structures if r_hi > r_lo else 0):
         for _try in range(50):
@@ -575,17 +441,23 @@ def build_scene(params: WorldParams, path_xy: F64 | None = None) -> Scene:
             d = float(_dist_to_path(np.array([[x, y]]), thin)[0])
             if d - radius < p.max_distance:
                 continue
-            if any(math.hypot(x - qx, y - qy) < radius + qr + 2.0 for qx, qy, qr in placed):
+            if _overlaps(placed, x, y, radius, 2.0):
                 continue
             placed.append((x, y, radius))
             yaw = ang + math.pi / 2 + rng.uniform(-0.3, 0.3)
             b.box(rng, "building", x, y, yaw, size)
-            shadows.append(_shadow(sun, x, y, size, yaw, "building"))
+            shadows.append(_shadow(b.sun, x, y, size, yaw, "building"))
             break
 
-    b.backdrop(rng, cx, cy, p.backdrop_radius)
 
-    # ---- ground and sky.
+def _overlaps(placed: list[tuple[float, float, float]], x: float, y: float, radius: float,
+              gap: float) -> bool:
+    """Whether a disc at (x, y) comes closer than ``gap`` m to any placed object's disc."""
+    return any(math.hypot(x - qx, y - qy) < radius + qr + gap for qx, qy, qr in placed)
+
+
+def _ground_style(p: WorldParams, bbox: tuple[float, float, float, float]) -> tx.GroundStyle:
+    """Ground material thresholds that give the asked soil/gravel/asphalt area fractions."""
     fr = np.array([p.soil, p.gravel, p.asphalt], dtype=np.float64)
     fr = fr / fr.sum()
     probe = tx.GroundStyle(p.seed, p.ground_contrast, 0.0, 0.0, None)
@@ -598,11 +470,11 @@ def build_scene(params: WorldParams, path_xy: F64 | None = None) -> Scene:
     if fr[1] == 0:
         t_grav = 9.0
     t_pav = float(np.quantile(s3, 1.0 - 0.4 * p.repetition)) if p.repetition > 0 else None
-    style = tx.GroundStyle(p.seed, p.ground_contrast, t_soil, t_grav, t_pav)
-    outer = p.backdrop_radius + 0.5 * max(bbox[2] - bbox[0], bbox[3] - bbox[1]) + 20.0
-    ground = _ground_levels(style, bbox, p.ground_texel, outer, shadows)
-    sky = _sky(rng, cx, cy, p.sky_contrast)
+    return tx.GroundStyle(p.seed, p.ground_contrast, t_soil, t_grav, t_pav)
 
+
+def _scene_from(b: _Builder, ground: list[GroundLevel], sky: SkyPlane) -> Scene:
+    """The :class:`Scene` of the builder's quads (stacked into arrays), ground and sky."""
     q = b.quads
     if q:
         arr = [np.array([qq[i] for qq in q], dtype=np.float64) for i in range(4)]
@@ -612,8 +484,8 @@ def build_scene(params: WorldParams, path_xy: F64 | None = None) -> Scene:
     else:
         arr = [np.zeros((0, 3)) for _ in range(4)]
         two, tex, obj = np.zeros(0, bool), np.zeros(0, np.int64), np.zeros(0, np.int64)
-    return Scene(p, ground, sky, b.textures, b.texture_alpha, b.objects, arr[0], arr[1], arr[2],
-                 arr[3], two, tex, obj)
+    return Scene(b.params, ground, sky, b.textures, b.texture_alpha, b.objects, arr[0], arr[1],
+                 arr[2], arr[3], two, tex, obj)
 
 
 def _default_path() -> F64:
