@@ -1,10 +1,9 @@
 """Frames for tracking: ORB features of a stereo pair with their stereo depth and map matches.
 
 ``FrontEnd`` turns a ``StereoFrame`` into a :class:`Frame` (left/right extraction in parallel,
-then row-band stereo matching). It uses the project's ORB-SLAM-style extractor and stereo
-matcher (``vslam.slam.frontend.features`` / ``vslam.slam.frontend.stereo``) when present;
-otherwise a small OpenCV-ORB stand-in with the same matching rules, so the tracker never
-depends on which is installed. The seam is ``FrontEnd.process(frame) -> (Frame, timings)``.
+then row-band stereo matching) with the project's ORB-SLAM-style extractor and stereo matcher
+(:mod:`vslam.slam.frontend.features` / :mod:`vslam.slam.frontend.stereo`). The seam is
+``FrontEnd.process(frame) -> (Frame, timings)``.
 
 ``FreezeDetector`` flags a stereo pair that repeats the previous one (a frozen camera driver
 re-sending its last buffer with advancing timestamps); such a frame is marked ``frozen`` and
@@ -15,24 +14,20 @@ from __future__ import annotations
 
 import logging
 import time
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
 
-import cv2
 import numpy as np
 from numpy.typing import NDArray
 
 from vslam.camera import StereoCamera, StereoFrame
-from vslam.slam.frontend.descriptors import hamming_pairs
+from vslam.slam.frontend.features import OrbExtractor, OrbParams
+from vslam.slam.frontend.stereo import match_stereo
 from vslam.slam.settings import Settings
 
 __all__ = ["Frame", "FreezeDetector", "FrontEnd", "Pyramid"]
 
 log = logging.getLogger(__name__)
-
-#: ORB-SLAM's stereo descriptor threshold: (TH_HIGH + TH_LOW) / 2.
-STEREO_TH_ORB = 75
 
 
 @dataclass(frozen=True, slots=True)
@@ -110,6 +105,11 @@ class Frame:
         """Features matched to a real map point and not flagged as outliers."""
         return (self.point_ids >= 0) & ~self.outlier
 
+    def drop_outliers(self) -> None:
+        """Unmatch the features the pose optimiser flagged as outliers."""
+        self.point_ids[self.outlier] = -1
+        self.outlier[:] = False
+
 
 # ----------------------------------------------------------------------------- frozen camera
 class FreezeDetector:
@@ -159,123 +159,9 @@ class FreezeDetector:
         return float(cur[0].std()) >= self.min_std and float(cur[1].std()) >= self.min_std
 
 
-# ----------------------------------------------------------------------------- stand-ins
-class _CvOrbExtractor:
-    """Stand-in extractor: OpenCV ORB with the ORB-SLAM pyramid and FAST threshold."""
-
-    def __init__(self, settings: Settings) -> None:
-        self._orb = cv2.ORB_create(
-            nfeatures=settings.n_features,
-            scaleFactor=settings.scale_factor,
-            nlevels=settings.n_levels,
-            edgeThreshold=19,
-            patchSize=31,
-            fastThreshold=settings.ini_th_fast,
-        )
-
-    def extract(self, img: NDArray[np.uint8]) -> tuple[Any, ...]:
-        """(xy, octave, angle, descriptors) of one image."""
-        kps, desc = self._orb.detectAndCompute(img, None)
-        if desc is None or not kps:
-            return (
-                np.zeros((0, 2)),
-                np.zeros(0, np.int32),
-                np.zeros(0, np.float32),
-                np.zeros((0, 32), np.uint8),
-            )
-        xy = np.array([k.pt for k in kps], dtype=np.float64)
-        octave = np.array([k.octave for k in kps], dtype=np.int32)
-        angle = np.array([k.angle for k in kps], dtype=np.float32)
-        return xy, octave, angle, desc
-
-
-def _stereo_match_fallback(
-    xy_l: NDArray[np.float64],
-    oct_l: NDArray[np.int32],
-    desc_l: NDArray[np.uint8],
-    xy_r: NDArray[np.float64],
-    oct_r: NDArray[np.int32],
-    desc_r: NDArray[np.uint8],
-    left_img: NDArray[np.uint8],
-    right_img: NDArray[np.uint8],
-    camera: StereoCamera,
-    pyr: Pyramid,
-) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """ORB-SLAM's stereo rules: row band ±2·s^octave, octave ±1, disparity in [0, fx),
-    Hamming < 75, 11×11 SAD sub-pixel refinement with a parabola, SAD > 2.1×median rejected."""
-    n = xy_l.shape[0]
-    u_right = np.full(n, -1.0)
-    depth = np.full(n, -1.0)
-    if n == 0 or xy_r.shape[0] == 0:
-        return u_right, depth
-    band = 2.0 * pyr.scale_factors[oct_l]
-    dv = np.abs(xy_l[:, None, 1] - xy_r[None, :, 1])
-    disp = xy_l[:, None, 0] - xy_r[None, :, 0]
-    ok = (dv <= band[:, None]) & (disp >= 0) & (disp < camera.fx)
-    ok &= np.abs(oct_l[:, None] - oct_r[None, :]) <= 1
-    li, rj = np.nonzero(ok)
-    if li.size == 0:
-        return u_right, depth
-    hd = hamming_pairs(desc_l[li], desc_r[rj])
-    order = np.lexsort((hd, li))
-    li, rj, hd = li[order], rj[order], hd[order]
-    first = np.ones(li.size, bool)
-    first[1:] = li[1:] != li[:-1]
-    li, rj, hd = li[first], rj[first], hd[first]
-    good = hd < STEREO_TH_ORB
-    li, rj = li[good], rj[good]
-    if li.size == 0:
-        return u_right, depth
-    # sub-pixel refinement at full resolution: SAD of an 11×11 window over ±5 px shifts
-    w, L = 5, 5
-    h_img, w_img = left_img.shape
-    ul = np.round(xy_l[li, 0]).astype(int)
-    vl = np.round(xy_l[li, 1]).astype(int)
-    ur0 = np.round(xy_r[rj, 0]).astype(int)
-    inside = (
-        (vl - w >= 0)
-        & (vl + w < h_img)
-        & (ul - w >= 0)
-        & (ul + w < w_img)
-        & (ur0 - w - L >= 0)
-        & (ur0 + w + L < w_img)
-    )
-    li, rj, ul, vl, ur0 = li[inside], rj[inside], ul[inside], vl[inside], ur0[inside]
-    if li.size == 0:
-        return u_right, depth
-    off = np.arange(-w, w + 1)
-    rows = vl[:, None, None] + off[None, :, None]
-    cols_l = ul[:, None, None] + off[None, None, :]
-    patch_l = left_img[rows, cols_l].astype(np.float32)
-    patch_l -= patch_l[:, w : w + 1, w : w + 1]
-    shifts = np.arange(-L, L + 1)
-    cols_r = ur0[:, None, None, None] + shifts[None, :, None, None] + off[None, None, None, :]
-    patch_r = right_img[rows[:, None, :, :], cols_r].astype(np.float32)
-    patch_r -= patch_r[:, :, w : w + 1, w : w + 1]
-    sad = np.abs(patch_r - patch_l[:, None]).sum(axis=(2, 3))
-    best = np.argmin(sad, axis=1)
-    interior = (best > 0) & (best < 2 * L)
-    idx = np.arange(best.size)
-    b = np.clip(best, 1, 2 * L - 1)
-    d1, d2, d3 = sad[idx, b - 1], sad[idx, b], sad[idx, b + 1]
-    denom = 2.0 * (d1 + d3 - 2.0 * d2)
-    delta = np.where(np.abs(denom) > 1e-9, (d1 - d3) / np.where(denom == 0, 1, denom), 0.0)
-    interior &= np.abs(delta) <= 1.0
-    best_sad = sad[idx, best]
-    ur = ur0 + (best - L) + delta
-    disparity = xy_l[li, 0] - ur
-    valid = interior & (disparity > 0) & (disparity < camera.fx)
-    if valid.any():
-        valid &= best_sad <= 2.1 * np.median(best_sad[valid])
-    li, ur, disparity = li[valid], ur[valid], disparity[valid]
-    u_right[li] = ur
-    depth[li] = camera.bf / np.maximum(disparity, 0.01)
-    return u_right, depth
-
-
 # ----------------------------------------------------------------------------- front end
 class FrontEnd:
-    """Extraction + stereo matching for one camera/settings; reuses one thread pool."""
+    """Extraction + stereo matching for one camera/settings (one extractor per image size)."""
 
     def __init__(
         self, settings: Settings, camera: StereoCamera, freeze: FreezeDetector | None = None
@@ -284,61 +170,43 @@ class FrontEnd:
         self.settings = settings
         self.camera = camera
         self.pyramid = Pyramid.from_settings(settings)
-        self._pool = ThreadPoolExecutor(max_workers=2, thread_name_prefix="orb")
-        self._ext_l: Any = None
-        self._ext_r: Any = None
+        self._ext: OrbExtractor | None = None
         self._shape: tuple[int, int] | None = None
-        self._match_stereo: Any = None
-        self.backend = "unset"
+        #: The feature front end's name, as run.json records it.
+        self.backend = "vslam"
         self.pixel_centre_fix = True
         self.freeze = freeze if freeze is not None else FreezeDetector()
         self._last: Frame | None = None
 
-    def _make_extractors(self, shape: tuple[int, int]) -> None:
-        """Build the extractor for one image size (project extractor when installed)."""
+    def _make_extractor(self, shape: tuple[int, int]) -> OrbExtractor:
+        """The extractor for one image size (a new size replaces the previous one)."""
+        self.close()
         self._shape = shape
         s = self.settings
-        try:
-            from vslam.slam.frontend.features import OrbExtractor, OrbParams
-
-            params = OrbParams(
-                n_features=s.n_features,
-                scale_factor=s.scale_factor,
-                n_levels=s.n_levels,
-                ini_th_fast=s.ini_th_fast,
-                min_th_fast=s.min_th_fast,
-            )
-            self._ext_l = OrbExtractor(params, shape)
-            self._ext_r = None
-            self.backend = "vslam"
-        except ImportError:
-            self._ext_l = _CvOrbExtractor(s)
-            self._ext_r = _CvOrbExtractor(s)
-            self.backend = "opencv"
-        try:
-            from vslam.slam.frontend.stereo import match_stereo
-
-            self._match_stereo = match_stereo
-        except ImportError:
-            self._match_stereo = None
-        log.info(
-            "feature front end: %s extractor, %s stereo matcher",
-            self.backend,
-            "vslam" if self._match_stereo is not None else "fallback",
+        params = OrbParams(
+            n_features=s.n_features,
+            scale_factor=s.scale_factor,
+            n_levels=s.n_levels,
+            ini_th_fast=s.ini_th_fast,
+            min_th_fast=s.min_th_fast,
         )
+        self._ext = OrbExtractor(params, shape)
+        log.info("feature front end: vslam extractor, vslam stereo matcher")
+        return self._ext
 
     def close(self) -> None:
-        """Stop the worker threads."""
-        self._pool.shutdown(wait=False)
-        closer = getattr(self._ext_l, "close", None)
-        if closer is not None:
-            closer()
+        """Stop the extractor's worker threads."""
+        if self._ext is not None:
+            self._ext.close()
 
     def process(self, frame: StereoFrame) -> tuple[Frame, dict[str, float]]:
         """Features, stereo depth and per-stage timings (ms) of one stereo pair."""
         shape = (int(frame.left.shape[0]), int(frame.left.shape[1]))
-        if self._shape != shape:
-            self._make_extractors(shape)
+        ext = (
+            self._ext
+            if self._shape == shape and self._ext is not None
+            else (self._make_extractor(shape))
+        )
         t0 = time.perf_counter()
         last = self._last
         if self.freeze.update(frame.left, frame.right) and last is not None:
@@ -355,46 +223,17 @@ class FrontEnd:
                 frozen=True,
             )
             return out, {"extract": (time.perf_counter() - t0) * 1e3, "stereo": 0.0}
-        fl: Any = None
-        fr: Any = None
-        if self.backend == "vslam":
-            fl, fr = self._ext_l.extract_pair(frame.left, frame.right)
-            xy = np.asarray(fl.xy, dtype=np.float64)
-            octave = np.asarray(fl.octave, dtype=np.int32)
-            angle = np.asarray(fl.angle, dtype=np.float32)
-            desc = np.ascontiguousarray(fl.descriptors, dtype=np.uint8)
-            right = (
-                np.asarray(fr.xy, np.float64),
-                np.asarray(fr.octave, np.int32),
-                np.asarray(fr.angle, np.float32),
-                np.ascontiguousarray(fr.descriptors),
-            )
-        else:
-            fut_r = self._pool.submit(self._ext_r.extract, frame.right)
-            xy, octave, angle, desc = self._ext_l.extract(frame.left)
-            right = fut_r.result()
+        fl, fr = ext.extract_pair(frame.left, frame.right)
+        xy = np.asarray(fl.xy, dtype=np.float64)
+        octave = np.asarray(fl.octave, dtype=np.int32)
+        angle = np.asarray(fl.angle, dtype=np.float32)
+        desc = np.ascontiguousarray(fl.descriptors, dtype=np.uint8)
         t1 = time.perf_counter()
-        if self._match_stereo is not None and fl is not None:
-            sm = self._match_stereo(
-                fl, fr, frame.left, frame.right, self.camera, self._ext_l.scale_factors
-            )
-            u_right = np.asarray(sm.u_right, dtype=np.float64)
-            depth = np.asarray(sm.depth, dtype=np.float64)
-        else:
-            u_right, depth = _stereo_match_fallback(
-                xy,
-                octave,
-                desc,
-                right[0],
-                right[1],
-                right[3],
-                frame.left,
-                frame.right,
-                self.camera,
-                self.pyramid,
-            )
+        sm = match_stereo(fl, fr, frame.left, frame.right, self.camera, ext.scale_factors)
+        u_right = np.asarray(sm.u_right, dtype=np.float64)
+        depth = np.asarray(sm.depth, dtype=np.float64)
         depth = np.where(np.isfinite(depth) & (depth > 0), depth, -1.0)
-        if self.backend == "vslam" and self.pixel_centre_fix:
+        if self.pixel_centre_fix:
             # level-k coordinates scaled by s^k refer to pixel corners; bilinear pyramids map
             # pixel centres, x0 = (xk + 0.5)·s^k − 0.5: shift both u_left and u_right
             shift = 0.5 * (self.pyramid.scale_factors[octave] - 1.0)

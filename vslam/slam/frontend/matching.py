@@ -55,8 +55,11 @@ def orientation_consistent(
     counts = np.bincount(bins, minlength=HISTO_LENGTH)
     order = np.argsort(-counts, kind="stable")[:3]
     top = counts[order[0]]
-    keep_bins = {int(order[0]), int((order[0] + 1) % HISTO_LENGTH),
-                 int((order[0] - 1) % HISTO_LENGTH)}
+    keep_bins = {
+        int(order[0]),
+        int((order[0] + 1) % HISTO_LENGTH),
+        int((order[0] - 1) % HISTO_LENGTH),
+    }
     keep_bins.update(int(b) for b in order[1:] if counts[b] > 0.1 * top)
     return np.isin(bins, list(keep_bins))
 

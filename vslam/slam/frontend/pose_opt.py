@@ -17,9 +17,17 @@ from numpy.typing import NDArray
 
 from vslam.camera import StereoCamera
 from vslam.slam.constants import CHI2_MONO_95, CHI2_STEREO_95
+from vslam.slam.frontend.frame import Frame, Pyramid
 from vslam.slam.geometry import orthonormalize, se3_exp
 
-__all__ = ["CHI2_MONO", "CHI2_STEREO", "PoseResult", "optimize_pose", "reprojection_chi2"]
+__all__ = [
+    "CHI2_MONO",
+    "CHI2_STEREO",
+    "PoseResult",
+    "optimize_frame_pose",
+    "optimize_pose",
+    "reprojection_chi2",
+]
 
 #: The inlier gates (χ² 0.95, 3 and 2 dof), kept under their old names for importers.
 CHI2_STEREO = CHI2_STEREO_95
@@ -204,8 +212,9 @@ def optimize_pose(
                     continue
                 T_new = orthonormalize(se3_exp(step) @ T)
                 new_res = _residuals(T_new, pw, obs, is_stereo, camera)
-                new_cost = _robust_cost(T_new, pw, obs, is_stereo, info, inlier, delta, camera,
-                                        new_res)
+                new_cost = _robust_cost(
+                    T_new, pw, obs, is_stereo, info, inlier, delta, camera, new_res
+                )
                 if new_cost <= cost:
                     T, cost, res = T_new, new_cost, new_res
                     lam = max(lam * 0.1, 1e-7)
@@ -219,3 +228,24 @@ def optimize_pose(
         if inlier.sum() < 10:
             break
     return PoseResult(orthonormalize(T), inlier, int(inlier.sum()))
+
+
+def optimize_frame_pose(
+    frame: Frame, T_init: F64, camera: StereoCamera, pyramid: Pyramid, mono_beyond: float | None
+) -> tuple[int, int | None]:
+    """Optimise ``frame.T_cw`` from its matches and flag its outliers; (#map-point inliers,
+    #inliers incl. visual-odometry points; None: under 3 matches, not optimised). Stereo
+    matches deeper than ``mono_beyond`` enter as monocular ones (little depth information)."""
+    m = np.flatnonzero(frame.matched())
+    if m.size < 3:
+        return 0, None
+    ur = frame.u_right[m]
+    if mono_beyond is not None:
+        ur = np.where(frame.depth[m] > mono_beyond, -1.0, ur)
+    obs = np.column_stack([frame.xy[m], ur])
+    info = pyramid.inv_level_sigma2[frame.octave[m]]
+    res = optimize_pose(T_init, frame.point_xyz[m], obs, info, camera)
+    frame.T_cw = res.T_cw
+    frame.outlier[:] = False
+    frame.outlier[m] = ~res.inliers
+    return int((res.inliers & (frame.point_ids[m] >= 0)).sum()), int(res.inliers.sum())

@@ -1,32 +1,20 @@
 """Stereo tracking as ORB-SLAM does it: motion model, reference keyframe, local map, keyframes.
 
-Per frame: predict with a constant-velocity model and search the last frame's points by
-projection (falling back to descriptor matching against the reference keyframe), optimise the
-pose, then track the local map (covisible keyframes and their points) and optimise again.
-Keyframes are inserted by ORB-SLAM's stereo rules (observations of the tracked points and new
-close stereo points are added here); the rest of local mapping runs in
-:class:`~vslam.slam.backend.local_mapping.LocalMapper` (a thread, or inline). Tracking holds the map
-lock for one frame. When tracking is lost the frame is relocalised against candidate
-keyframes from the place index (brute-force descriptor votes without a vocabulary), by
-descriptor matches + EPnP RANSAC + refinement; when that keeps failing a new map is started
-from the last good pose.
-
-A frozen camera (a stereo pair repeating the previous one, ``Frame.frozen``) is held: no pose
-is published for it, it feeds neither the motion model nor the keyframes, and the first fresh
-pair after it is re-tracked without a prediction (EPnP RANSAC against the reference keyframe
-and place-index candidates, then the local map with the wide relocalisation window); when that
-fails the frame is lost rather than given a confident wrong pose.
+The state machine, holding the map lock for one frame: constant-velocity prediction (else
+descriptor matches to the last frame / reference keyframe), pose optimisation, the local map
+(:mod:`.motion_model`, :mod:`.local_map`), keyframes by ORB-SLAM's stereo rules
+(:mod:`.keyframe_decision`; the rest of local mapping runs in the back-end's ``LocalMapper``),
+relocalisation when lost (:mod:`.relocalization`; a new map from the last good pose when it
+keeps failing), and a frozen camera held then re-tracked without a prediction (:mod:`.freeze`).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import threading
 import time
-from dataclasses import dataclass, field
-from enum import Enum
 
-import cv2
 import numpy as np
 from numpy.typing import NDArray
 
@@ -35,15 +23,27 @@ from vslam.slam import constants as orb
 from vslam.slam.backend.keyframe_db import KeyframeDatabase
 from vslam.slam.backend.local_mapping import KeyframeHook, LocalMapper, LocalMappingOptions
 from vslam.slam.backend.map import KeyFrame, Map
-from vslam.slam.constants import MIN_INIT_FEATURES, MIN_TRACK_FEATURES, TH_HIGH, TH_LOW
+from vslam.slam.constants import MIN_INIT_FEATURES, MIN_TRACK_FEATURES
 from vslam.slam.frontend.frame import Frame, Pyramid
-from vslam.slam.frontend.matching import (
-    knn_match,
-    orientation_consistent,
-    search_by_projection,
+from vslam.slam.frontend.freeze import FreezeState
+from vslam.slam.frontend.keyframe_decision import (
+    KeyframeTiming,
+    add_keyframe_points,
+    create_stereo_points,
+    keyframe_wanted,
 )
-from vslam.slam.frontend.pose_opt import optimize_pose
-from vslam.slam.geometry import invert, orthonormalize, se3_exp, se3_log, transform
+from vslam.slam.frontend.local_map import keyframe_points, local_keyframes, search_local_points
+from vslam.slam.frontend.motion_model import (
+    add_visual_odometry_points,
+    drop_dead_points,
+    match_by_motion,
+    match_last_frame,
+    match_reference_keyframe,
+)
+from vslam.slam.frontend.pose_opt import optimize_frame_pose
+from vslam.slam.frontend.relocalization import pnp_hypothesis, relocalization_candidates
+from vslam.slam.frontend.track_types import TrackerOptions, TrackResult, TrackState
+from vslam.slam.geometry import invert, orthonormalize
 from vslam.slam.settings import Settings
 
 __all__ = ["TrackResult", "TrackState", "Tracker", "TrackerOptions"]
@@ -54,53 +54,10 @@ F64 = NDArray[np.float64]
 I64 = NDArray[np.int64]
 
 
-@dataclass(frozen=True, slots=True)
-class TrackerOptions:
-    """Implementation choices of the tracker (not ORB-SLAM3 settings); defaults are tuned.
-
-    ``min_new_points``: a new keyframe gets at least this many closest stereo points (ORB-SLAM:
-    100). ``triangulate``: create points from unmatched features with covisible keyframes.
-    ``far_as_mono``: far stereo matches (depth > ThDepth·b) enter the pose optimisation as
-    monocular observations. ``motion_model_ratio``: optional ratio test in the constant-velocity
-    projection search (ORB-SLAM: none). ``reloc_keyframe_lockout``: frames after a
-    relocalisation without new keyframes (ORB-SLAM: one second; inline mapping needs fewer).
-    ``map_descriptors_for_last_frame``: match the last frame's map points by the map point's
-    descriptor (ORB-SLAM) rather than the last observation's.
-    """
-
-    min_new_points: int = 100
-    triangulate: bool = True
-    far_as_mono: bool = True
-    motion_model_ratio: float | None = None
-    reloc_keyframe_lockout: int = 2
-    map_descriptors_for_last_frame: bool = True
-    triangulation_neighbours: int = 6
-
-
-class TrackState(Enum):
-    """Tracker state, as ORB-SLAM names them."""
-
-    NOT_INITIALIZED = "not_initialized"
-    OK = "ok"
-    LOST = "lost"
-
-
-@dataclass(frozen=True, slots=True)
-class TrackResult:
-    """Outcome of one frame: pose ``T_cw`` (None when lost) and what happened."""
-
-    T_cw: F64 | None = field(repr=False)
-    state: TrackState
-    keyframe: bool = False
-    relocalized: bool = False
-    new_map: bool = False
-    n_inliers: int = 0
-    ref_kf: KeyFrame | None = field(default=None, repr=False)
-    map_ms: float = 0.0
-    #: The frame's pose relative to ``ref_kf`` when it was tracked (identity for a keyframe).
-    T_c_ref: F64 | None = field(default=None, repr=False)
-    #: A frozen-camera frame: not tracked, the pose held (no pose published for it).
-    held: bool = False
+#: Local mapping run inside tracking: triangulation and the hooks, no BA, no culling.
+INLINE_MAPPING = LocalMappingOptions(
+    threaded=False, local_ba=False, fuse=False, cull_keyframes=False, place_index=False
+)
 
 
 class Tracker:
@@ -124,31 +81,14 @@ class Tracker:
         self.camera = camera
         self.pyramid = pyramid
         self.th_depth = settings.depth_threshold(camera)
-        opt = options or TrackerOptions()
-        self.options = opt
-        self.min_new_points = opt.min_new_points
-        self.triangulate = opt.triangulate
-        self.far_as_mono = opt.far_as_mono
-        self.mm_ratio = opt.motion_model_ratio
-        self.reloc_kf_lockout = opt.reloc_keyframe_lockout
-        self.map_desc_for_last = opt.map_descriptors_for_last_frame
-        self.n_triangulation_neighbours = opt.triangulation_neighbours
+        self.options = options or TrackerOptions()
         if mapper is None:
-            mapper = LocalMapper(
-                camera,
-                pyramid,
-                self.th_depth,
-                hooks,
-                LocalMappingOptions(
-                    threaded=False,
-                    local_ba=False,
-                    triangulate=opt.triangulate,
-                    triangulation_neighbours=opt.triangulation_neighbours,
-                    fuse=False,
-                    cull_keyframes=False,
-                    place_index=False,
-                ),
+            opt = dataclasses.replace(
+                INLINE_MAPPING,
+                triangulate=self.options.triangulate,
+                triangulation_neighbours=self.options.triangulation_neighbours,
             )
+            mapper = LocalMapper(camera, pyramid, self.th_depth, hooks, opt)
         elif hooks:
             raise ValueError("pass the hooks to the LocalMapper, not to the Tracker")
         self.mapper = mapper
@@ -173,13 +113,9 @@ class Tracker:
         self.new_map_frames: list[int] = []
         self.n_inliers = 0
         self.n_matched_inliers = 0
-        #: Frames whose stereo pair repeated the previous one (held, not tracked).
-        self.frozen_frames = 0
         #: Fresh frames after a freeze re-tracked without a prediction.
         self.freeze_retracks = 0
-        self._held_in_row = 0
-        self._retrack_after_freeze = False
-        self._held_velocity: F64 | None = None  # the velocity when the freeze began
+        self._freeze = FreezeState()
         self._velocity_dt = 0.0  # seconds the velocity spans
         self._last_ref: KeyFrame | None = None
         self._map_corrected = map_corrected if map_corrected is not None else threading.Event()
@@ -189,6 +125,11 @@ class Tracker:
         self.backpressure_ms: list[float] = []
         #: Where relocalisation candidates came from: "place_index" or "brute_force".
         self.reloc_sources: list[str] = []
+
+    @property
+    def frozen_frames(self) -> int:
+        """Frames whose stereo pair repeated the previous one (held, not tracked)."""
+        return self._freeze.frozen_frames
 
     @property
     def hooks(self) -> list[KeyframeHook]:
@@ -226,25 +167,18 @@ class Tracker:
         last = self.last_frame
         if last is None:
             return
-        pid = last.point_ids
-        m = pid >= 0
-        m[m] = self.map.alive[pid[m]]
-        pid[(pid >= 0) & ~m] = -1
-        last.point_xyz[m] = self.map.pos[pid[m]]
+        live = drop_dead_points(self.map, last)
+        last.point_xyz[live] = self.map.pos[last.point_ids[live]]
 
     def _track(self, frame: Frame) -> TrackResult:
         self.n_frames += 1
         fid = self.n_frames
         if frame.frozen:
             return self._hold(frame)
-        if self._held_in_row:
-            log.info("frame %d: camera live again after %d frozen frames",
-                     frame.index, self._held_in_row)
-            self._held_in_row = 0
+        self._freeze.live(frame.index)
         if self.state is TrackState.NOT_INITIALIZED:
             return self._initialize(frame, fid)
-        if self.state is TrackState.OK and self._retrack_after_freeze:
-            self._retrack_after_freeze = False
+        if self.state is TrackState.OK and self._freeze.take_retrack():
             if frame.n >= MIN_TRACK_FEATURES and self._retrack(frame, fid):
                 self.freeze_retracks += 1
                 log.info("frame %d: re-tracked after the freeze", frame.index)
@@ -284,18 +218,10 @@ class Tracker:
         pose; the velocity is dropped (the held time breaks the constant-velocity assumption)
         and the next fresh frame is re-tracked without a prediction.
         """
-        if self._held_in_row == 0:
-            log.warning(
-                "frame %d: stereo pair repeats the previous one (frozen camera): holding",
-                frame.index,
-            )
-        self._held_in_row += 1
-        self.frozen_frames += 1
-        if self.state is TrackState.OK:
-            if not self._retrack_after_freeze:
-                self._held_velocity = self.velocity
+        tracking = self.state is TrackState.OK
+        self._freeze.hold(frame.index, tracking, self.velocity)
+        if tracking:
             self.velocity = None
-            self._retrack_after_freeze = True
         frame.T_cw = None
         return TrackResult(None, self.state, held=True)
 
@@ -313,21 +239,26 @@ class Tracker:
 
     def _retrack_extrapolated(self, frame: Frame, fid: int) -> bool:
         """Constant velocity over the held time; accepted only on relocalisation's inliers."""
-        last, vel, dt = self.last_frame, self._held_velocity, self._velocity_dt
-        if last is None or vel is None or dt <= 0 or self.ref_kf is None:
+        last = self.last_frame
+        if last is None or self.ref_kf is None:
+            return False
+        ext = self._freeze.extrapolated(self._velocity_dt, frame.timestamp - last.timestamp)
+        if ext is None:
             return False
         if self.ref_kf.bad:
             self.ref_kf = self.ref_kf.resolve()[0]
-        steps = (frame.timestamp - last.timestamp) / dt
-        if not np.isfinite(steps) or steps <= 0:
-            return False
         last.T_cw = self._last_frame_pose()
         self._update_last_frame(last)
-        self.velocity = orthonormalize(se3_exp(steps * se3_log(vel)))
+        self.velocity, steps = ext
         self.last_reloc_frame = fid  # wide local-map window, >= 50 inliers to accept
         ok = self._track_motion_model(frame, last) and self._track_local_map(frame, fid)
-        log.debug("frame %d: extrapolated over %.1f frames: %s (%d inliers)",
-                  frame.index, steps, "accepted" if ok else "rejected", self.n_matched_inliers)
+        log.debug(
+            "frame %d: extrapolated over %.1f frames: %s (%d inliers)",
+            frame.index,
+            steps,
+            "accepted" if ok else "rejected",
+            self.n_matched_inliers,
+        )
         self.velocity = None
         if not ok:
             frame.clear_matches()
@@ -344,12 +275,7 @@ class Tracker:
                 tried.add(ref.id)
                 if self._relocalize_kf(frame, ref, fid):
                     return True
-        for kid in self._reloc_candidates(frame):
-            if kid not in tried and self._relocalize_kf(frame, mp.keyframes[kid], fid):
-                return True
-        frame.clear_matches()
-        frame.T_cw = None
-        return False
+        return self._relocalize_on(frame, self._reloc_candidates(frame), fid, tried) is not None
 
     # ================================================================ initialisation
     def _initialize(self, frame: Frame, fid: int) -> TrackResult:
@@ -362,12 +288,9 @@ class Tracker:
         frame.T_cw = self.last_good_T_cw.copy()
         kf = KeyFrame.from_frame(self._new_kf_id(), frame, self.map.map_id)
         self.map.add_keyframe(kf)
-        idx = np.flatnonzero(frame.has_depth)
-        xyz_c = self.camera.backproject(frame.xy[idx], frame.depth[idx])
-        xyz_w = transform(invert(frame.T_cw), xyz_c)
-        ids = self.map.create_points(kf, idx, xyz_w)
-        frame.point_ids[idx] = ids
-        frame.point_xyz[idx] = xyz_w
+        ids = create_stereo_points(
+            self.map, kf, frame, np.flatnonzero(frame.has_depth), self.camera
+        )
         self.state = TrackState.OK
         self.ref_kf = kf
         self._last_ref = kf
@@ -443,203 +366,55 @@ class Tracker:
         return self._track_local_map(frame, fid)
 
     def _update_last_frame(self, last: Frame) -> None:
-        """Give the last frame's stereo features without map points temporary points.
-
-        ORB-SLAM's visual-odometry points: backprojected from the last frame's own stereo at
-        its (possibly BA-updated) pose; they help frame-to-frame tracking, never enter the map.
-        """
-        assert last.T_cw is not None
-        last.point_ids[last.point_ids == -2] = -1
-        alive = last.point_ids >= 0
-        alive[alive] = self.map.alive[last.point_ids[alive]]
-        last.point_ids[(last.point_ids >= 0) & ~alive] = -1
-        tmp = np.flatnonzero((last.point_ids == -1) & last.has_depth)
-        if tmp.size:
-            xyz_c = self.camera.backproject(last.xy[tmp], last.depth[tmp])
-            last.point_xyz[tmp] = transform(invert(last.T_cw), xyz_c)
-            last.point_ids[tmp] = -2
-        last.outlier[:] = False
-
-    def _last_frame_desc(self, last: Frame, sel: I64) -> NDArray[np.uint8]:
-        """Descriptors of the last frame's points: the map point's, or the feature's own."""
-        desc = last.descriptors[sel].copy()
-        if self.map_desc_for_last:
-            pid = last.point_ids[sel]
-            m = pid >= 0
-            desc[m] = self.map.desc[pid[m]]
-        return desc
+        """The last frame's dead matches dropped, its free stereo features as VO points."""
+        add_visual_odometry_points(self.map, self.camera, last)
 
     def _pose_from_matches(self, frame: Frame, T_init: F64) -> int:
         """Optimise ``frame.T_cw`` from its current matches; mark outliers; #map inliers."""
-        m = np.flatnonzero(frame.matched())
-        if m.size < 3:
-            return 0
-        ur = frame.u_right[m]
-        if self.far_as_mono:
-            # far stereo matches (depth > ThDepth·b) carry little depth information: mono
-            ur = np.where(frame.depth[m] > self.th_depth, -1.0, ur)
-        obs = np.column_stack([frame.xy[m], ur])
-        info = self.pyramid.inv_level_sigma2[frame.octave[m]]
-        res = optimize_pose(T_init, frame.point_xyz[m], obs, info, self.camera)
-        frame.T_cw = res.T_cw
-        frame.outlier[:] = False
-        frame.outlier[m] = ~res.inliers
-        self.n_matched_inliers = int(res.inliers.sum())
-        return int((res.inliers & (frame.point_ids[m] >= 0)).sum())
+        # far stereo matches (depth > ThDepth·b) enter as monocular ones (option far_as_mono)
+        mono_beyond = self.th_depth if self.options.far_as_mono else None
+        n_map, n_all = optimize_frame_pose(frame, T_init, self.camera, self.pyramid, mono_beyond)
+        if n_all is not None:
+            self.n_matched_inliers = n_all
+        return n_map
 
-    def _drop_outliers(self, frame: Frame) -> None:
-        frame.point_ids[frame.outlier] = -1
-        frame.outlier[:] = False
+    def _accept(self, frame: Frame, T_init: F64, *, map_only: bool) -> bool:
+        """Optimise from the matches just made and drop the outliers; accepted at >= 10
+        inliers (map points only, or with the visual-odometry points)."""
+        n_map = self._pose_from_matches(frame, T_init)
+        frame.drop_outliers()
+        return (n_map if map_only else self.n_matched_inliers) >= orb.MIN_POSE_INLIERS
 
     def _track_motion_model(self, frame: Frame, last: Frame) -> bool:
         """Predict with constant velocity; search the last frame's points by projection."""
         assert self.velocity is not None and last.T_cw is not None
         T_pred = orthonormalize(self.velocity @ last.T_cw)
-        frame.clear_matches()
-        sel = np.flatnonzero(last.point_ids != -1)
-        if sel.size == 0:
-            return False
-        n = 0
-        for th in (orb.MOTION_MODEL_RADIUS, orb.MOTION_MODEL_RADIUS_WIDE):
-            n = self._search_last_frame(frame, last, sel, T_pred, th)
-            if n >= orb.MOTION_MODEL_MIN_MATCHES:
-                break
-        if n < orb.MOTION_MODEL_MIN_MATCHES:
-            return False
-        self._pose_from_matches(frame, T_pred)
-        self._drop_outliers(frame)
-        return self.n_matched_inliers >= orb.MIN_POSE_INLIERS
+        found = match_by_motion(
+            self.camera, self.pyramid, self.map, frame, last, T_pred, self.options
+        )
+        return found and self._accept(frame, T_pred, map_only=False)
 
     def _track_last_frame_descriptors(self, frame: Frame, last: Frame) -> bool:
         """Prediction-free fallback: ratio-test descriptor matches to the last frame's points,
         optimised from the last pose (stereo makes the zero-motion start unproblematic)."""
         assert last.T_cw is not None
-        frame.clear_matches()
-        sel = np.flatnonzero(last.point_ids != -1)
-        if sel.size < orb.MIN_DESCRIPTOR_MATCHES:
-            return False
-        qi, ti = knn_match(frame.descriptors, self._last_frame_desc(last, sel),
-                           ratio=orb.REFERENCE_RATIO, th=TH_LOW)
-        if qi.size:
-            keep = orientation_consistent(frame.angle[qi], last.angle[sel[ti]])
-            qi, ti = qi[keep], ti[keep]
-        if qi.size < orb.MIN_DESCRIPTOR_MATCHES:
-            return False
-        src = sel[ti]
-        frame.point_ids[qi] = last.point_ids[src]
-        frame.point_xyz[qi] = last.point_xyz[src]
-        self._pose_from_matches(frame, last.T_cw)
-        self._drop_outliers(frame)
-        return self.n_matched_inliers >= orb.MIN_POSE_INLIERS
-
-    def _search_last_frame(
-        self, frame: Frame, last: Frame, sel: I64, T_pred: F64, th: float
-    ) -> int:
-        frame.clear_matches()
-        pw = last.point_xyz[sel]
-        cam = self.camera
-        proj, inb = cam.project_visible(transform(T_pred, pw))
-        # forward/backward motion relative to the last frame decides the allowed octaves
-        t_lc = (last.T_cw @ invert(T_pred))[:3, 3]
-        forward = t_lc[2] > cam.baseline
-        backward = -t_lc[2] > cam.baseline
-        oc = last.octave[sel].astype(np.int64)
-        if forward:
-            lo, hi = oc, np.full_like(oc, orb.ANY_OCTAVE)
-        elif backward:
-            lo, hi = np.zeros_like(oc), oc
-        else:
-            lo, hi = oc - orb.OCTAVE_WINDOW, oc + orb.OCTAVE_WINDOW
-        idx = np.flatnonzero(inb)
-        radius = th * self.pyramid.scale_factors[oc[idx]]
-        pi, fi, _ = search_by_projection(
-            frame.xy,
-            frame.octave,
-            frame.descriptors,
-            proj[idx, :2],
-            radius,
-            self._last_frame_desc(last, sel[idx]),
-            lo[idx],
-            hi[idx],
-            feat_u_right=frame.u_right,
-            u_right=proj[idx, 2],
-            th=TH_HIGH,
-            ratio=self.mm_ratio,
-            ratio_any_level=True,
-        )
-        if pi.size:
-            keep = orientation_consistent(frame.angle[fi], last.angle[sel[idx[pi]]])
-            pi, fi = pi[keep], fi[keep]
-        src = sel[idx[pi]]
-        frame.point_ids[fi] = last.point_ids[src]
-        frame.point_xyz[fi] = last.point_xyz[src]
-        return int(fi.size)
+        found = match_last_frame(self.map, frame, last, self.options)
+        return found and self._accept(frame, last.T_cw, map_only=False)
 
     def _track_reference_kf(self, frame: Frame, last: Frame) -> bool:
         """Match descriptors against the reference keyframe, start from the last pose."""
-        kf = self.ref_kf
-        assert kf is not None and last.T_cw is not None
-        frame.clear_matches()
-        has = np.flatnonzero(kf.point_ids >= 0)
-        has = has[self.map.alive[kf.point_ids[has]]]
-        if has.size < orb.MIN_DESCRIPTOR_MATCHES:
-            return False
-        qi, ti = knn_match(frame.descriptors, kf.descriptors[has], ratio=orb.REFERENCE_RATIO,
-                           th=TH_LOW)
-        if qi.size:
-            keep = orientation_consistent(frame.angle[qi], kf.angle[has[ti]])
-            qi, ti = qi[keep], ti[keep]
-        if qi.size < orb.MIN_DESCRIPTOR_MATCHES:
-            return False
-        pid = kf.point_ids[has[ti]]
-        frame.point_ids[qi] = pid
-        frame.point_xyz[qi] = self.map.pos[pid]
-        n_map = self._pose_from_matches(frame, last.T_cw)
-        self._drop_outliers(frame)
-        return n_map >= orb.MIN_POSE_INLIERS
+        assert self.ref_kf is not None and last.T_cw is not None
+        found = match_reference_keyframe(self.map, frame, self.ref_kf)
+        return found and self._accept(frame, last.T_cw, map_only=True)
 
     # ---------------------------------------------------------------- local map
-    def _local_keyframes(self, frame: Frame) -> tuple[list[int], KeyFrame | None]:
-        """Keyframes observing the frame's points, plus their best neighbours (≤ 80)."""
-        mp = self.map
-        pids = frame.point_ids[frame.point_ids >= 0]
-        pids = pids[mp.alive[pids]]
-        if pids.size == 0:
-            return [], None
-        rows = mp.rows_with_points(pids)
-        ks, cnt = np.unique(mp.obs_kf[rows], return_counts=True)
-        order = np.argsort(-cnt, kind="stable")
-        ks = [int(k) for k in ks[order] if int(k) in mp.keyframes]
-        if not ks:
-            return [], None
-        ref = mp.keyframes[ks[0]]
-        local = list(ks[: orb.MAX_LOCAL_KEYFRAMES])
-        seen = set(local)
-        for k in list(local):
-            if len(local) >= orb.MAX_LOCAL_KEYFRAMES:
-                break
-            extra = [*mp.covisible(k, orb.COVISIBLE_NEIGHBOURS)]
-            par = mp.parent.get(k)
-            if par is not None:
-                extra.append(par)
-            for e in extra:
-                if e not in seen and e in mp.keyframes:
-                    seen.add(e)
-                    local.append(e)
-                    break
-        return local, ref
-
     def _track_local_map(self, frame: Frame, fid: int) -> bool:
+        """Search the local map's points, optimise again; ORB-SLAM's inlier bars decide."""
         mp = self.map
-        local, ref = self._local_keyframes(frame)
+        local, ref = local_keyframes(mp, frame)
         if ref is not None:
             self.ref_kf = ref
-        if local:
-            pts = np.unique(np.concatenate([mp.keyframes[k].point_ids for k in local]))
-            pts = pts[pts >= 0]
-            pts = pts[mp.alive[pts]]
-        else:
-            pts = np.zeros(0, np.int64)
+        pts = keyframe_points(mp, local) if local else np.zeros(0, np.int64)
         matched_pts = frame.point_ids[frame.point_ids >= 0]
         mp.increase_visible(matched_pts[mp.alive[matched_pts]])
         cand = pts[~np.isin(pts, matched_pts)]
@@ -650,7 +425,7 @@ class Tracker:
         inl = frame.map_inliers()
         found = frame.point_ids[inl]
         mp.increase_found(found[mp.alive[found]])
-        self._drop_outliers(frame)
+        frame.drop_outliers()
         self.n_inliers = n_map
         n_all = self.n_matched_inliers
         recently_reloc = fid < self.last_reloc_frame + self.max_frames
@@ -661,47 +436,9 @@ class Tracker:
         return n_all >= orb.TRACK_LOCAL_MIN_INLIERS
 
     def _search_local_points(self, frame: Frame, cand: I64, fid: int) -> None:
-        mp = self.map
-        cam = self.camera
-        T = frame.T_cw
-        assert T is not None
-        pw = mp.pos[cand]
-        proj, inb = cam.project_visible(transform(T, pw))
-        centre = -T[:3, :3].T @ T[:3, 3]
-        po = pw - centre
-        dist = np.linalg.norm(po, axis=1)
-        ok = (inb & (dist >= orb.MIN_DIST_FACTOR * mp.min_dist[cand])
-              & (dist <= orb.MAX_DIST_FACTOR * mp.max_dist[cand]))
-        view_cos = np.einsum("ij,ij->i", po, mp.normals(cand)) / np.maximum(dist, 1e-9)
-        ok &= view_cos >= orb.MIN_VIEW_COS
-        idx = np.flatnonzero(ok)
-        if idx.size == 0:
-            return
-        cand, proj, dist, view_cos = cand[idx], proj[idx], dist[idx], view_cos[idx]
-        mp.increase_visible(cand)
-        level = mp.predict_level(cand, dist)
-        recent = fid < self.last_reloc_frame + orb.RELOC_WIDE_SEARCH_FRAMES
-        th = orb.LOCAL_MAP_RADIUS_RELOC if recent else orb.LOCAL_MAP_RADIUS
-        cone = np.where(view_cos > orb.VIEW_COS_NARROW, orb.RADIUS_NARROW, orb.RADIUS_WIDE)
-        radius = th * cone * self.pyramid.scale_factors[level]
-        free = frame.point_ids < 0
-        pi, fi, _ = search_by_projection(
-            frame.xy,
-            frame.octave,
-            frame.descriptors,
-            proj[:, :2],
-            radius,
-            mp.desc[cand],
-            level - 1,
-            level,
-            feat_free=free,
-            feat_u_right=frame.u_right,
-            u_right=proj[:, 2],
-            th=TH_HIGH,
-            ratio=orb.LOCAL_MAP_RATIO,
-        )
-        frame.point_ids[fi] = cand[pi]
-        frame.point_xyz[fi] = mp.pos[cand[pi]]
+        """Project map points ``cand`` into the frame; the wide radius just after relocalising."""
+        wide = fid < self.last_reloc_frame + orb.RELOC_WIDE_SEARCH_FRAMES
+        search_local_points(self.map, self.camera, self.pyramid, frame, cand, wide)
 
     # ---------------------------------------------------------------- after success
     def _after_success(self, frame: Frame, fid: int, *, relocalized: bool) -> TrackResult:
@@ -742,33 +479,17 @@ class Tracker:
 
     def _need_keyframe(self, frame: Frame, fid: int) -> bool:
         """ORB-SLAM's stereo keyframe rule with an idle local mapper."""
-        mp = self.map
-        n_kfs = mp.n_keyframes
-        if fid < self.last_reloc_frame + self.reloc_kf_lockout and n_kfs > self.max_frames:
+        n_kfs = self.map.n_keyframes
+        lockout = self.options.reloc_keyframe_lockout
+        if fid < self.last_reloc_frame + lockout and n_kfs > self.max_frames:
             return False
-        ref = self.ref_kf
-        assert ref is not None
-        min_obs = orb.KF_MIN_OBS_FEW if n_kfs <= 2 else orb.KF_MIN_OBS
-        rp = ref.point_ids[ref.point_ids >= 0]
-        rp = rp[mp.alive[rp]]
-        n_ref = int((mp.n_obs[rp] >= min_obs).sum())
-        close = frame.has_depth & (frame.depth < self.th_depth)
-        tracked = frame.map_inliers()
-        n_tracked_close = int((close & tracked).sum())
-        n_untracked_close = int((close & ~tracked).sum())
-        need_close = (n_tracked_close < orb.KF_CLOSE_TRACKED_MAX
-                      and n_untracked_close > orb.KF_CLOSE_UNTRACKED_MIN)
-        ratio = orb.KF_REF_RATIO_FIRST if n_kfs < 2 else orb.KF_REF_RATIO
-        n_inl = int(tracked.sum())
+        assert self.ref_kf is not None
         idle = self.mapper.idle
         backpressure = self.mapper.options.backpressure
-        c1a = fid >= self.last_kf_frame + self.max_frames
-        c1b = idle or backpressure  # with backpressure a busy mapper still takes keyframes
-        c1c = n_inl < orb.KF_REF_RATIO_LOW * n_ref or need_close
-        # > 15 inliers counts visual-odometry matches too, so a thinning map is replenished
-        c2 = ((n_inl < ratio * n_ref or need_close)
-              and max(n_inl, self.n_matched_inliers) > orb.KF_MIN_INLIERS)
-        if not ((c1a or c1b or c1c) and c2):
+        timing = KeyframeTiming(fid >= self.last_kf_frame + self.max_frames, idle, backpressure)
+        if not keyframe_wanted(
+            self.map, self.ref_kf, frame, self.th_depth, self.n_matched_inliers, timing
+        ):
             return False
         if idle:
             return True
@@ -783,129 +504,83 @@ class Tracker:
         mp = self.map
         kf = KeyFrame.from_frame(self._new_kf_id(), frame, mp.map_id)
         mp.add_keyframe(kf)
-        tracked = np.flatnonzero(frame.map_inliers())
-        pids = frame.point_ids[tracked]
-        alive = mp.alive[pids]
-        mp.add_observations(kf, tracked[alive], pids[alive])
-        # new points: features with depth, closest first, until far and > 100 processed
-        cand = np.flatnonzero(frame.has_depth)
-        cand = cand[np.argsort(frame.depth[cand], kind="stable")]
-        if cand.size:
-            rank = np.arange(1, cand.size + 1)
-            keep = (frame.depth[cand] <= self.th_depth) | (rank <= self.min_new_points)
-            cand = cand[keep]
-            new = cand[kf.point_ids[cand] < 0]
-            xyz_c = self.camera.backproject(frame.xy[new], frame.depth[new])
-            xyz_w = transform(invert(kf.T_cw), xyz_c)
-            ids = mp.create_points(kf, new, xyz_w)
-            frame.point_ids[new] = ids
-            frame.point_xyz[new] = xyz_w
-        mp.update_connections(kf.id)
+        add_keyframe_points(mp, kf, frame, self.camera, self.th_depth, self.options.min_new_points)
         self.mapper.insert(mp, kf)
         if self._map_corrected.is_set() and self.mapper.options.threaded is False:
             self._map_corrected.clear()
             frame.T_cw = kf.T_cw.copy()
-            pid = frame.point_ids
-            m = pid >= 0
-            m[m] = mp.alive[pid[m]]
-            pid[(pid >= 0) & ~m] = -1
-            frame.point_xyz[m] = mp.pos[pid[m]]
+            live = drop_dead_points(mp, frame)
+            frame.point_xyz[live] = mp.pos[frame.point_ids[live]]
         self.ref_kf = kf
         self.last_kf_frame = fid
 
     # ---------------------------------------------------------------- relocalisation
     def _relocalize(self, frame: Frame, fid: int) -> bool:
         """Descriptor votes pick candidate keyframes; EPnP RANSAC then refinement."""
-        mp = self.map
-        if mp.n_keyframes == 0:
+        if self.map.n_keyframes == 0:
             return False
-        cands = self._reloc_candidates(frame)
-        for kid in cands:
-            if self._relocalize_kf(frame, mp.keyframes[kid], fid):
-                self.ref_kf = mp.keyframes[kid]
-                return True
+        kf = self._relocalize_on(frame, self._reloc_candidates(frame), fid)
+        if kf is not None:
+            self.ref_kf = kf
+        return kf is not None
+
+    def _relocalize_on(
+        self, frame: Frame, kids: list[int], fid: int, skip: set[int] | None = None
+    ) -> KeyFrame | None:
+        """The first keyframe of ``kids`` (not in ``skip``) the frame relocalises on; None
+        leaves the frame unmatched and without a pose."""
+        for kid in kids:
+            if skip is not None and kid in skip:
+                continue
+            kf = self.map.keyframes[kid]
+            if self._relocalize_kf(frame, kf, fid):
+                return kf
         frame.clear_matches()
         frame.T_cw = None
-        return False
+        return None
 
     def _reloc_candidates(self, frame: Frame) -> list[int]:
-        """Keyframes sharing words with the frame (place index); without a vocabulary, or when
-        the index has none of this map's keyframes, the ones observing most brute-force
-        descriptor matches."""
-        mp = self.map
-        db = self.database
-        if db is not None and len(db):
-            cands = db.candidates(mp, frame.descriptors)
-            if cands:
-                self.reloc_sources.append("place_index")
-                return cands
-        self.reloc_sources.append("brute_force")
-        live = mp.point_ids()
-        if live.size < orb.MIN_DESCRIPTOR_MATCHES:
-            return []
-        qi, ti = knn_match(frame.descriptors, mp.desc[live], ratio=orb.RELOC_CANDIDATE_RATIO,
-                           th=TH_HIGH)
-        if qi.size < orb.MIN_DESCRIPTOR_MATCHES:
-            return []
-        rows = mp.rows_with_points(live[ti])
-        ks, cnt = np.unique(mp.obs_kf[rows], return_counts=True)
-        order = np.argsort(-cnt, kind="stable")
-        return [int(k) for k in ks[order][: orb.RELOC_MAX_CANDIDATES] if int(k) in mp.keyframes]
+        """Candidate keyframes for relocalisation (the place index's, else brute force)."""
+        cands, source = relocalization_candidates(self.map, self.database, frame)
+        self.reloc_sources.append(source)
+        return cands
 
     def _relocalize_kf(self, frame: Frame, kf: KeyFrame, fid: int) -> bool:
+        """EPnP RANSAC on ``kf``, refined; widened on its neighbourhood below 50 inliers."""
         mp = self.map
         frame.clear_matches()
-        has = np.flatnonzero(kf.point_ids >= 0)
-        has = has[mp.alive[kf.point_ids[has]]]
-        if has.size < orb.MIN_DESCRIPTOR_MATCHES:
+        hyp = pnp_hypothesis(mp, self.camera, frame, kf)
+        if hyp is None:
             return False
-        qi, ti = knn_match(frame.descriptors, kf.descriptors[has], ratio=orb.RELOC_RATIO,
-                           th=TH_HIGH)
-        if qi.size < orb.MIN_DESCRIPTOR_MATCHES:
-            return False
-        pid = kf.point_ids[has[ti]]
-        obj = mp.pos[pid].astype(np.float64)
-        img = frame.xy[qi].astype(np.float64)
-        ok, rvec, tvec, inliers = cv2.solvePnPRansac(
-            obj,
-            img,
-            self.camera.K,
-            None,
-            iterationsCount=orb.PNP_ITERATIONS,
-            reprojectionError=orb.PNP_REPROJECTION_PX,
-            confidence=orb.PNP_CONFIDENCE,
-            flags=cv2.SOLVEPNP_EPNP,
+        frame.point_ids[hyp.feat] = hyp.point_ids
+        frame.point_xyz[hyp.feat] = hyp.point_xyz
+        n_map = self._pose_from_matches(frame, hyp.T_cw)
+        frame.drop_outliers()
+        log.debug(
+            "relocalisation on keyframe %d: %d matches, %d PnP inliers, %d after refinement",
+            kf.id,
+            hyp.n_matches,
+            hyp.feat.size,
+            n_map,
         )
-        if not ok or inliers is None or len(inliers) < orb.MIN_POSE_INLIERS:
-            log.debug("relocalisation on keyframe %d: %d matches, PnP failed", kf.id, qi.size)
-            return False
-        T = np.eye(4)
-        T[:3, :3] = cv2.Rodrigues(rvec)[0]
-        T[:3, 3] = tvec.ravel()
-        inl = inliers.ravel()
-        frame.point_ids[qi[inl]] = pid[inl]
-        frame.point_xyz[qi[inl]] = obj[inl]
-        n_map = self._pose_from_matches(frame, T)
-        self._drop_outliers(frame)
-        log.debug("relocalisation on keyframe %d: %d matches, %d PnP inliers, %d after refinement",
-                  kf.id, qi.size, len(inliers), n_map)
         if n_map < orb.MIN_POSE_INLIERS:
             return False
-        if n_map < orb.RELOC_MIN_INLIERS:
-            # widen with a projection search of the keyframe's neighbourhood
-            local = [kf.id, *mp.covisible(kf.id, orb.COVISIBLE_NEIGHBOURS)]
-            pts = np.unique(np.concatenate([mp.keyframes[k].point_ids for k in local]))
-            pts = pts[(pts >= 0)]
-            pts = pts[mp.alive[pts] & ~np.isin(pts, frame.point_ids)]
-            self.last_reloc_frame = fid  # widen the search radius (th = 5)
-            if pts.size:
-                self._search_local_points(frame, pts, fid)
-            n_map = self._pose_from_matches(frame, frame.T_cw)  # type: ignore[arg-type]
-            self._drop_outliers(frame)
-            log.debug("relocalisation on keyframe %d: %d inliers after the wide search",
-                      kf.id, n_map)
-            if n_map < orb.RELOC_MIN_INLIERS:
-                return False
+        if n_map < orb.RELOC_MIN_INLIERS and not self._widen_relocalization(frame, kf, fid):
+            return False
         self.last_frame = None
         self.last_reloc_frame = fid
         return self._track_local_map(frame, fid)
+
+    def _widen_relocalization(self, frame: Frame, kf: KeyFrame, fid: int) -> bool:
+        """Projection search of ``kf``'s covisible neighbourhood; True at >= 50 inliers."""
+        mp = self.map
+        local = [kf.id, *mp.covisible(kf.id, orb.COVISIBLE_NEIGHBOURS)]
+        pts = keyframe_points(mp, local)
+        pts = pts[~np.isin(pts, frame.point_ids)]
+        self.last_reloc_frame = fid  # widen the search radius (th = 5)
+        if pts.size:
+            self._search_local_points(frame, pts, fid)
+        n_map = self._pose_from_matches(frame, frame.T_cw)  # type: ignore[arg-type]
+        frame.drop_outliers()
+        log.debug("relocalisation on keyframe %d: %d inliers after the wide search", kf.id, n_map)
+        return n_map >= orb.RELOC_MIN_INLIERS

@@ -1,0 +1,72 @@
+"""The tracker's frozen-camera bookkeeping: how long the images have repeated, and the motion
+before the freeze.
+
+A frozen camera (a stereo pair repeating the previous one, ``Frame.frozen``) is held: no pose
+is published for it and it feeds neither the motion model nor the keyframes. The first fresh
+pair after it is re-tracked without a prediction; as a hypothesis to verify (never a
+prediction to trust) the pre-freeze velocity may be extrapolated over the held time.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from vslam.slam.geometry import orthonormalize, se3_exp, se3_log
+
+__all__ = ["FreezeState"]
+
+log = logging.getLogger(__name__)
+
+F64 = NDArray[np.float64]
+
+
+@dataclass
+class FreezeState:
+    """Frames held in a row, whether the next fresh frame is re-tracked, the velocity when the
+    freeze began (``velocity``, spanning ``velocity_dt`` s) and the frames held in all."""
+
+    held_in_row: int = 0
+    retrack_pending: bool = False
+    velocity: F64 | None = field(default=None, repr=False)
+    frozen_frames: int = 0
+
+    def hold(self, frame_index: int, tracking: bool, velocity: F64 | None) -> None:
+        """Count a frozen frame; while ``tracking``, keep the first pre-freeze ``velocity``."""
+        if self.held_in_row == 0:
+            log.warning(
+                "frame %d: stereo pair repeats the previous one (frozen camera): holding",
+                frame_index,
+            )
+        self.held_in_row += 1
+        self.frozen_frames += 1
+        if tracking:
+            if not self.retrack_pending:
+                self.velocity = velocity
+            self.retrack_pending = True
+
+    def live(self, frame_index: int) -> None:
+        """A fresh frame arrived: the freeze (if any) is over."""
+        if self.held_in_row:
+            log.info(
+                "frame %d: camera live again after %d frozen frames", frame_index, self.held_in_row
+            )
+            self.held_in_row = 0
+
+    def take_retrack(self) -> bool:
+        """Whether this fresh frame must be re-tracked (asked once per freeze)."""
+        pending, self.retrack_pending = self.retrack_pending, False
+        return pending
+
+    def extrapolated(self, velocity_dt: float, elapsed: float) -> tuple[F64, float] | None:
+        """The pre-freeze velocity scaled to ``elapsed`` s and the frames it spans (None: no
+        velocity, or no valid time step)."""
+        if self.velocity is None or velocity_dt <= 0:
+            return None
+        steps = elapsed / velocity_dt
+        if not np.isfinite(steps) or steps <= 0:
+            return None
+        return orthonormalize(se3_exp(steps * se3_log(self.velocity))), steps
