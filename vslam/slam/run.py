@@ -3,8 +3,8 @@
 ``run_slam(uri_or_sequence, settings, out_dir)`` writes ``frames.tum`` (poses as published
 online), ``keyframes.tum`` (keyframes after the last optimisation), ``frames_final.tum``
 (every frame re-derived from its reference keyframe) and ``run.json`` (counts, timing, CPU and
-memory use, and APE/RPE when the sequence has ground truth). A background thread samples the
-process RSS so the peak is measured, not guessed.
+memory use, measured by :class:`~vslam.slam.resources.ResourceMonitor`, and APE/RPE when the
+sequence has ground truth).
 """
 
 from __future__ import annotations
@@ -12,7 +12,6 @@ from __future__ import annotations
 import dataclasses
 import logging
 import os
-import threading
 import time
 from contextlib import AbstractContextManager, nullcontext
 from dataclasses import dataclass, field
@@ -27,6 +26,7 @@ from vslam.fileio import OutputPathError, write_json_atomic
 from vslam.io.realtime import READ_AHEAD_MIB, ReadAhead, RealtimeReplay, check_speed
 from vslam.io.sequences import SkippedFrame
 from vslam.sequence import StereoSequence
+from vslam.slam.resources import ResourceMonitor
 from vslam.slam.settings import Settings, settings_hash
 from vslam.slam.system import Pose, Slam
 from vslam.trajectory import Trajectory
@@ -45,101 +45,6 @@ class RunResult:
     online: Trajectory = field(repr=False)
     keyframes: Trajectory = field(repr=False)
     final: Trajectory = field(repr=False)
-
-
-class ResourceMonitor:
-    """Samples the RSS of this process and its children (local mapping's bundle-adjustment
-    worker) in a background thread; CPU from process times, children included, at the end:
-    the sweep's CPU % and Mem % are the whole run's."""
-
-    def __init__(self, interval: float = 0.05) -> None:
-        import psutil
-
-        self._proc = psutil.Process()
-        self._interval = interval
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="rss-sampler", daemon=True)
-        self.peak_rss = self._proc.memory_info().rss
-        self._t0 = 0.0
-        self._cpu0 = 0.0
-        self.wall = 0.0
-        self.cpu = 0.0
-
-    def _children(self) -> list[Any]:
-        import psutil
-
-        try:
-            return list(self._proc.children(recursive=True))
-        except psutil.Error:
-            return []
-
-    def _cpu_time(self) -> float:
-        """User + system seconds of this process, its reaped children and its live ones."""
-        import psutil
-
-        t = self._proc.cpu_times()
-        total = t.user + t.system + t.children_user + t.children_system
-        for child in self._children():
-            try:
-                ct = child.cpu_times()
-            except psutil.Error:
-                continue
-            total += ct.user + ct.system
-        return float(total)
-
-    def _rss(self, children: list[Any] | None = None) -> int:
-        """RSS of this process plus its live children (bytes); ``children`` reuses a list
-        (finding children scans every process on the machine, ~1.6 ms at 70 processes)."""
-        import psutil
-
-        rss = int(self._proc.memory_info().rss)
-        for child in self._children() if children is None else children:
-            try:
-                rss += int(child.memory_info().rss)
-            except psutil.Error:
-                continue
-        return rss
-
-    def _run(self) -> None:
-        # children are re-listed about once a second, their RSS read on every sample
-        relist = max(1, round(1.0 / self._interval))
-        children: list[Any] = []
-        k = 0
-        while not self._stop.wait(self._interval):
-            if k % relist == 0:
-                children = self._children()
-            k += 1
-            self.peak_rss = max(self.peak_rss, self._rss(children))
-
-    def __enter__(self) -> ResourceMonitor:
-        self._t0 = time.perf_counter()
-        self._cpu0 = self._cpu_time()
-        self._thread.start()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self._stop.set()
-        self._thread.join(timeout=1.0)
-        self.peak_rss = max(self.peak_rss, self._rss())
-        self.wall = time.perf_counter() - self._t0
-        self.cpu = self._cpu_time() - self._cpu0
-
-    @property
-    def rss_now(self) -> int:
-        """Current RSS of this process and its children (bytes)."""
-        return self._rss()
-
-    def figures(self) -> dict[str, float]:
-        """cpu_percent (of all logical cores), mem_percent (peak RSS of total RAM), MiB."""
-        import psutil
-
-        cores = psutil.cpu_count(logical=True) or 1
-        total = psutil.virtual_memory().total
-        return {
-            "cpu_percent": round(100.0 * self.cpu / max(self.wall * cores, 1e-9), 2),
-            "mem_percent": round(100.0 * self.peak_rss / total, 3),
-            "peak_rss_mib": round(self.peak_rss / 2**20, 1),
-        }
 
 
 def _percentile(values: list[float], q: float) -> float | None:
@@ -177,10 +82,14 @@ class _RerunLog:
         if pose is not None:
             T = pose.T_wc
             rec.log("world/camera", rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]))
-            rec.log("world/camera", rr.Pinhole(
-                focal_length=[self.camera.fx, self.camera.fy],
-                principal_point=[self.camera.cx, self.camera.cy],
-                resolution=[self.camera.width, self.camera.height]))
+            rec.log(
+                "world/camera",
+                rr.Pinhole(
+                    focal_length=[self.camera.fx, self.camera.fy],
+                    principal_point=[self.camera.cx, self.camera.cy],
+                    resolution=[self.camera.width, self.camera.height],
+                ),
+            )
             self._traj.append(T[:3, 3].copy())
             rec.log("world/trajectory", rr.LineStrips3D([np.array(self._traj)]))
             if pose.keyframe:
@@ -242,83 +151,192 @@ def run_slam(
     Frames are then read ahead, so ``strict`` stops at the first frame tracked after the
     reader met the skipped one.
     """
-    from vslam.io import write_trajectory
-
     out = _output_folder(Path(out_dir))
     speed = check_speed(realtime_speed) if realtime_speed is not None else None
-    if seed is not None:
-        import cv2
-
-        cv2.setRNGSeed(int(seed))
-        np.random.seed(int(seed) % 2**32)
-    if isinstance(uri_or_sequence, str):
-        from vslam.io import open_sequence
-
-        seq_cm: AbstractContextManager[Any] = open_sequence(uri_or_sequence)
-    else:
-        seq_cm = nullcontext(uri_or_sequence)
-    with seq_cm as seq:
+    _seed_rngs(seed)
+    with _open(uri_or_sequence) as seq:
         camera = seq.camera
-        mismatch = camera_mismatch(settings.camera, camera)
-        if mismatch:
-            log.warning("%s: the settings file's camera differs from the sequence's (%s); "
-                        "using the sequence's", settings.source or "settings", mismatch)
-        n_total = len(seq)
-        n_run = n_total if max_frames is None else min(n_total, int(max_frames))
+        _warn_camera_mismatch(settings, camera)
         skips = _SkipWatch(seq)
         stopped = skips.first_new() if strict else None  # dropped when the sequence opened
         slam = Slam(settings, camera, local_ba=local_ba)
         rr_log = _RerunLog(Path(rerun_path), camera) if rerun_path else None
-        bar = _progress(progress)
-        last_index: int | None = None
-        feed: ReadAhead[Any] | None = None
-        replay: RealtimeReplay[Any] | None = None
-        frames: Any = seq
-        if speed is not None:
-            pair_bytes = max(2 * camera.width * camera.height, 1)
-            feed = ReadAhead(seq, None if n_run >= n_total else n_run,
-                             buffer=max(2, int(READ_AHEAD_MIB * 2**20 // pair_bytes)))
-            replay = RealtimeReplay(feed, speed)
-            frames = replay.frames()
-        with ResourceMonitor() as mon, bar, feed or nullcontext():
-            task = bar.add_task("tracking", total=n_run, fps="") if bar else None
-            t_start = time.perf_counter()
-            for i, frame in enumerate(() if stopped else frames):
-                if replay is None and i >= n_run:
-                    break
-                skips.take()  # frames the reader dropped before this one are in the run
-                if strict and (stopped := skips.first_new()) is not None:
-                    break
-                pose = slam.track(frame)
-                if replay is not None and pose is not None:
-                    replay.pose_ready()
-                last_index = int(frame.index)
-                if strict and (stopped := skips.slam_skip(slam)) is not None:
-                    break
-                if rr_log is not None:
-                    rr_log.log(i if replay is None else int(frame.index), slam, frame.left, pose)
-                if bar is not None and task is not None:
-                    done = i + 1 + (len(replay.dropped) if replay is not None else 0)
-                    fps = (i + 1) / max(time.perf_counter() - t_start, 1e-9)
-                    bar.update(task, completed=done, fps=f"{fps:5.1f} fps")
-            else:
-                skips.take()  # the sequence ran out: drops after its last frame count too
-                skips.exhausted = feed is None or feed.exhausted
-                if strict and stopped is None:
-                    stopped = skips.first_new()
+        run = _track_frames(
+            seq, slam, max_frames, _RunControl(strict, speed, progress), skips, stopped, rr_log
+        )
         # as ORB-SLAM3, let a running global BA finish (not when the run stops on an error)
-        slam.close(global_ba_wait=0.0 if stopped else 300.0)
+        slam.close(global_ba_wait=0.0 if run.stopped else 300.0)
         if rr_log is not None:
             rr_log.close()
         gt = seq.ground_truth
         ins = getattr(seq, "ins", None)
         uri = getattr(seq, "uri", str(uri_or_sequence))
+    online, kfs, final = _write_trajectories(slam, out)
+    use_ins, scored, figures = _score(reference, uri, gt, ins, online, kfs, out)
+    error = _strict_error(run.stopped, out)
+    skipped = skips.records(slam, run.last_index)
+    summary: dict[str, Any] = {
+        "sequence": uri,
+        "completed": error is None,
+        "error": error,
+        **_count_figures(slam, len(online), skipped),
+        **_timing_figures(slam, run.monitor),
+        "reference": ("ins" if use_ins else "truth") if scored is not None else None,
+        **figures,
+        **_run_config(slam, settings, camera, local_ba, strict),
+        # real-time replay (None: every frame tracked, as fast as tracking goes)
+        "realtime": run.replay.summary() if run.replay is not None else None,
+        "wall_s": round(run.monitor.wall, 3),
+    }
+    write_json_atomic(out / "run.json", summary)
+    if error is not None:
+        raise SequenceError(error)
+    return RunResult(out, summary, online, kfs, final)
+
+
+def _warn_camera_mismatch(settings: Settings, camera: StereoCamera) -> None:
+    """Warn when the settings file's camera is not the sequence's (the sequence's is used)."""
+    mismatch = camera_mismatch(settings.camera, camera)
+    if mismatch:
+        log.warning(
+            "%s: the settings file's camera differs from the sequence's (%s); using the sequence's",
+            settings.source or "settings",
+            mismatch,
+        )
+
+
+def _strict_error(stopped: SkippedFrame | None, out: Path) -> str | None:
+    """run.json's error when --strict stopped the run at a skipped frame (None: it did not)."""
+    if stopped is None:
+        return None
+    return (
+        f"{stopped.describe()}: --strict stops the run at a skipped frame (outputs up to "
+        f"it written to {out})"
+    )
+
+
+def _seed_rngs(seed: int | None) -> None:
+    """Seed OpenCV's and numpy's global generators (RANSAC) when a seed is given."""
+    if seed is not None:
+        import cv2
+
+        cv2.setRNGSeed(int(seed))
+        np.random.seed(int(seed) % 2**32)
+
+
+def _open(uri_or_sequence: str | StereoSequence) -> AbstractContextManager[Any]:
+    """The sequence as a context manager: opened from a URI, or the given one as is."""
+    if isinstance(uri_or_sequence, str):
+        from vslam.io import open_sequence
+
+        return open_sequence(uri_or_sequence)
+    return nullcontext(uri_or_sequence)
+
+
+@dataclass(frozen=True, slots=True)
+class _RunControl:
+    """How frames are fed: ``strict`` stops at a skipped frame, ``speed`` replays in real
+    time (None: every frame), ``progress`` shows a bar."""
+
+    strict: bool
+    speed: float | None
+    progress: bool
+
+
+@dataclass(frozen=True, eq=False)
+class _Tracked:
+    """What the tracking loop leaves: the skipped frame it stopped at (strict), the last frame
+    index tracked, the real-time replay (if any) and the resource figures."""
+
+    stopped: SkippedFrame | None
+    last_index: int | None
+    replay: RealtimeReplay[Any] | None
+    monitor: ResourceMonitor
+
+
+def _track_frames(
+    seq: Any,
+    slam: Slam,
+    max_frames: int | None,
+    ctl: _RunControl,
+    skips: _SkipWatch,
+    stopped: SkippedFrame | None,
+    rr_log: _RerunLog | None,
+) -> _Tracked:
+    """Feed the sequence's frames (read ahead and replayed in real time with a speed) to the
+    SLAM under a resource monitor and a progress bar; stops early on a skipped frame (strict)."""
+    n_total = len(seq)
+    n_run = n_total if max_frames is None else min(n_total, int(max_frames))
+    bar = _progress(ctl.progress)
+    last_index: int | None = None
+    feed: ReadAhead[Any] | None = None
+    replay: RealtimeReplay[Any] | None = None
+    frames: Any = seq
+    if ctl.speed is not None:
+        pair_bytes = max(2 * seq.camera.width * seq.camera.height, 1)
+        feed = ReadAhead(
+            seq,
+            None if n_run >= n_total else n_run,
+            buffer=max(2, int(READ_AHEAD_MIB * 2**20 // pair_bytes)),
+        )
+        replay = RealtimeReplay(feed, ctl.speed)
+        frames = replay.frames()
+    strict = ctl.strict
+    with ResourceMonitor() as mon, bar, feed or nullcontext():
+        task = bar.add_task("tracking", total=n_run, fps="") if bar else None
+        t_start = time.perf_counter()
+        for i, frame in enumerate(() if stopped else frames):
+            if replay is None and i >= n_run:
+                break
+            skips.take()  # frames the reader dropped before this one are in the run
+            if strict and (stopped := skips.first_new()) is not None:
+                break
+            pose = slam.track(frame)
+            if replay is not None and pose is not None:
+                replay.pose_ready()
+            last_index = int(frame.index)
+            if strict and (stopped := skips.slam_skip(slam)) is not None:
+                break
+            if rr_log is not None:
+                rr_log.log(i if replay is None else int(frame.index), slam, frame.left, pose)
+            if bar is not None and task is not None:
+                done = i + 1 + (len(replay.dropped) if replay is not None else 0)
+                fps = (i + 1) / max(time.perf_counter() - t_start, 1e-9)
+                bar.update(task, completed=done, fps=f"{fps:5.1f} fps")
+        else:
+            skips.take()  # the sequence ran out: drops after its last frame count too
+            skips.exhausted = feed is None or feed.exhausted
+            if strict and stopped is None:
+                stopped = skips.first_new()
+    return _Tracked(stopped, last_index, replay, mon)
+
+
+def _write_trajectories(slam: Slam, out: Path) -> tuple[Trajectory, Trajectory, Trajectory]:
+    """Write frames.tum, keyframes.tum and frames_final.tum; (online, keyframes, final)."""
+    from vslam.io import write_trajectory
+
     online = slam.online_trajectory("frames")
     kfs = slam.keyframe_trajectory("keyframes")
     final = slam.final_trajectory("frames_final")
     write_trajectory(online, out / "frames.tum", "tum")
     write_trajectory(kfs, out / "keyframes.tum", "tum")
     write_trajectory(final, out / "frames_final.tum", "tum")
+    return online, kfs, final
+
+
+def _score(
+    reference: str,
+    uri: str,
+    gt: Trajectory | None,
+    ins: Trajectory | None,
+    online: Trajectory,
+    kfs: Trajectory,
+    out: Path,
+) -> tuple[bool, Trajectory | None, dict[str, Any]]:
+    """APE/RPE against the reference picked by ``reference`` (and against exact truth too when
+    that is the INS); writes ground_truth.tum / ins.tum. (INS used, the reference, figures)."""
+    from vslam.io import write_trajectory
+
     if reference not in ("auto", "ins", "truth"):
         raise SettingsError(f"reference: expected auto, ins or truth, got {reference!r}")
     if reference == "ins" and ins is None:
@@ -332,19 +350,15 @@ def run_slam(
         write_trajectory(gt, out / "ground_truth.tum", "tum")
     if ins is not None:
         write_trajectory(ins, out / "ins.tum", "tum")
-    tm = slam.timings
+    return use_ins, scored, figures
+
+
+def _count_figures(slam: Slam, n_tracked: int, skipped: list[SkippedFrame]) -> dict[str, Any]:
+    """run.json's counts: frames, tracking outcome, skipped and frozen frames, map, loops."""
     lc = slam.loop_closer
-    n_frames = slam.frames_seen
-    skipped = skips.records(slam, last_index)
-    used = dataclasses.replace(settings, camera=camera)
-    error = (f"{stopped.describe()}: --strict stops the run at a skipped frame (outputs up to "
-             f"it written to {out})") if stopped is not None else None
-    summary: dict[str, Any] = {
-        "sequence": uri,
-        "completed": error is None,
-        "error": error,
-        "frames": n_frames,
-        "tracked_frames": len(online),
+    return {
+        "frames": slam.frames_seen,
+        "tracked_frames": n_tracked,
         "lost_frames": slam.lost_frames,
         "relocalizations": slam.relocalizations,
         "maps": slam.n_maps,
@@ -360,7 +374,14 @@ def run_slam(
         "place_query_ms_p50": _percentile(lc.place_query_ms, 50) if lc is not None else None,
         "global_ba_merges": len(lc.global_ba_merges) if lc is not None else None,
         "reassociation_global_ba": len(lc.reassociations) if lc is not None else None,
-        "fps": round(n_frames / max(mon.wall, 1e-9), 2),
+    }
+
+
+def _timing_figures(slam: Slam, mon: ResourceMonitor) -> dict[str, Any]:
+    """run.json's speed: fps, per-stage ms percentiles, lock waits, CPU and memory."""
+    tm = slam.timings
+    return {
+        "fps": round(slam.frames_seen / max(mon.wall, 1e-9), 2),
         "track_ms_p50": _percentile(tm["total"], 50),
         "track_ms_p95": _percentile(tm["total"], 95),
         "extract_ms_p50": _percentile(tm["extract"], 50),
@@ -373,39 +394,43 @@ def run_slam(
         "lock_wait_ms_max": _percentile(tm.get("lock_wait", []), 100),
         "backpressure_ms_max": _percentile(tm.get("backpressure", []), 100),
         **mon.figures(),
-        "reference": ("ins" if use_ins else "truth") if scored is not None else None,
-        **figures,
+    }
+
+
+def _run_config(
+    slam: Slam, settings: Settings, camera: StereoCamera, local_ba: bool, strict: bool
+) -> dict[str, Any]:
+    """run.json's record of what ran: front end, back-end switches, camera and settings."""
+    used = dataclasses.replace(settings, camera=camera)
+    return {
         "frontend": slam.front.backend,
         "local_ba": local_ba,
-        "loop_closure": lc is not None,
+        "loop_closure": slam.loop_closer is not None,
         "camera": dataclasses.asdict(camera),
         # the settings as run: the camera is the sequence's (the one actually used)
         "settings": used.to_dict(),
         "settings_hash": settings_hash(used),
         "settings_file": settings.source or None,
-        "settings_file_camera": (dataclasses.asdict(settings.camera)
-                                 if settings.camera is not None else None),
+        "settings_file_camera": (
+            dataclasses.asdict(settings.camera) if settings.camera is not None else None
+        ),
         "strict": strict,
-        # real-time replay (None: every frame tracked, as fast as tracking goes)
-        "realtime": replay.summary() if replay is not None else None,
-        "wall_s": round(mon.wall, 3),
     }
-    write_json_atomic(out / "run.json", summary)
-    if error is not None:
-        raise SequenceError(error)
-    return RunResult(out, summary, online, kfs, final)
 
 
 def _output_folder(out: Path) -> Path:
     """Create the output folder; an existing file or an uncreatable path is one-line error."""
     if out.exists() and not out.is_dir():
-        raise OutputPathError(f"{out}: exists and is not a folder; --out expects a folder "
-                              "(new or existing) for frames.tum, run.json, ...")
+        raise OutputPathError(
+            f"{out}: exists and is not a folder; --out expects a folder "
+            "(new or existing) for frames.tum, run.json, ..."
+        )
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as err:
-        raise OutputPathError(f"{out}: cannot create the output folder "
-                              f"({err.strerror or err})") from err
+        raise OutputPathError(
+            f"{out}: cannot create the output folder ({err.strerror or err})"
+        ) from err
     return out
 
 
@@ -420,14 +445,17 @@ def camera_mismatch(file_camera: StereoCamera | None, camera: StereoCamera) -> s
     when they agree within :data:`CAMERA_PX_TOL` px and :data:`CAMERA_BASELINE_RTOL`."""
     if file_camera is None:
         return ""
-    diffs = [f"{k} {getattr(file_camera, k):.6g} vs {getattr(camera, k):.6g}"
-             for k in ("fx", "fy", "cx", "cy")
-             if abs(getattr(file_camera, k) - getattr(camera, k)) > CAMERA_PX_TOL]
+    diffs = [
+        f"{k} {getattr(file_camera, k):.6g} vs {getattr(camera, k):.6g}"
+        for k in ("fx", "fy", "cx", "cy")
+        if abs(getattr(file_camera, k) - getattr(camera, k)) > CAMERA_PX_TOL
+    ]
     if abs(file_camera.baseline - camera.baseline) > CAMERA_BASELINE_RTOL * camera.baseline:
         diffs.append(f"baseline {file_camera.baseline:.6g} vs {camera.baseline:.6g} m")
     if (file_camera.width, file_camera.height) != (camera.width, camera.height):
-        diffs.append(f"size {file_camera.width}x{file_camera.height} vs "
-                     f"{camera.width}x{camera.height}")
+        diffs.append(
+            f"size {file_camera.width}x{file_camera.height} vs {camera.width}x{camera.height}"
+        )
     return ", ".join(diffs)
 
 
@@ -457,7 +485,7 @@ class _SkipWatch:
     def first_new(self) -> SkippedFrame | None:
         """The first record not looked at before, if any."""
         recs = self._all()
-        new = recs[self._checked:]
+        new = recs[self._checked :]
         self._checked = len(recs)
         return new[0] if new else None
 
@@ -476,9 +504,11 @@ class _SkipWatch:
         opened = recs[: self._n_open]
         if last_index is not None and not self.exhausted:
             opened = [r for r in opened if r.index is None or r.index <= last_index]
-        slam_recs = [SkippedFrame(i, "timestamp not after the previous frame's")
-                     for i in slam.skipped_indices]
-        out = opened + recs[self._n_open: self._taken] + slam_recs
+        slam_recs = [
+            SkippedFrame(i, "timestamp not after the previous frame's")
+            for i in slam.skipped_indices
+        ]
+        out = opened + recs[self._n_open : self._taken] + slam_recs
         return sorted(out, key=lambda r: -1 if r.index is None else r.index)
 
 
@@ -493,8 +523,12 @@ def _progress(enabled: bool) -> Any:
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
     return Progress(
-        TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
-        TextColumn("{task.fields[fps]}"), TimeElapsedColumn(), transient=False,
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("{task.fields[fps]}"),
+        TimeElapsedColumn(),
+        transient=False,
         console=Console(stderr=True),
     )
 
