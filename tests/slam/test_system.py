@@ -125,3 +125,26 @@ def test_loop_closing_is_wired_to_the_mappers_worker_and_tracking() -> None:
     finally:
         slam.close()
     assert not slam.mapper.worker.started  # closed with the system
+
+
+def test_loop_closing_asked_for_but_unavailable_is_an_error(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """With loop closing's module missing, a system asked to close loops refuses to start
+    (one VslamError naming the setting) instead of running without loops; with loop closing
+    off it starts."""
+    import dataclasses
+    import sys
+
+    from vslam.errors import VslamError
+
+    cam = PlanarCorridor(n=2).camera
+    monkeypatch.setitem(sys.modules, "vslam.slam.places.loop_closing", None)  # import fails
+    with pytest.raises(VslamError, match=r"System\.LoopClosing: loop closing cannot run") as ei:
+        Slam(Settings(), cam, mapping_options=INLINE)
+    assert isinstance(ei.value, RuntimeError)
+    slam = Slam(dataclasses.replace(Settings(), loop_closing=0), cam, mapping_options=INLINE)
+    try:
+        assert slam.loop_closer is None
+    finally:
+        slam.close()

@@ -24,6 +24,7 @@ from numpy.typing import NDArray
 
 from vslam.camera import StereoCamera, StereoFrame
 from vslam.errors import SettingsError, VslamError
+from vslam.slam.backend import BackendUnavailableError
 from vslam.slam.backend.ba_worker import BAWorker
 from vslam.slam.backend.keyframe_db import KeyframeDatabase
 from vslam.slam.backend.local_mapping import (
@@ -67,18 +68,39 @@ class Pose:
 
 def _make_loop_closer(
     camera: StereoCamera, on_correction: Callable[[], None], offload: Callable[..., Any]
-) -> LoopCloser | None:
-    """The loop-closing hook, or None when its back-end (gtsam, vocabulary) is unavailable."""
+) -> LoopCloser:
+    """The loop-closing hook. Loop closing was asked for (``System.LoopClosing``), so a
+    back-end that cannot run (gtsam, the vocabulary) is an error that says so, not a run
+    silently without loops."""
     try:
         from vslam.slam.places.loop_closing import LoopCloser
-    except ImportError as err:
-        log.warning("loop closing unavailable: %s", err)
-        return None
-    try:
+
         return LoopCloser(camera, on_correction=on_correction, offload=offload)
-    except VslamError as err:
-        log.warning("loop closing unavailable: %s", err)
-        return None
+    except (ImportError, VslamError) as err:
+        raise BackendUnavailableError(
+            f"System.LoopClosing: loop closing cannot run ({err}); install what it needs "
+            "or turn it off (--no-loop-closure, or System.LoopClosing: 0)"
+        ) from err
+
+
+def _timings(mapper: LocalMapper, tracker: Tracker) -> dict[str, list[float]]:
+    """The per-stage ms lists: front end and tracking per frame, the mapper's and tracking's
+    waits filled where they happen (the mapper thread, the map lock, the mapper's queue)."""
+    return {
+        "extract": [],
+        "stereo": [],
+        "track": [],
+        "map": [],
+        "total": [],
+        # filled by the mapper (thread): per keyframe
+        "local_ba": mapper.ba_ms,
+        "local_mapping": mapper.process_ms,
+        "mapping_lock": mapper.max_lock_ms,
+        # per frame: ms tracking waited for the map lock
+        "lock_wait": tracker.lock_wait_ms,
+        # per keyframe: ms tracking waited for room in the mapper's queue
+        "backpressure": tracker.backpressure_ms,
+    }
 
 
 class Slam:
@@ -116,7 +138,11 @@ class Slam:
         map_corrected = threading.Event()  # set by loop closing, read by tracking
         self.loop_closer: LoopCloser | None = None
         if settings.loop_closing:
-            self.loop_closer = _make_loop_closer(cam, map_corrected.set, worker.run)
+            try:
+                self.loop_closer = _make_loop_closer(cam, map_corrected.set, worker.run)
+            except BackendUnavailableError:
+                self._blas_limit.restore_original_limits()  # no system: no BLAS limit left
+                raise
         locking: list[LockingKeyframeHook] = [] if self.loop_closer is None else [self.loop_closer]
         db: KeyframeDatabase | None = None
         if mopt.place_index:
@@ -142,21 +168,7 @@ class Slam:
         self._refs: list[KeyFrame] = []
         self._rel: list[F64] = []  # T_c_ref of each tracked frame
         self.keyframes_all: list[KeyFrame] = []
-        self.timings: dict[str, list[float]] = {
-            "extract": [],
-            "stereo": [],
-            "track": [],
-            "map": [],
-            "total": [],
-            # filled by the mapper (thread): per keyframe
-            "local_ba": self.mapper.ba_ms,
-            "local_mapping": self.mapper.process_ms,
-            "mapping_lock": self.mapper.max_lock_ms,
-            # per frame: ms tracking waited for the map lock
-            "lock_wait": self.tracker.lock_wait_ms,
-            # per keyframe: ms tracking waited for room in the mapper's queue
-            "backpressure": self.tracker.backpressure_ms,
-        }
+        self.timings = _timings(self.mapper, self.tracker)
         self.skipped_frames = 0
         self.skipped_indices: list[int] = []  # frame.index of each frame skipped above
         self.frames_seen = 0
