@@ -34,7 +34,13 @@ from vslam.slam.backend.ba_problem import BackendUnavailableError, window_proble
 from vslam.slam.backend.ba_worker import BAWorker
 from vslam.slam.backend.keyframe_db import KeyframeDatabase
 from vslam.slam.backend.map import KeyFrame, Map
-from vslam.slam.constants import CHI2_MONO_95_FUSE, CHI2_STEREO_95_FUSE
+from vslam.slam.constants import (
+    CHI2_MONO_95_FUSE,
+    CHI2_STEREO_95_FUSE,
+    MAX_DIST_FACTOR,
+    MIN_DIST_FACTOR,
+    MIN_VIEW_COS,
+)
 from vslam.slam.frontend.frame import Pyramid
 from vslam.slam.frontend.matching import TH_LOW, search_by_projection
 
@@ -124,20 +130,12 @@ def fuse_points(
         return 0, 0
     R, t = kf.T_cw[:3, :3], kf.T_cw[:3, 3]
     pw = mp.pos[pts]
-    pc = pw @ R.T + t
-    front = pc[:, 2] > 1e-3
-    proj = camera.project(np.where(front[:, None], pc, 1.0))
-    ok = (
-        front
-        & (proj[:, 0] >= 0)
-        & (proj[:, 0] < camera.width)
-        & (proj[:, 1] >= 0)
-        & (proj[:, 1] < camera.height)
-    )
+    proj, ok = camera.project_visible(pw @ R.T + t)
     po = pw - kf.center
     dist = np.linalg.norm(po, axis=1)
-    ok &= (dist >= 0.8 * mp.min_dist[pts]) & (dist <= 1.2 * mp.max_dist[pts])
-    ok &= np.einsum("ij,ij->i", po, mp.normals(pts)) >= 0.5 * dist
+    ok &= dist >= MIN_DIST_FACTOR * mp.min_dist[pts]
+    ok &= dist <= MAX_DIST_FACTOR * mp.max_dist[pts]
+    ok &= np.einsum("ij,ij->i", po, mp.normals(pts)) >= MIN_VIEW_COS * dist
     idx = np.flatnonzero(ok)
     if idx.size == 0:
         return 0, 0
