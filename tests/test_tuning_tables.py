@@ -55,10 +55,14 @@ def test_one_table_per_depth_with_best_marked() -> None:
     tables = tables_by_depth(summarize(ROWS))
     assert set(tables) == {("synthetic:x", "40"), ("synthetic:x", "50")}
     md = render_markdown(tables[("synthetic:x", "40")])
-    assert "**8.0**" in md  # 2000 features has the lowest APE KF in the ThDepth-40 table
-    assert "12.0 ± 2.8" in md
+    # 2000 features has the lowest APE KF but from one run (its second failed): no test, no
+    # bold; the repetition counts differ (2 and 1), so every figure says its n
+    assert "**" not in md.split("\n\n")[0]
+    assert "| 12.0 ± 2.8 (n=2) |" in md and "| 8.0 (n=1) |" in md
+    assert "- APE KF (mm): tie — no test possible (1 repetition: no spread)" in md
     tex = render_latex(tables[("synthetic:x", "40")], caption="c")
-    assert r"\toprule" in tex and r"\textbf{8.0}" in tex and r"$\pm$" in tex
+    assert r"\toprule" in tex and r"\textbf" not in tex and r"12.0 $\pm$ 2.8" in tex
+    assert "Welch's t-test (scipy.stats.ttest\\_ind, equal\\_var=False)" in tex
     rows = list(csv.reader(io.StringIO(render_csv(summarize(ROWS)))))
     assert rows[0][:4] == ["sequence", "ORBextractor.iniThFAST", "ORBextractor.nFeatures",
                            "Stereo.ThDepth"]
@@ -83,11 +87,13 @@ def test_best_settings_is_the_lowest_mean_ape_against_truth_where_runs_have_it()
 
 
 def test_every_format_prints_the_same_row_texts() -> None:
-    from tuning.tables import HEADERS, row_texts
+    from tuning.tables import HEADERS, reps_differ, row_texts
 
     group = tables_by_depth(summarize(ROWS))[("synthetic:x", "40")]
     md = render_markdown(group).replace("**", "")
     lines = [ln for ln in md.splitlines() if ln.startswith("| ")]
     assert lines[0] == "| " + " | ".join(HEADERS) + " |"
-    assert lines[1:] == ["| " + " | ".join(row_texts(c)) + " |" for c in group]
+    show_n = reps_differ(group)
+    assert "ape_kf_mm" in show_n and "ape_odom_truth_mm" not in show_n  # no cell has truth
+    assert lines[1:] == ["| " + " | ".join(row_texts(c, show_n=show_n)) + " |" for c in group]
     assert row_texts(group[0])[:2] == ["1", "20"]  # nFeatures in thousands, iniThFAST

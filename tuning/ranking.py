@@ -20,7 +20,7 @@ from scipy import stats
 from vslam.errors import SweepError
 
 __all__ = ["CellStat", "Ranking", "accuracy_key", "best_cell", "best_settings", "cell_stats",
-           "rank_cells"]
+           "rank_cells", "tied_cells", "welch_p"]
 
 
 @dataclass(frozen=True)
@@ -65,7 +65,8 @@ class Ranking:
 def cell_stats(cells: Sequence[Any], metric: str, label: Any = None) -> list[CellStat]:
     """``CellStat`` rows from sweep cell summaries (``tuning.CellSummary``) for one metric.
 
-    ``n`` is the cell's successful repetitions; cells without a finite mean are left out.
+    ``n`` is the cell's repetitions with that figure (``CellSummary.count``); cells without a
+    finite mean are left out.
     ``label`` maps a cell to its display name (default: its settings hash).
     """
     out = []
@@ -73,7 +74,7 @@ def cell_stats(cells: Sequence[Any], metric: str, label: Any = None) -> list[Cel
         m = float(c.get(metric))
         if not math.isfinite(m):
             continue
-        n = int(c.runs) - int(c.failed)
+        n = int(c.count(metric))
         s = float(c.std.get(metric, math.nan)) if n > 1 else math.nan
         name = label(c) if label is not None else str(c.settings_hash)
         out.append(CellStat(name, m, s, n, c))
@@ -109,15 +110,45 @@ def best_cell(rows: Sequence[CellStat], metric: str = "", *, better: str = "low"
                            "equal means, no spread")
         return Ranking(metric, side, lead, lead, second, 0.0, alpha,
                        f"Welch p = 0 < {alpha:g}: no spread in either, means differ")
-    res = stats.ttest_ind_from_stats(sign * lead.mean, lead.std, lead.n,
-                                     sign * second.mean, second.std, second.n,
-                                     equal_var=False, alternative="less")
-    p = float(res.pvalue)
+    p = welch_p(lead, second, side)
+    assert p is not None  # both have two or more repetitions and a spread (checked above)
     if p < alpha:
         return Ranking(metric, side, lead, lead, second, p, alpha,
                        f"Welch p = {p:.3g} < {alpha:g} against {second.label}")
     return Ranking(metric, side, None, lead, second, p, alpha,
                    f"{lead.label} vs {second.label}: Welch p = {p:.3g} ≥ {alpha:g}")
+
+
+def welch_p(lead: CellStat, other: CellStat, better: str = "low") -> float | None:
+    """Welch's one-sided p that ``lead`` beats ``other`` (None: fewer than two repetitions in
+    one of them, so no spread to test against; no spread in either: 0 if the means differ)."""
+    if min(lead.n, other.n) < 2 or not (math.isfinite(lead.std) and math.isfinite(other.std)):
+        return None
+    sign = 1.0 if better == "low" else -1.0
+    if lead.std == 0.0 and other.std == 0.0:
+        return 0.0 if sign * lead.mean < sign * other.mean else 1.0
+    res = stats.ttest_ind_from_stats(sign * lead.mean, lead.std, lead.n,
+                                     sign * other.mean, other.std, other.n,
+                                     equal_var=False, alternative="less")
+    return float(res.pvalue)
+
+
+def tied_cells(rows: Sequence[CellStat], ranking: Ranking) -> list[CellStat]:
+    """On a tie, the leader and every row it does not beat beyond the spread (Welch p ≥ alpha
+    or no test possible), best mean first; empty when there is a best or no leader."""
+    lead = ranking.leader
+    if lead is None or ranking.best is not None:
+        return []
+    sign = 1.0 if ranking.better == "low" else -1.0
+    same = (lambda r: r.cell is lead.cell) if lead.cell is not None else (lambda r: r == lead)
+    others = sorted((r for r in rows if not same(r) and math.isfinite(r.mean) and r.n >= 1),
+                    key=lambda r: sign * r.mean)
+    out = [lead]
+    for r in others:
+        p = welch_p(lead, r, ranking.better)
+        if p is None or p >= ranking.alpha:
+            out.append(r)
+    return out
 
 
 def rank_cells(cells: Sequence[Any], metric: str, better: str = "low", label: Any = None,

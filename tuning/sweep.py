@@ -11,17 +11,10 @@ from pathlib import Path
 from typing import Any
 
 from tuning.grid import Grid, Value
+from tuning.paper_table import check_style, style_latex, style_markdown
 from tuning.runner import Executor, JobOutcome, make_jobs, run_jobs_counted
 from tuning.store import ResultsStore
-from tuning.tables import (
-    CellSummary,
-    render_csv,
-    render_latex,
-    render_markdown,
-    summarize,
-    summary_json,
-    tables_by_depth,
-)
+from tuning.tables import CellSummary, render_csv, summarize, summary_json, tables_by_depth
 from vslam.errors import SequenceError, SettingsError
 from vslam.fileio import write_json_atomic
 
@@ -114,7 +107,8 @@ def check_counts(*, repeat: int = 1, max_frames: int | None = None,
 class SweepConfig:
     """What to sweep, how often, and where results go. ``launcher`` (None: this Python's
     ``vslam``) is the command prefix that starts each run; like ``max_frames`` and
-    ``extra_args`` it is part of every run key."""
+    ``extra_args`` it is part of every run key. ``table_style`` is how the tables are written
+    (``default`` or ``paper``: the paper's Tables I/II)."""
 
     sequences: tuple[str, ...]
     grid: Grid
@@ -126,6 +120,7 @@ class SweepConfig:
     retry_failed: bool = False
     extra_args: tuple[str, ...] = field(default=())
     launcher: tuple[str, ...] | None = None
+    table_style: str = "default"
 
 
 @dataclass(frozen=True)
@@ -141,18 +136,18 @@ class SweepResult:
     elsewhere: int = 0
 
 
-def write_tables(cells: Sequence[CellSummary], out: Path) -> list[Path]:
-    """Write ``summary.json`` and one Markdown/CSV/LaTeX table per (sequence, depth cutoff)."""
+def write_tables(cells: Sequence[CellSummary], out: Path, style: str = "default") -> list[Path]:
+    """Write ``summary.json`` and one Markdown/LaTeX table per (sequence, depth cutoff) in
+    ``style`` (``default`` or ``paper``), and the flat CSV of every figure."""
+    check_style(style)
     out.mkdir(parents=True, exist_ok=True)
     files = [out / "summary.json"]
     write_json_atomic(files[0], summary_json(cells))
     md_parts = []
     for i, ((seq, depth), group) in enumerate(sorted(tables_by_depth(cells).items())):
-        title = f"{seq} — ThDepth {depth}"
-        md_parts.append(render_markdown(group, title))
+        md_parts.append(style_markdown(style, group, f"{seq} — ThDepth {depth}"))
         tex = out / f"table_{i}_thdepth{depth}.tex"
-        tex.write_text(render_latex(group, caption=title.replace("_", r"\_"),
-                                    label=f"tab:sweep{i}"))
+        tex.write_text(style_latex(style, group, seq, depth, i))
         files.append(tex)
     md = out / "tables.md"
     md.write_text("\n".join(md_parts))
@@ -172,6 +167,7 @@ def run_sweep(
     aggregate the finished rows of this sweep's keys."""
     check_counts(repeat=config.repeat, max_frames=config.max_frames,
                  timeout_s=config.timeout_s)
+    check_style(config.table_style)
     if validate is not None:
         config.grid.validate(validate)
     frames = validate_sequences(config.sequences, check_sequence)
@@ -183,7 +179,7 @@ def run_sweep(
         wanted = {j.key for j in jobs}
         rows = [r for r in store.rows() if r.key in wanted and r.status in ("ok", "failed")]
     cells = summarize(rows)
-    files = write_tables(cells, config.out)
+    files = write_tables(cells, config.out, config.table_style)
     failed = sum(r.status == "failed" for r in rows)
     if counts.elsewhere:
         log.warning("%d run(s) are running in another sweep on %s; rerun later to include "

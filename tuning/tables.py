@@ -1,7 +1,9 @@
 """Aggregate stored runs into grid cells and render the paper's tables (Markdown, CSV, LaTeX, rich).
 
 One table per depth cutoff (``Stereo.ThDepth``) and sequence, columns as the paper's Tables I–II
-plus loops closed and fps; mean ± std over repetitions; the best cell per column marked.
+plus exact-truth APE, loops closed and fps; mean ± std over repetitions (n shown where the cells'
+repetitions differ). A column's best cell is marked only when Welch's one-sided t-test separates
+it from the runner-up (``tuning.ranking``); otherwise the footnote says which cells tie.
 """
 
 from __future__ import annotations
@@ -11,26 +13,36 @@ import io
 import math
 from collections import defaultdict
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
+from tuning.ranking import Ranking, cell_stats, rank_cells, tied_cells
 from tuning.store import RunRow
 
 __all__ = [
+    "ALPHA",
     "COLUMNS",
     "HEADERS",
     "LEAD_HEADERS",
     "CellSummary",
     "Column",
+    "cell_name",
     "cells_from_summary",
     "column",
+    "footnote_lines",
     "format_cell",
+    "latex_footnote",
+    "latex_rows",
+    "latex_text",
     "lead_cells",
+    "marked_rows",
+    "rank_columns",
     "render_csv",
     "render_latex",
     "render_markdown",
+    "reps_differ",
     "rich_table",
     "row_texts",
     "summarize",
@@ -56,6 +68,7 @@ COLUMNS: tuple[Column, ...] = (
     Column("APE Odom. (mm)", "ape_odom_mm", "ape_odom_rmse", 1000.0, "low", 1),
     Column("RPE Odom. (mm)", "rpe_odom_mm", "rpe_odom_rmse", 1000.0, "low", 1),
     # Synthetic sequences score against their INS (as the paper did); exact truth beside it.
+    Column("APE KF truth (mm)", "ape_kf_truth_mm", "ape_kf_rmse_truth", 1000.0, "low", 2),
     Column("APE Odom. truth (mm)", "ape_odom_truth_mm", "ape_odom_rmse_truth", 1000.0, "low", 2),
     Column("CPU (%)", "cpu_percent", "cpu_percent", 1.0, "low", 1),
     Column("Mem (%)", "mem_percent", "mem_percent", 1.0, "low", 2),
@@ -77,10 +90,20 @@ class CellSummary:
     std: dict[str, float]
     errors: tuple[str, ...]
     run_dirs: tuple[str, ...] = ()
+    #: repetitions behind each mean (a figure some runs lack has fewer than ``runs - failed``)
+    n: dict[str, int] = field(default_factory=dict)
+    #: what the runs' APE/RPE were scored against (run.json ``reference``: ins, truth), if known
+    reference: str | None = None
 
     def get(self, key: str) -> float:
         """Mean of a summary key (NaN when no successful run has it)."""
         return self.mean.get(key, math.nan)
+
+    def count(self, key: str) -> int:
+        """Repetitions behind the mean of ``key`` (0 when no successful run has it)."""
+        if key not in self.mean:
+            return 0
+        return self.n.get(key, self.runs - self.failed)
 
 
 def summarize(rows: Sequence[RunRow]) -> list[CellSummary]:
@@ -94,6 +117,7 @@ def summarize(rows: Sequence[RunRow]) -> list[CellSummary]:
         ok = [r for r in group if r.status == "ok"]
         mean: dict[str, float] = {}
         std: dict[str, float] = {}
+        n: dict[str, int] = {}
         for col in COLUMNS:
             vals = np.array([float(r.metrics[col.run_key]) * col.scale for r in ok
                              if r.metrics.get(col.run_key) is not None], dtype=float)
@@ -101,11 +125,18 @@ def summarize(rows: Sequence[RunRow]) -> list[CellSummary]:
             if vals.size:
                 mean[col.summary_key] = float(vals.mean())
                 std[col.summary_key] = float(vals.std(ddof=1)) if vals.size > 1 else 0.0
+                n[col.summary_key] = int(vals.size)
         errors = tuple(r.error or "" for r in group if r.status == "failed")
         out.append(CellSummary(dict(group[0].settings), h, seq, len(group),
                                sum(r.status == "failed" for r in group), mean, std, errors,
-                               tuple(r.out_dir for r in ok if r.out_dir)))
+                               tuple(r.out_dir for r in ok if r.out_dir), n, _reference(ok)))
     return out
+
+
+def _reference(ok: Sequence[RunRow]) -> str | None:
+    """The runs' scoring reference (run.json ``reference``), ``a/b`` when they disagree."""
+    kinds = sorted({str(r.metrics["reference"]) for r in ok if r.metrics.get("reference")})
+    return "/".join(kinds) or None
 
 
 def _sort_key(settings: dict[str, Any], seq: str) -> tuple[Any, ...]:
@@ -124,6 +155,8 @@ def summary_json(cells: Sequence[CellSummary]) -> dict[str, Any]:
             v = c.mean.get(col.summary_key)
             item[col.summary_key] = v
         item["std"] = dict(c.std)
+        item["n"] = {k: c.count(k) for k in c.mean}
+        item["reference"] = c.reference
         item["errors"] = list(c.errors)
         item["run_dirs"] = list(c.run_dirs)
         items.append(item)
@@ -141,7 +174,9 @@ def cells_from_summary(payload: dict[str, Any]) -> list[CellSummary]:
         out.append(CellSummary(dict(item["settings"]), settings_hash(item["settings"]),
                                str(item["sequence"]), int(item["runs"]), int(item["failed"]),
                                mean, {k: float(v) for k, v in item.get("std", {}).items()},
-                               tuple(item.get("errors", [])), tuple(item.get("run_dirs", []))))
+                               tuple(item.get("errors", [])), tuple(item.get("run_dirs", [])),
+                               {k: int(v) for k, v in item.get("n", {}).items()},
+                               item.get("reference")))
     return out
 
 
@@ -154,27 +189,22 @@ def tables_by_depth(cells: Sequence[CellSummary]) -> dict[tuple[str, str], list[
     return dict(out)
 
 
-def _best(cells: Sequence[CellSummary], col: Column) -> float | None:
-    vals = [c.get(col.summary_key) for c in cells]
-    vals = [v for v in vals if math.isfinite(v)]
-    if not vals or col.better == "none" or len(cells) < 2:
-        return None
-    return min(vals) if col.better == "low" else max(vals)
-
-
-def format_cell(c: CellSummary, col: Column) -> str:
-    """A cell's mean (± std over its successful repetitions) as the tables print it; a count
-    column (Loops) whose value is a whole number with no spread prints as an integer."""
+def format_cell(c: CellSummary, col: Column, show_n: bool = False) -> str:
+    """A cell's mean (± std over its repetitions; one run: the value alone) as the tables
+    print it, `` (n=k)`` appended with ``show_n``; a count column (Loops) whose value is a
+    whole number with no spread prints as an integer."""
     m = c.get(col.summary_key)
     if not math.isfinite(m):
         return "–" if c.failed < c.runs else "failed"
     s = c.std.get(col.summary_key, 0.0)
+    k = c.count(col.summary_key)
     if col.summary_key == "loops_closed" and float(m).is_integer() and s == 0.0:
-        return f"{int(m)}"
-    txt = f"{m:.{col.digits}f}"
-    if c.runs - c.failed > 1:
-        txt += f" ± {s:.{col.digits}f}"
-    return txt
+        txt = f"{int(m)}"
+    else:
+        txt = f"{m:.{col.digits}f}"
+        if k > 1:
+            txt += f" ± {s:.{col.digits}f}"
+    return f"{txt} (n={k})" if show_n else txt
 
 
 def lead_cells(c: CellSummary) -> list[str]:
@@ -188,6 +218,10 @@ def lead_cells(c: CellSummary) -> list[str]:
 LEAD_HEADERS = ("nFeat ×1000", "FAST ini")
 #: Every table's headers: the lead columns, then one per ``COLUMNS`` figure.
 HEADERS: tuple[str, ...] = (*LEAD_HEADERS, *(c.header for c in COLUMNS))
+#: The significance level a best mark needs (Welch's one-sided t-test against the runner-up).
+ALPHA = 0.05
+_SHORT_KEYS = {"ORBextractor.nFeatures": "nFeat", "ORBextractor.iniThFAST": "FAST ini",
+               "Stereo.ThDepth": "ThDepth"}
 
 
 def column(summary_key: str) -> Column:
@@ -198,33 +232,121 @@ def column(summary_key: str) -> Column:
     raise KeyError(summary_key)
 
 
-def row_texts(c: CellSummary) -> list[str]:
-    """A cell's row as every table prints it (under ``HEADERS``), without best marks."""
-    return [*lead_cells(c), *(format_cell(c, col) for col in COLUMNS)]
+def reps_differ(cells: Sequence[CellSummary],
+                columns: Sequence[Column] = COLUMNS) -> frozenset[str]:
+    """Summary keys whose cells (those with a value) rest on different repetition counts:
+    the tables show ``(n=k)`` there, so a single run is not read as a mean."""
+    out = set()
+    for col in columns:
+        counts = {c.count(col.summary_key) for c in cells} - {0}
+        if len(counts) > 1:
+            out.add(col.summary_key)
+    return frozenset(out)
 
 
-def _rows(cells: Sequence[CellSummary], mark: tuple[str, str]) -> list[list[str]]:
-    """Every cell's row with the best value of each column wrapped in ``mark``."""
-    best = {col.summary_key: _best(cells, col) for col in COLUMNS}
+def row_texts(c: CellSummary, columns: Sequence[Column] = COLUMNS,
+              show_n: frozenset[str] = frozenset()) -> list[str]:
+    """A cell's row as every table prints it (under ``HEADERS``), without best marks;
+    ``show_n`` (see :func:`reps_differ`) names the columns that print ``(n=k)``."""
+    return [*lead_cells(c), *(format_cell(c, col, col.summary_key in show_n) for col in columns)]
+
+
+def cell_name(c: CellSummary, cells: Sequence[CellSummary] = ()) -> str:
+    """A cell named by its settings for footnotes (``nFeat 2000 · FAST ini 20``); with
+    ``cells``, only the settings that vary among them."""
+    keys = sorted(c.settings)
+    if cells:
+        varying = [k for k in keys if len({str(o.settings.get(k)) for o in cells}) > 1]
+        keys = varying or keys
+    return " · ".join(f"{_SHORT_KEYS.get(k, k)} {c.settings[k]}" for k in keys)
+
+
+def rank_columns(cells: Sequence[CellSummary], columns: Sequence[Column] = COLUMNS,
+                 alpha: float = ALPHA) -> dict[str, Ranking]:
+    """Welch's verdict (best or tie) per ranked column; none for a table of one cell."""
+    if len(cells) < 2:
+        return {}
+    return {col.summary_key: rank_cells(cells, col.summary_key, col.better,
+                                        label=lambda c: cell_name(c, cells), alpha=alpha)
+            for col in columns if col.better in ("low", "high")}
+
+
+def marked_rows(cells: Sequence[CellSummary], mark: tuple[str, str],
+                columns: Sequence[Column] = COLUMNS,
+                ranks: dict[str, Ranking] | None = None) -> list[list[str]]:
+    """Every cell's row with each column's Welch-separated best wrapped in ``mark``."""
+    ranks = rank_columns(cells, columns) if ranks is None else ranks
+    show_n = reps_differ(cells, columns)
     lead = len(LEAD_HEADERS)
     rows = []
     for c in cells:
-        row = row_texts(c)
-        for j, col in enumerate(COLUMNS):
-            b = best[col.summary_key]
-            if b is not None and math.isclose(c.get(col.summary_key), b, rel_tol=1e-12):
+        row = row_texts(c, columns, show_n)
+        for j, col in enumerate(columns):
+            rank = ranks.get(col.summary_key)
+            if rank is not None and rank.best is not None and rank.best.cell is c:
                 row[lead + j] = f"{mark[0]}{row[lead + j]}{mark[1]}"
         rows.append(row)
     return rows
 
 
-def render_markdown(cells: Sequence[CellSummary], title: str = "") -> str:
-    """A GitHub Markdown table, best values in bold."""
-    headers = HEADERS
+def _reference_note(cells: Sequence[CellSummary], columns: Sequence[Column]) -> str | None:
+    """Which reference the APE/RPE columns are scored against, from the runs' run.json."""
+    refs = {c.reference for c in cells} - {None}
+    if not refs:
+        return None
+    truth = any(col.summary_key.endswith("_truth_mm") for col in columns)
+    if refs == {"ins"}:
+        return ("APE/RPE against the INS (as the paper)"
+                + ("; 'truth' columns against exact ground truth." if truth else "."))
+    if refs == {"truth"}:
+        return "APE/RPE against exact ground truth."
+    return f"APE/RPE against mixed references ({', '.join(sorted(str(r) for r in refs))})."
+
+
+def _verdict_line(cells: Sequence[CellSummary], col: Column, rank: Ranking) -> str:
+    """One column's footnote: its best cell and Welch's p, or the cells that tie and why."""
+    if rank.best is not None:
+        return f"{col.header}: {rank.verdict}"
+    rows = cell_stats(cells, col.summary_key, label=lambda c: cell_name(c, cells))
+    names = ", ".join(r.label for r in tied_cells(rows, rank))
+    if rank.p_value is None:
+        return (f"{col.header}: tie — no test possible ({rank.reason}), no best marked; "
+                f"tied: {names}")
+    return f"{col.header}: tie ({rank.reason}); tied: {names}"
+
+
+def footnote_lines(cells: Sequence[CellSummary], columns: Sequence[Column] = COLUMNS,
+                   ranks: dict[str, Ranking] | None = None) -> list[str]:
+    """The table's footnote: what a cell shows, the test behind a best mark, the reference
+    and one verdict line per ranked column."""
+    ranks = rank_columns(cells, columns) if ranks is None else ranks
+    n_note = "; (n=k) where the cells' repetitions differ" if reps_differ(cells, columns) else ""
+    lines = [f"Cells: mean ± std over repetitions (one run: the value){n_note}.",
+             f"Best (marked) only when it beats the runner-up by Welch's t-test "
+             f"(scipy.stats.ttest_ind, equal_var=False), one-sided, p < {ALPHA:g}; "
+             f"otherwise tie."]
+    ref = _reference_note(cells, columns)
+    if ref:
+        lines.append(ref)
+    if len(cells) < 2:
+        lines.append("One cell: nothing to rank.")
+    by_key = {col.summary_key: col for col in columns}
+    lines += [_verdict_line(cells, by_key[k], r) for k, r in ranks.items()
+              if r.leader is not None]
+    return lines
+
+
+def render_markdown(cells: Sequence[CellSummary], title: str = "",
+                    columns: Sequence[Column] = COLUMNS) -> str:
+    """A GitHub Markdown table, Welch-separated best values in bold, the footnote below."""
+    headers = (*LEAD_HEADERS, *(c.header for c in columns))
+    ranks = rank_columns(cells, columns)
     lines = [f"### {title}", ""] if title else []
     lines.append("| " + " | ".join(headers) + " |")
     lines.append("|" + "|".join("---:" for _ in headers) + "|")
-    lines += ["| " + " | ".join(r) + " |" for r in _rows(cells, ("**", "**"))]
+    lines += ["| " + " | ".join(r) + " |" for r in marked_rows(cells, ("**", "**"), columns,
+                                                                ranks)]
+    lines += ["", *(f"- {ln}" for ln in footnote_lines(cells, columns, ranks))]
     return "\n".join(lines) + "\n"
 
 
@@ -247,30 +369,61 @@ def render_csv(cells: Sequence[CellSummary]) -> str:
     return buf.getvalue()
 
 
-def render_latex(cells: Sequence[CellSummary], caption: str = "", label: str = "") -> str:
-    """A ``booktabs`` table, best values in bold."""
-    headers = HEADERS
-    esc = [h.replace("%", r"\%").replace("×", r"$\times$") for h in headers]
-    rows = _rows(cells, (r"\textbf{", "}"))
-    body = [" & ".join(r).replace("±", r"$\pm$").replace("–", "--") + r" \\" for r in rows]
+_LATEX = str.maketrans({
+    "\\": r"\textbackslash{}", "&": r"\&", "%": r"\%", "$": r"\$", "#": r"\#", "_": r"\_",
+    "{": r"\{", "}": r"\}", "~": r"\textasciitilde{}", "^": r"\textasciicircum{}",
+    "±": r"$\pm$", "×": r"$\times$", "≥": r"$\geq$", "≤": r"$\leq$", "·": r"$\cdot$",
+    "–": "--", "—": "---", "<": r"$<$", ">": r"$>$",
+})
+
+
+def latex_text(text: str) -> str:
+    """``text`` escaped for LaTeX: the ten special characters and the tables' unicode signs."""
+    return text.translate(_LATEX)
+
+
+def latex_rows(rows: Sequence[Sequence[str]]) -> list[str]:
+    """Table rows as LaTeX body lines (cells already carry their LaTeX marks)."""
+    return [" & ".join(r).replace("±", r"$\pm$").replace("–", "--") + r" \\" for r in rows]
+
+
+def latex_footnote(lines: Sequence[str]) -> str:
+    """The footnote lines, escaped, as one small paragraph under the tabular."""
+    return r"\par\smallskip{\footnotesize " + r"\par ".join(latex_text(ln) for ln in lines) + "}"
+
+
+def render_latex(cells: Sequence[CellSummary], caption: str = "", label: str = "",
+                 columns: Sequence[Column] = COLUMNS) -> str:
+    """A ``booktabs`` table, Welch-separated best values in bold, the footnote below;
+    ``caption`` is plain text (escaped here)."""
+    headers = (*LEAD_HEADERS, *(c.header for c in columns))
+    ranks = rank_columns(cells, columns)
+    body = latex_rows(marked_rows(cells, (r"\textbf{", "}"), columns, ranks))
     lines = [r"\begin{table}[t]", r"\centering"]
     if caption:
-        lines.append(rf"\caption{{{caption}}}")
+        lines.append(rf"\caption{{{latex_text(caption)}}}")
     if label:
         lines.append(rf"\label{{{label}}}")
     lines += [r"\begin{tabular}{" + "r" * len(headers) + "}", r"\toprule",
-              " & ".join(esc) + r" \\", r"\midrule", *body, r"\bottomrule", r"\end{tabular}",
+              " & ".join(latex_text(h) for h in headers) + r" \\", r"\midrule", *body,
+              r"\bottomrule", r"\end{tabular}", latex_footnote(footnote_lines(cells, columns,
+                                                                               ranks)),
               r"\end{table}"]
     return "\n".join(lines) + "\n"
 
 
-def rich_table(cells: Sequence[CellSummary], title: str = "") -> Any:
-    """A ``rich.table.Table`` for the terminal, best values highlighted."""
+def rich_table(cells: Sequence[CellSummary], title: str = "",
+               columns: Sequence[Column] = COLUMNS) -> Any:
+    """A ``rich.table.Table`` for the terminal, Welch-separated best values highlighted and
+    the footnote as its caption."""
+    from rich.markup import escape
     from rich.table import Table
 
-    table = Table(title=title or None)
-    for h in HEADERS:
+    ranks = rank_columns(cells, columns)
+    notes = footnote_lines(cells, columns, ranks)
+    table = Table(title=title or None, caption=escape("\n".join(notes)), caption_justify="left")
+    for h in (*LEAD_HEADERS, *(c.header for c in columns)):
         table.add_column(h, justify="right")
-    for r in _rows(cells, ("[bold green]", "[/bold green]")):
+    for r in marked_rows(cells, ("[bold green]", "[/bold green]"), columns, ranks):
         table.add_row(*r)
     return table

@@ -61,6 +61,12 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
                    "study is stored in optuna.sqlite beside the results store, so a killed "
                    "search resumes; default 1)")
     p.add_argument("--no-plot", action="store_true", help="skip the Pareto plot")
+    p.add_argument("--table-style", choices=("default", "paper"), default="default",
+                   help="'default': every figure (APE against the INS and exact truth, "
+                   "loops, fps); 'paper': the paper's Tables I/II exactly (7 columns, rows by "
+                   "FAST then nFeat, its LaTeX layout). Either way mean ± std over "
+                   "repetitions, best marked only when Welch's t-test (p < 0.05, one-sided) "
+                   "separates it from the runner-up, else the footnote says tie")
     p.add_argument("--realtime", action="store_true",
                    help="every run replays at the camera's rate (vslam run --realtime): a "
                    "cell that costs more CPU drops more frames; part of every run key")
@@ -208,9 +214,10 @@ def run(args: argparse.Namespace) -> int:
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
 
     from tuning.grid import SearchSpace, load_grid
+    from tuning.paper_table import style_rich
     from tuning.search import run_search
     from tuning.sweep import SweepConfig, run_sweep, sequence_frames, validate_cell, write_tables
-    from tuning.tables import rich_table, tables_by_depth
+    from tuning.tables import tables_by_depth
 
     console = Console(stderr=True)
     objectives, launcher, extra_args = _checked_args(args)
@@ -234,11 +241,11 @@ def run(args: argparse.Namespace) -> int:
                              launcher=launcher, check_sequence=sequence_frames,
                              objectives=objectives, parallel=args.parallel)
             cells = res.cells
-            write_tables(cells, args.out)
+            write_tables(cells, args.out, args.table_style)
         else:
             cfg = SweepConfig(sequences, spec, args.repeat, db, args.out, args.max_frames,
                               args.timeout, args.retry_failed, extra_args=extra_args,
-                              launcher=launcher)
+                              launcher=launcher, table_style=args.table_style)
             result = run_sweep(cfg, executor, validate=None, on_outcome=tick,
                                check_sequence=sequence_frames)
             cells = result.cells
@@ -249,7 +256,7 @@ def run(args: argparse.Namespace) -> int:
     if not out_console.is_terminal:  # pipes and logs: do not squeeze the tables to 80 columns
         out_console = Console(width=160)
     for (seq, depth), group in sorted(tables_by_depth(cells).items()):
-        out_console.print(rich_table(group, title=f"{seq} — ThDepth {depth}"))
+        out_console.print(style_rich(args.table_style, group, f"{seq} — ThDepth {depth}"))
     if args.search == "optuna" and objectives is not None:
         _print_front(out_console, res, args.out, plot=not args.no_plot)
     elif not args.no_plot:
