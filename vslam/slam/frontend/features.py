@@ -36,7 +36,6 @@ from numpy.typing import NDArray
 
 from vslam.errors import SettingsError
 from vslam.slam.frontend.fast_grid import CELL_SIZE, FAST_BORDER, LevelGrid
-from vslam.slam.frontend.orb_kernels import BRIEF_PATTERN, centroid_moments, rbrief_bits
 from vslam.slam.frontend.quadtree import distribute_quadtree_levels
 
 __all__ = [
@@ -64,7 +63,6 @@ PATCH_SIZE = 31
 HALF_PATCH_SIZE = 15
 """Radius of the circular intensity-centroid patch."""
 _SEARCH_BORDER = EDGE_THRESHOLD - FAST_BORDER  # FAST runs this far inside each level
-_PATTERN_F32 = BRIEF_PATTERN.astype(np.float32)
 _GAUSS_7 = cv2.getGaussianKernel(7, 2.0, cv2.CV_32F)  # the 7×7, σ = 2 smoothing before rBRIEF
 
 
@@ -257,6 +255,8 @@ def intensity_centroid_angles(
     """
     if np.shape(x)[0] == 0:
         return np.zeros(0, dtype=np.float32)
+    from vslam.slam.frontend.orb_kernels import centroid_moments  # numba loads on first use
+
     m01, m10 = centroid_moments(
         image, np.asarray(x, dtype=np.int64), np.asarray(y, dtype=np.int64), umax
     )
@@ -317,6 +317,8 @@ def rbrief_descriptors(
         level_img, cv2.CV_32F, _GAUSS_7, _GAUSS_7, borderType=cv2.BORDER_REFLECT_101
     )
     np.rint(blurred, out=blurred)
+    from vslam.slam.frontend.orb_kernels import BRIEF_PATTERN_F32, rbrief_bits
+
     # OpenCV: the angle in radians as float32, its cosine and sine in double cast to float32
     rad = (np.asarray(angle, dtype=np.float32) * np.float32(math.pi / 180.0)).astype(np.float64)
     return rbrief_bits(
@@ -325,7 +327,7 @@ def rbrief_descriptors(
         np.asarray(y, dtype=np.int64),
         np.cos(rad).astype(np.float32),
         np.sin(rad).astype(np.float32),
-        _PATTERN_F32,
+        BRIEF_PATTERN_F32,
     )
 
 
