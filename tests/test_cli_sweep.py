@@ -4,6 +4,7 @@ the optuna search over the same runner and store."""
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import pytest
@@ -14,6 +15,7 @@ from tuning.search import run_search
 from tuning.store import ResultsStore
 from vslam.cli.main import main
 
+MARK = re.compile(r"\\textcolor\{darkergreen\}\{([^}]*)\}")
 SEQ = "synthetic:lemniscate?laps=0.05&speed=1&rate=10&width=480&height=320"
 
 
@@ -83,3 +85,47 @@ def test_optuna_search_uses_the_same_runner_and_store(tmp_path: Path) -> None:
     nf = res.best.settings["ORBextractor.nFeatures"]
     assert 500 <= nf <= 1200
     assert res.best.get("ape_odom_truth_mm") == min(c.get("ape_odom_truth_mm") for c in res.cells)
+
+
+def test_table_style_paper_writes_the_papers_layout(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """``--table-style paper`` through the CLI (runs by the fake ``vslam run``): 7 columns,
+    rows by FAST then nFeat, two decimals for CPU/Mem, one label per table; a wrong style is
+    one error line before any run."""
+    import sys
+
+    fake = Path(__file__).with_name("tuning_fake_run.py")
+    grid = tmp_path / "g.yaml"
+    grid.write_text("grid:\n  ORBextractor.nFeatures: [2000, 1000]\n"
+                    "  ORBextractor.iniThFAST: [20, 12]\n  Stereo.ThDepth: [40, 50]\n")
+    out = tmp_path / "out"
+    base = ["sweep", SEQ, "--grid", str(grid), "--out", str(out), "--no-plot",
+            "--launcher", f"{sys.executable} {fake}", "--workers", "2"]
+    with pytest.raises(SystemExit) as stop:  # argparse's choices, one line (main.py)
+        main([*base, "--table-style", "latex"])
+    assert stop.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--table-style" in err[0] and "paper" in err[0]
+    assert not (out / "results.sqlite").exists()
+    assert main([*base, "--repeat", "2", "--table-style", "paper"]) == 0
+    printed = capsys.readouterr().out
+    assert "Mem (%)" in printed and "APE Odom. truth" not in printed  # the paper's 7 columns
+    texs = sorted(out.glob("table_*_thdepth*.tex"))
+    assert len(texs) == 2
+    labels = []
+    for tex in texs:
+        lines = tex.read_text().splitlines()
+        body = lines[lines.index(r"\midrule") + 1:lines.index(r"\bottomrule")]
+        lead = [tuple(r.split(" & ")[:2]) for r in body]
+        assert lead == [("1", "12"), ("2", "12"), ("1", "20"), ("2", "20")]  # FAST, then nFeat
+        cpu_mem = body[0].removesuffix(r" \\").split(" & ")[-2:]
+        # the fake run's CPU is nFeatures / 100 and Mem 1.5, the same in both repetitions
+        assert [MARK.sub(r"\1", v) for v in cpu_mem] == ["10.00 $\\pm$ 0.00",
+                                                          "1.50 $\\pm$ 0.00"]
+        assert all(len(r.split(" & ")) == 7 for r in body)
+        labels += [ln for ln in lines if ln.startswith(r"\label")]
+    assert len(labels) == 2 and len(set(labels)) == 2
+    md = (out / "tables.md").read_text()
+    assert "| nFeat ×1000 | FAST ini | APE KF (mm) | APE Odom. (mm) | RPE Odom. (mm) | CPU (%) " \
+           "| Mem (%) |" in md and "Welch's t-test" in md
