@@ -119,6 +119,12 @@ class Lighting:
         self._rays = np.stack([(self._gu - c.cx) / c.fx, (self._gv - c.cy) / c.fy,
                                np.ones_like(self._gu)], axis=-1)  # unit-depth camera rays
         self._exposure: F64 | None = None
+        # Haze along each pixel's ray: exp(−β·depth·|K⁻¹(u,v,1)|), depth capped so a sky
+        # pixel's ray is SKY_DISTANCE long.
+        vv, uu = np.mgrid[0:c.height, 0:c.width].astype(np.float64)
+        ray_len = np.sqrt(((uu - c.cx) / c.fx) ** 2 + ((vv - c.cy) / c.fy) ** 2 + 1.0)
+        self._neg_beta_len = (-params.haze * ray_len).astype(np.float32)
+        self._sky_depth = (SKY_DISTANCE / ray_len).astype(np.float32)
 
     # ------------------------------------------------------------------ fields
     def scene_light(self, x: F64, y: F64, z: F64, t: float) -> F64:
@@ -130,14 +136,11 @@ class Lighting:
         gx, gy = x + k * s[0], y + k * s[1]
         light = np.ones_like(x)
         if p.clouds > 0:
-            wx, wy = gx - self._wind[0] * t, gy - self._wind[1] * t
-            f = np.sin(np.multiply.outer(wx, self._ck[:, 0]) + np.multiply.outer(wy, self._ck[:, 1])
-                       + self._cph).sum(axis=-1) / math.sqrt(len(self._cph) / 2.0)
+            f = _wave_sum(gx - self._wind[0] * t, gy - self._wind[1] * t, self._ck, self._cph)
             cloud = 1.0 / (1.0 + np.exp(-4.0 * (f - 0.6)))  # ~30 % of the ground shadowed
             light = light * (1.0 - p.clouds * cloud)
         if p.shade > 0:
-            f = np.sin(np.multiply.outer(gx, self._sk[:, 0]) + np.multiply.outer(gy, self._sk[:, 1])
-                       + self._sph).sum(axis=-1) / math.sqrt(len(self._sph) / 2.0)
+            f = _wave_sum(gx, gy, self._sk, self._sph)
             # Edge width ~0.2 m: the field's gradient is ~2π/λ·|f'| ≈ 1 per m.
             shade = 0.5 * (1.0 + np.tanh((f - 0.3) / 0.1))
             light = light * (1.0 - p.shade * shade)
@@ -183,26 +186,39 @@ class Lighting:
     def maps(self, T_w_c: F64, depth: F32 | None, t: float) -> tuple[F32, F32, F32]:
         """Full-resolution (gain, haze transmission, glare add) maps of one view."""
         p = self.params
-        W, H = self.camera.width, self.camera.height
         x, y, z, sky = self._grid_points(T_w_c, depth)
-        gain = np.where(sky, 1.0, self.scene_light(x, y, z, t))
-        dist = np.linalg.norm(np.stack([x, y, z], -1) - T_w_c[:3, 3], axis=-1)
-        trans = np.exp(-p.haze * dist) if p.haze > 0 else np.ones_like(dist)
-        add = np.zeros_like(dist)
+        gain = np.ones_like(x)
+        lit = ~sky
+        # Sky pixels keep gain 1: evaluate the light fields on the scene points only.
+        gain[lit] = self.scene_light(x[lit], y[lit], z[lit], t)
+        add = np.zeros_like(x)
         if p.glare > 0:
             rw = self._rays @ T_w_c[:3, :3].T
             cosang = (rw @ p.sun()) / np.linalg.norm(rw, axis=-1)
             th = np.arccos(np.clip(cosang, -1.0, 1.0))
             th0 = math.radians(4.0)
             add = p.glare * 255.0 * th0 ** 2 / (th ** 2 + th0 ** 2)
-
-        def up(a: F64) -> F32:
-            return cv2.resize(a.astype(np.float32), (W, H), interpolation=cv2.INTER_LINEAR)
-
-        if p.haze > 0 and depth is not None:
-            # Full resolution from the depth image: no halo at object edges.
-            d = np.minimum(depth, np.float32(SKY_DISTANCE))
-            full = cv2.exp(d * np.float32(-p.haze))
+        if p.haze <= 0:
+            full = np.ones((self.camera.height, self.camera.width), np.float32)
+        elif depth is not None:
+            # Full resolution from the depth image (no halo at object edges); the light
+            # travels the ray's length, depth × |K⁻¹(u,v,1)|, not the camera depth.
+            full = cv2.exp(cv2.min(depth, self._sky_depth) * self._neg_beta_len)
         else:
-            full = up(trans)
-        return up(gain), full, up(add)
+            dist = np.linalg.norm(np.stack([x, y, z], -1) - T_w_c[:3, 3], axis=-1)
+            full = self._up(np.exp(-p.haze * dist))
+        return self._up(gain), full, self._up(add)
+
+    def _up(self, a: F64) -> F32:
+        """A light-grid map resized to the full image."""
+        c = self.camera
+        return cv2.resize(a.astype(np.float32), (c.width, c.height),
+                          interpolation=cv2.INTER_LINEAR)
+
+
+def _wave_sum(x: F64, y: F64, k: F64, phase: F64) -> F64:
+    """Σᵢ sin(kᵢ·(x, y) + φᵢ) / √(n/2) at points of any shape (unit-variance field)."""
+    pts = np.column_stack([np.ravel(x), np.ravel(y), np.ones(np.size(x))])
+    arg = pts @ np.vstack([k.T, phase[None, :]])  # (N, n) wave phases in one product
+    np.sin(arg, out=arg)
+    return (arg.sum(axis=1) / math.sqrt(len(phase) / 2.0)).reshape(np.shape(x))

@@ -1,15 +1,11 @@
-"""CPU renderer of the synthetic world: every surface is a plane, so every draw is one warp.
+"""CPU renderer of the synthetic world's stereo pair (one view is :mod:`.view`'s job).
 
-Per view: sky (cloud-plane homography) → ground (horizontal bands, each warped from the texture
-level that matches its footprint, 2× vertical supersampling) → quads back to front (one
-``cv2.warpPerspective`` of a gray+alpha texture into the quad's screen box, alpha-blended).
 :class:`SyntheticWorld` renders the rectified stereo pair plus sensor effects (noise, slow
 exposure drift, vignetting, optional motion blur) at any left-camera pose.
 """
 
 from __future__ import annotations
 
-import itertools
 import math
 import os
 from concurrent.futures import ThreadPoolExecutor
@@ -23,13 +19,9 @@ from vslam.camera import StereoCamera
 from vslam.errors import SequenceError
 from vslam.io.synthetic.light import Lighting
 from vslam.io.synthetic.rig import CameraMount, camera_pose_from_robot
-from vslam.io.synthetic.world import (
-    GroundLevel,
-    Scene,
-    WorldParams,
-    build_scene,
-    cached_scene,
-)
+from vslam.io.synthetic.scene import Scene
+from vslam.io.synthetic.view import ViewRenderer
+from vslam.io.synthetic.world import WorldParams, build_scene, cached_scene
 
 __all__ = [
     "SensorModel",
@@ -41,12 +33,6 @@ __all__ = [
 F64 = NDArray[np.float64]
 F32 = NDArray[np.float32]
 U8 = NDArray[np.uint8]
-
-_WARP = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
-#: Nearest distance (m) at which quads are drawn; closer parts are clipped.
-NEAR = 0.05
-#: Ground farther than this (camera depth, m) is left to the horizon ring.
-GROUND_FAR = 400.0
 
 
 def default_camera(width: int = 752, height: int = 480, hfov_deg: float = 90.0,
@@ -86,342 +72,6 @@ class SensorModel:
         if not 0 <= self.blur <= 1:
             raise SequenceError(f"motion blur must be in [0, 1] (shutter fraction), "
                                 f"got {self.blur}")
-
-
-def _homography_plane(K: F64, R: F64, t: F64, level: GroundLevel, z: float) -> F64:
-    """3×3 homography texel (col, row, 1) → image pixel for a horizontal textured plane."""
-    r = level.res
-    ox, oy = level.x0 + 0.5 * r, level.y0 + 0.5 * r
-    m = np.column_stack([r * R[:, 0], r * R[:, 1], ox * R[:, 0] + oy * R[:, 1] + z * R[:, 2] + t])
-    return K @ m
-
-
-def _clip_near(poly: F64, near: float) -> F64:
-    """Clip a convex polygon (k,3) in camera coordinates to z ≥ near (Sutherland–Hodgman)."""
-    out = []
-    k = poly.shape[0]
-    for i in range(k):
-        a, b = poly[i], poly[(i + 1) % k]
-        ina, inb = a[2] >= near, b[2] >= near
-        if ina:
-            out.append(a)
-        if ina != inb:
-            s = (near - a[2]) / (b[2] - a[2])
-            out.append(a + s * (b - a))
-    return np.array(out).reshape(-1, 3)
-
-
-class ViewRenderer:
-    """Renders one pinhole view of a :class:`Scene` (gray image, optional depth in metres).
-
-    Allocates its output buffers once; ``render`` returns views of them, so copy the result if
-    you keep it across calls (:class:`SyntheticWorld` does).
-    """
-
-    def __init__(self, scene: Scene, camera: StereoCamera, supersample: int = 2) -> None:
-        self.scene = scene
-        self.camera = camera
-        self.K = camera.K
-        self.Kinv = np.linalg.inv(self.K)
-        self.W, self.H = camera.width, camera.height
-        self.ss = int(supersample)
-        self._img = np.zeros((self.H, self.W), np.uint8)
-        self._depth = np.zeros((self.H, self.W), np.float32)
-        uu, vv = np.meshgrid(np.arange(self.W, dtype=np.float32),
-                             np.arange(self.H, dtype=np.float32))
-        self._uu, self._vv = uu, vv
-        self._level_res = np.array([lv.res for lv in scene.ground], dtype=np.float64)
-        ext = np.array([lv.extent for lv in scene.ground], dtype=np.float64)
-        self._level_ext = ext
-        self._sync_quads()
-
-    def _sync_quads(self) -> None:
-        """Cache per-quad arrays (call again after adding quads to the scene)."""
-        s = self.scene
-        self._n_quads = s.n_quads
-        self._corners = s.corners()
-        lmax = max((len(p) for p in s.textures), default=1)
-        wh = np.ones((len(s.textures), lmax, 2), dtype=np.float64)
-        for i, pyr in enumerate(s.textures):
-            pad = 2 if s.texture_alpha[i] else 0
-            for k, lv in enumerate(pyr):
-                wh[i, k] = (lv.shape[1] - pad, lv.shape[0] - pad)
-        self._tex_wh = wh
-        self._tex_levels = np.array([len(p) for p in s.textures], dtype=np.int64)
-        self._tex_alpha = np.array(s.texture_alpha, dtype=bool).reshape(-1)
-        self._is_backdrop = np.array([s.objects[o].kind == "backdrop" for o in s.obj],
-                                     dtype=bool)
-
-    # ------------------------------------------------------------------ one view
-    def render(self, T_w_c: F64, depth: bool = False) -> tuple[U8, F32 | None]:
-        """Render the view from camera pose ``T_w_c`` (4×4); returns (image, depth or None)."""
-        if self.scene.n_quads != self._n_quads:
-            self._sync_quads()
-        T = np.asarray(T_w_c, dtype=np.float64)
-        if T.shape != (4, 4) or not np.isfinite(T).all():
-            raise SequenceError(f"camera pose must be a finite 4x4 matrix, got shape {T.shape}")
-        R_wc = T[:3, :3]
-        p_c = T[:3, 3]
-        R = R_wc.T
-        t = -R @ p_c
-        img = self._img
-        dep = self._depth if depth else None
-        if dep is not None:
-            dep.fill(np.inf)
-        img.fill(128)
-        # Linear function f(u,v) = world-z component of the ray K⁻¹(u,v,1) (unit camera depth).
-        g = R_wc[2, :] @ self.Kinv
-        self._draw_sky(R, t, g, p_c)
-        if p_c[2] > 1e-3:
-            self._draw_ground(R, t, g, p_c, dep)
-        self._draw_quads(R, t, p_c, dep)
-        return img, dep
-
-    def _rows(self, g: F64, thr: float) -> tuple[F64, F64]:
-        """Per-row min and max over columns of f(u,v) = g·(u,v,1)."""
-        v = np.arange(self.H, dtype=np.float64)
-        f0 = g[1] * v + g[2]
-        f1 = f0 + g[0] * (self.W - 1)
-        return np.minimum(f0, f1), np.maximum(f0, f1)
-
-    def _draw_sky(self, R: F64, t: F64, g: F64, p_c: F64) -> None:
-        sky = self.scene.sky
-        thr = -p_c[2] / GROUND_FAR if p_c[2] > 0 else 0.0
-        _fmin, fmax = self._rows(g, thr)
-        rows = np.nonzero(fmax > thr)[0]
-        if rows.size == 0:
-            return
-        v1 = int(rows.max()) + 1
-        Hs = _homography_plane(self.K, R, t, sky.level, sky.height)
-        # The cloud layer is smooth: warp at 1/4 resolution and upsample.
-        f = 4
-        A = np.array([[f, 0.0, 0.5 * f - 0.5], [0.0, f, 0.5 * f - 0.5], [0.0, 0.0, 1.0]])
-        wq, hq = -(-self.W // f), -(-v1 // f)
-        small = cv2.warpPerspective(sky.level.image, np.linalg.inv(Hs) @ A, (wq, hq),
-                                    flags=_WARP, borderMode=cv2.BORDER_REPLICATE)
-        big = cv2.resize(small, (wq * f, hq * f), interpolation=cv2.INTER_LINEAR)
-        self._img[:v1] = big[:v1, :self.W]
-
-    def _draw_ground(self, R: F64, t: F64, g: F64, p_c: F64, dep: F32 | None) -> None:
-        h = p_c[2]
-        thr = -h / GROUND_FAR
-        fmin, fmax = self._rows(g, thr)
-        ground_rows = np.nonzero(fmin < thr)[0]
-        if ground_rows.size == 0:
-            return
-        va = int(ground_rows.min())
-        vb = int(ground_rows.max()) + 1
-        # Homography image → ground metres (level-independent), for footprints and extents.
-        base = GroundLevel(1.0, -0.5, -0.5, self.scene.ground[0].image[:1, :1])
-        Hm = np.linalg.inv(_homography_plane(self.K, R, t, base, 0.0))
-        step = 8
-        samp_v = np.arange(va, vb, step, dtype=np.float64)
-        cols = np.array([0.0, 0.25, 0.5, 0.75, 1.0]) * (self.W - 1)
-        U, V = np.meshgrid(cols, samp_v)
-        fv = g[0] * U + g[1] * V + g[2]
-        valid = fv < thr
-        P = np.stack([U, V, np.ones_like(U)], axis=-1) @ Hm.T
-        w = P[..., 2]
-        w = np.where(np.abs(w) < 1e-12, 1e-12, w)
-        X, Y = P[..., 0] / w, P[..., 1] / w
-        dXu = (Hm[0, 0] - X * Hm[2, 0]) / w
-        dYu = (Hm[1, 0] - Y * Hm[2, 0]) / w
-        dXv = (Hm[0, 1] - X * Hm[2, 1]) / w
-        dYv = (Hm[1, 1] - Y * Hm[2, 1]) / w
-        su = np.hypot(dXu, dYu)
-        sv_raw = np.hypot(dXv, dYv)
-        # Rows seen at a grazing angle (range footprint ≫ lateral) get 2× vertical supersampling.
-        aniso = np.where(valid, sv_raw / np.maximum(su, 1e-12), 0.0).max(axis=1)
-        row_ss = np.where(aniso > 2.2, self.ss, 1)
-        sv = sv_raw / row_ss[:, None]
-        want = np.sqrt(su * np.maximum(su, sv))
-        res0 = self._level_res[0]
-        lvl = np.floor(np.log2(np.maximum(want, 1e-9) / res0) + 0.25)
-        lvl = np.where(valid, lvl, np.inf)
-        nlev = len(self.scene.ground)
-        row_lvl = np.clip(np.min(lvl, axis=1), 0, nlev - 1)
-        row_lvl = np.where(np.isfinite(np.min(lvl, axis=1)), row_lvl, nlev - 1).astype(int)
-        # Coarser level where the finer one does not cover the visible ground points.
-        ext = self._level_ext
-        inside = ((X[..., None] >= ext[:, 0]) & (X[..., None] <= ext[:, 2])
-                  & (Y[..., None] >= ext[:, 1]) & (Y[..., None] <= ext[:, 3]))
-        # Finest level containing each point (levels nest, coarsest contains all).
-        finest = np.where(inside.any(axis=2), np.argmax(inside, axis=2), nlev - 1)
-        need = np.where(valid, finest, 0).max(axis=1)
-        row_lvl = np.maximum(row_lvl, need)
-        # Group sample rows into bands of constant level.
-        key = row_lvl * 8 + row_ss
-        starts = [0, *np.nonzero(np.diff(key))[0] + 1, key.shape[0]]
-        for a, b in itertools.pairwise(starts):
-            ss = int(row_ss[a])
-            r0 = va + a * step
-            r1 = min(vb, va + b * step)
-            if r1 <= r0:
-                continue
-            level = self.scene.ground[row_lvl[a]]
-            Mi = np.linalg.inv(_homography_plane(self.K, R, t, level, 0.0))
-            A = np.array([[1.0, 0.0, 0.0], [0.0, 1.0 / ss, r0 + 0.5 / ss - 0.5], [0, 0, 1.0]])
-            n = r1 - r0
-            full = fmax[r0:r1].max() < thr
-            dst = self._img[r0:r1] if full else np.empty((n, self.W), np.uint8)
-            if ss > 1:
-                band = cv2.warpPerspective(level.image, Mi @ A, (self.W, n * ss), flags=_WARP,
-                                           borderMode=cv2.BORDER_REPLICATE)
-                # Box-average the two sub-rows (strided views; much cheaper than resize).
-                cv2.addWeighted(band[0::2], 0.5, band[1::2], 0.5, 0.0, dst=dst)
-            else:
-                cv2.warpPerspective(level.image, Mi @ A, (self.W, n), dst=dst, flags=_WARP,
-                                    borderMode=cv2.BORDER_REPLICATE)
-            band = dst
-            if not full:
-                f = g[0] * self._uu[r0:r1] + g[1] * self._vv[r0:r1] + g[2]
-                np.copyto(self._img[r0:r1], band, where=f < thr)
-            if dep is not None:
-                f = g[0] * self._uu[r0:r1] + g[1] * self._vv[r0:r1] + g[2]
-                with np.errstate(divide="ignore"):
-                    z = np.where(f < thr, -h / f, np.inf).astype(np.float32)
-                dep[r0:r1] = z
-
-    def _draw_quads(self, R: F64, t: F64, p_c: F64, dep: F32 | None) -> None:
-        s = self.scene
-        if s.n_quads == 0:
-            return
-        C = self._corners @ R.T + t  # (M,4,3) camera coordinates
-        z = C[..., 2]
-        front = z.max(axis=1) > NEAR
-        facing = s.two_sided | (np.einsum("ij,ij->i", s.normal, p_c[None, :] - s.center) > 0)
-        cand = np.nonzero(front & facing)[0]
-        if cand.size == 0:
-            return
-        Cc = C[cand]
-        zc = Cc[..., 2]
-        clipped = zc.min(axis=1) <= NEAR
-        K = self.K
-        zs = np.where(zc > NEAR, zc, NEAR)
-        u = K[0, 0] * Cc[..., 0] / zs + K[0, 2]
-        v = K[1, 1] * Cc[..., 1] / zs + K[1, 2]
-        W, H = self.W, self.H
-        umin, umax = u.min(axis=1), u.max(axis=1)
-        vmin, vmax = v.min(axis=1), v.max(axis=1)
-        on = clipped | ((umax >= -1) & (umin <= W) & (vmax >= -1) & (vmin <= H))
-        # Screen area (shoelace) for mip selection and culling of sub-pixel quads.
-        area = 0.5 * np.abs(
-            (u * np.roll(v, -1, axis=1) - np.roll(u, -1, axis=1) * v).sum(axis=1))
-        on &= clipped | (area > 10.0)
-        sel = np.nonzero(on)[0]
-        if sel.size == 0:
-            return
-        idx = cand[sel]
-        clipped = clipped[sel]
-        # Painter's order: objects far to near, then quads far to near within an object.
-        obj_key = np.linalg.norm(s.obj_center[s.obj[idx]] - p_c, axis=1)
-        obj_key = np.where(self._is_backdrop[idx], 1e9, obj_key)
-        quad_key = np.linalg.norm(s.center[idx] - p_c, axis=1)
-        order = np.lexsort((-quad_key, -obj_key))
-        idx, sel, clipped = idx[order], sel[order], clipped[order]
-        tid = s.texture[idx]
-        wh0 = self._tex_wh[tid, 0]
-        ratio = np.sqrt(wh0[:, 0] * wh0[:, 1] / np.maximum(area[sel], 1.0))
-        level = np.clip(np.floor(np.log2(np.maximum(ratio, 1.0)) + 0.3), 0,
-                        self._tex_levels[tid] - 1).astype(np.int64)
-        wh = self._tex_wh[tid, level]
-        eu = (s.edge_u[idx] @ R.T) / wh[:, 0:1]
-        ev = (s.edge_v[idx] @ R.T) / wh[:, 1:2]
-        # Texel centre (c, r) ↦ quad (c+½)/w, (r+½)/h; padded textures start one texel early.
-        off = np.where(self._tex_alpha[tid], -0.5, 0.5)[:, None]
-        ro = s.origin[idx] @ R.T + t + off * (eu + ev)
-        Ht = K[None] @ np.stack([eu, ev, ro], axis=2)  # texel → pixel, (k,3,3)
-        x0 = np.clip(np.floor(umin[sel]), 0, W).astype(np.int64)
-        x1 = np.clip(np.ceil(umax[sel]) + 1, 0, W).astype(np.int64)
-        y0 = np.clip(np.floor(vmin[sel]), 0, H).astype(np.int64)
-        y1 = np.clip(np.ceil(vmax[sel]) + 1, 0, H).astype(np.int64)
-        det = np.linalg.det(Ht)
-        good = np.abs(det) > 1e-12 * np.abs(Ht).max(axis=(1, 2)) ** 3
-        Ht[~good] = np.eye(3)
-        Mi = np.linalg.inv(Ht)
-        # Shift so the warp's destination is the quad's screen box.
-        Mi[:, :, 2] += Mi[:, :, 0] * x0[:, None] + Mi[:, :, 1] * y0[:, None]
-        if dep is not None:
-            n_c = s.normal[idx] @ R.T
-            d_c = np.einsum("ij,ij->i", n_c, s.origin[idx] @ R.T + t)
-            coef = (n_c @ self.Kinv) / np.where(np.abs(d_c) > 1e-12, d_c, np.nan)[:, None]
-        img = self._img
-        textures = s.textures
-        alpha_tex = self._tex_alpha[tid].tolist()
-        tids, lvls = tid.tolist(), level.tolist()
-        boxes = np.column_stack([x0, x1, y0, y1]).tolist()
-        clip_l, good_l = clipped.tolist(), good.tolist()
-        warp = cv2.warpPerspective
-        for k in range(len(tids)):
-            if not good_l[k]:
-                continue
-            tex = textures[tids[k]][lvls[k]]
-            if clip_l[k]:
-                self._draw_clipped(tids[k], tex, Ht[k], Cc[sel[k]], dep,
-                                   coef[k] if dep is not None else None)
-                continue
-            xa, xb, ya, yb = boxes[k]
-            if xb <= xa or yb <= ya:
-                continue
-            roi = img[ya:yb, xa:xb]
-            if not alpha_tex[k]:
-                warp(tex, Mi[k], (xb - xa, yb - ya), dst=roi, flags=_WARP,
-                     borderMode=cv2.BORDER_TRANSPARENT)
-                if dep is None:
-                    continue
-                cover = np.zeros((yb - ya, xb - xa), np.uint8)
-                pts = np.column_stack([u[sel[k]] - xa, v[sel[k]] - ya])
-                cv2.fillConvexPoly(cover, np.round(pts * 16).astype(np.int32), 255, shift=4)
-            else:
-                ch = cv2.split(warp(tex, Mi[k], (xb - xa, yb - ya), flags=_WARP,
-                                    borderMode=cv2.BORDER_CONSTANT, borderValue=0))
-                cover = cv2.compare(ch[1], 127, cv2.CMP_GT)
-                cv2.copyTo(ch[0], cover, roi)
-                if dep is None:
-                    continue
-            self._write_depth(dep, coef[k], xa, xb, ya, yb, cover)
-
-    def _draw_clipped(self, tex_id: int, tex: U8, Ht: F64, corners_c: F64, dep: F32 | None,
-                      coef: F64 | None) -> None:
-        """Draw a quad that crosses the near plane: warp into its clipped polygon only."""
-        K, W, H = self.K, self.W, self.H
-        cp = _clip_near(corners_c, NEAR)
-        if cp.shape[0] < 3:
-            return
-        pu = K[0, 0] * cp[:, 0] / cp[:, 2] + K[0, 2]
-        pv = K[1, 1] * cp[:, 1] / cp[:, 2] + K[1, 2]
-        xa = int(np.clip(np.floor(pu.min()), 0, W))
-        xb = int(np.clip(np.ceil(pu.max()) + 1, 0, W))
-        ya = int(np.clip(np.floor(pv.min()), 0, H))
-        yb = int(np.clip(np.ceil(pv.max()) + 1, 0, H))
-        rw, rh = xb - xa, yb - ya
-        if rw <= 0 or rh <= 0:
-            return
-        Mi = np.linalg.inv(Ht) @ np.array([[1.0, 0.0, xa], [0.0, 1.0, ya], [0.0, 0.0, 1.0]])
-        warped = cv2.warpPerspective(tex, Mi, (rw, rh), flags=_WARP,
-                                     borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-        pm = np.zeros((rh, rw), np.uint8)
-        pts = np.round((np.column_stack([pu, pv]) - [xa, ya]) * 16).astype(np.int32)
-        cv2.fillConvexPoly(pm, pts, 255, shift=4)
-        # The clipped polygon is exactly the visible part of the quad.
-        if self.scene.texture_alpha[tex_id]:
-            ch = cv2.split(warped)
-            gray, cover = ch[0], cv2.bitwise_and(cv2.compare(ch[1], 127, cv2.CMP_GT), pm)
-        else:
-            gray, cover = warped, pm
-        cv2.copyTo(gray, cover, self._img[ya:yb, xa:xb])
-        if dep is not None and coef is not None:
-            self._write_depth(dep, coef, xa, xb, ya, yb, cover)
-
-    def _write_depth(self, dep: F32, coef: F64, xa: int, xb: int, ya: int, yb: int,
-                     cover: U8) -> None:
-        """Depth of a plane over a screen box where coverage ≥ 50 % (1/z affine in pixels)."""
-        if not np.isfinite(coef).all():
-            return
-        inv_z = coef[0] * self._uu[ya:yb, xa:xb] + coef[1] * self._vv[ya:yb, xa:xb] + coef[2]
-        with np.errstate(divide="ignore"):
-            zq = (1.0 / inv_z).astype(np.float32)
-        np.copyto(dep[ya:yb, xa:xb], zq, where=(cover >= 128) & (zq > 0))
 
 
 def _line_blur(img: F32, motion_px: tuple[float, float]) -> F32:
@@ -554,12 +204,12 @@ class SyntheticWorld:
         light_depth: F32 | None = None
         for j, P in enumerate(poses):
             pose = P if side == 0 else P @ self._T_lr
-            mid = j == len(poses) // 2
-            want_depth = (depth or lit) and mid
+            want_depth = (depth or lit) and j == len(poses) // 2
             img, dep = view.render(pose, want_depth)
             if want_depth and dep is not None:
                 depth_img = dep.copy() if depth else None
-                light_depth = dep.copy() if lit else None
+                # Later exposure poses render without depth, so the view's buffer stays valid.
+                light_depth = dep if lit else None
             if len(poses) == 1 and clean:
                 return img.copy(), depth_img
             if acc is None:
@@ -571,19 +221,27 @@ class SyntheticWorld:
             acc *= np.float32(1.0 / len(poses))
         if clean:
             return cv2.convertScaleAbs(acc), depth_img
+        exposure = 1.0
         if lit:
-            assert self.lighting is not None
             P = poses[len(poses) // 2]
-            pose = P if side == 0 else P @ self._T_lr
-            gain, trans, add = self.lighting.maps(pose, light_depth, time)
-            # Scene light, then haze toward the airlight, then the lens's glare veil; the
-            # auto-exposure gain multiplies the whole (it is the sensor's gain).
-            air = np.float32(self.lighting.params.airlight)
-            acc = (acc * gain - air) * trans + (air + add)
-            acc *= np.float32(self.lighting.exposure(index))
+            acc = self._light(acc, P if side == 0 else P @ self._T_lr, light_depth, time)
+            exposure = self.lighting.exposure(index)  # type: ignore[union-attr]
         if motion_px is not None:
             acc = _line_blur(acc, motion_px)
-        return self._sensor(acc, index, side), depth_img
+        # The auto-exposure gain multiplies the whole (it is the sensor's gain).
+        return self._sensor(acc, index, side, exposure), depth_img
+
+    def _light(self, acc: F32, pose: F64, depth: F32 | None, time: float) -> F32:
+        """Scene light, then haze toward the airlight, then the lens's glare veil (in place)."""
+        assert self.lighting is not None
+        gain, trans, add = self.lighting.maps(pose, depth, time)
+        air = float(self.lighting.params.airlight)
+        cv2.multiply(acc, gain, dst=acc)
+        cv2.subtract(acc, air, dst=acc)
+        cv2.multiply(acc, trans, dst=acc)
+        cv2.add(acc, air, dst=acc)
+        cv2.add(acc, add, dst=acc)
+        return acc
 
     def close(self) -> None:
         """Stop the helper thread (the world stays usable, single-threaded)."""
@@ -604,9 +262,12 @@ class SyntheticWorld:
                + 0.3 * np.sin(fr[2] * t + ph[2])) / 1.9
         return 1.0 + self.sensor.exposure * float(val)
 
-    def _sensor(self, img: F32, index: int, side: int) -> U8:
+    def _sensor(self, img: F32, index: int, side: int, exposure: float = 1.0) -> U8:
+        """Gain (drift × right gain × ``exposure``), vignetting and read noise; to uint8."""
         s = self.sensor
         g = self.gain(index) * (s.right_gain if side else 1.0)
+        if exposure != 1.0:
+            g *= exposure
         out = cv2.multiply(img, self._vignette, scale=g)
         if s.noise > 0:
             rng = np.random.default_rng([s.seed, int(index), side])

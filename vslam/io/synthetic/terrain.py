@@ -115,20 +115,24 @@ class HeightField:
         return z
 
     def _stones(self, x: F64, y: F64) -> F64:
+        """Cosine bumps of the stones in the query's own and eight neighbouring cells."""
         p = self.params
         c = self.CELL
-        ix0, iy0 = np.floor(x / c).astype(np.int64), np.floor(y / c).astype(np.int64)
-        z = np.zeros(np.broadcast(x, y).shape)
+        shape = np.broadcast(x, y).shape
+        # Axis 0 runs over the nine neighbour offsets, so each hash is one vectorised call.
+        off = np.array([(dx, dy) for dx in (-1, 0, 1) for dy in (-1, 0, 1)], dtype=np.int64)
+        pad = (slice(None),) + (None,) * len(shape)
+        ix = np.floor(x / c).astype(np.int64)[None] + off[:, 0][pad]
+        iy = np.floor(y / c).astype(np.int64)[None] + off[:, 1][pad]
+        u = [_hash01(ix, iy, p.seed, k) for k in range(4)]
         keep_p = min(1.0, p.stones * c * c)
-        for dx in (-1, 0, 1):
-            for dy in (-1, 0, 1):
-                ix, iy = ix0 + dx, iy0 + dy
-                u = [_hash01(ix, iy, p.seed, k) for k in range(4)]
-                sx, sy = (ix + u[0]) * c, (iy + u[1]) * c
-                h = p.stone_height * (0.5 + u[2]) * (u[3] < keep_p)
-                d = np.hypot(x - sx, y - sy)
-                r = p.stone_radius
-                z += h * np.where(d < r, 0.5 * (1 + np.cos(math.pi * d / r)), 0.0)
+        h = p.stone_height * (0.5 + u[2]) * (u[3] < keep_p)
+        d = np.hypot(x - (ix + u[0]) * c, y - (iy + u[1]) * c)
+        r = p.stone_radius
+        bumps = h * np.where(d < r, 0.5 * (1 + np.cos(math.pi * d / r)), 0.0)
+        z = np.zeros(shape)
+        for b in bumps:  # summed in the neighbour order of the per-cell definition
+            z += b
         return z
 
 
