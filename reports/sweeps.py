@@ -29,6 +29,7 @@ from tuning.tables import (
     cells_from_summary,
     column,
     format_cell,
+    reps_differ,
     row_texts,
     tables_by_depth,
 )
@@ -64,12 +65,14 @@ def sweep_table(cells: Sequence[CellSummary], title: str) -> dict[str, Any]:
     """One table; a column's best cell marked only when it beats the runner-up (Welch)."""
     ranks = {c.summary_key: _rank(cells, c.summary_key, c.better) for c in COLUMNS
              if c.better in ("low", "high") and len(cells) > 1}
+    show_n = reps_differ(cells)  # (n=k) where the cells' repetition counts differ
     rows = []
     for cell in cells:
         marks = [("", "")] * len(LEAD_HEADERS)
         marks += [_mark(ranks.get(col.summary_key), cell) for col in COLUMNS]
+        texts = row_texts(cell, show_n=show_n)
         rows.append([{"text": t, "cls": cls, "note": note}
-                     for t, (cls, note) in zip(row_texts(cell), marks, strict=True)])
+                     for t, (cls, note) in zip(texts, marks, strict=True)])
     return {"title": title, "headers": list(HEADERS), "rows": rows}
 
 
