@@ -48,6 +48,7 @@ class DemoParams:
     actuation_s: float | None = None
     terrains: tuple[str, ...] = ("asphalt", "soft-soil")
     configs: tuple[str, ...] = ("no-nmpc", "sdnn", "full")
+    table_style: str = "default"  # the sweep tables' style: default or paper (Tables I/II)
 
     @property
     def closed_loop_laps(self) -> float:
@@ -88,7 +89,8 @@ def _sweep(params: DemoParams) -> SweepResult:
     spec = load_grid(grid)
     frames = params.max_frames if params.max_frames is not None else (
         60 if params.quick else None)
-    cfg = SweepConfig((params.sequence,), spec, 1, out / "results.sqlite", out, frames)
+    cfg = SweepConfig((params.sequence,), spec, 1, out / "results.sqlite", out, frames,
+                      table_style=params.table_style)
     result = run_sweep(cfg, LocalExecutor(workers=workers))
     pareto_plot(result.cells, out / "pareto.png")
     return result

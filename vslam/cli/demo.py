@@ -38,22 +38,25 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.add_argument("--pose-source", choices=("slam", "ins", "truth"), default="slam")
     p.add_argument("--quick", action="store_true",
                    help="smaller everything (for tests): 4 sweep cells, 60 frames, 0.05 laps")
+    p.add_argument("--table-style", choices=("default", "paper"), default="default",
+                   help="sweep tables as in `vslam sweep --table-style` (paper: Tables I/II)")
     p.set_defaults(func=run)
 
 
-def _print_results(res: Any) -> None:
-    """The sweep tables, Table III, the closed-loop table and the report's verdicts."""
+def _print_results(res: Any, style: str = "default") -> None:
+    """The sweep tables (in ``style``), Table III, the closed-loop table and the verdicts."""
     from rich.console import Console
 
     from control_loop.actuation import render_table
-    from tuning.tables import rich_table, tables_by_depth
+    from tuning.paper_table import style_rich
+    from tuning.tables import tables_by_depth
     from vslam.cli.closed_loop import print_table
 
     out = Console()
     if not out.is_terminal:  # pipes and logs: do not squeeze the tables to 80 columns
         out = Console(width=160)
     for (seq, depth), group in sorted(tables_by_depth(res.sweep.cells).items()):
-        out.print(rich_table(group, title=f"{seq} — ThDepth {depth}"))
+        out.print(style_rich(style, group, f"{seq} — ThDepth {depth}"))
     out.print(render_table(res.actuation.controllers, "Table III (mean over "
                            f"{len(res.actuation.per_condition) or 1} conditions)"))
     print_table(out, res.closed_loop)
@@ -70,12 +73,13 @@ def run(args: argparse.Namespace) -> int:
     console = Console(stderr=True)
     t0 = time.perf_counter()
     res = run_demo(DemoParams(out=args.out, sequence=args.sequence, workers=args.workers,
-                              laps=args.laps, pose_source=args.pose_source, quick=args.quick),
+                              laps=args.laps, pose_source=args.pose_source, quick=args.quick,
+                              table_style=args.table_style),
                    on_stage=lambda title: console.rule(f"[bold]{title}"))
     for title, seconds in res.stage_s.items():
         console.print(f"{title}: {seconds:.0f} s")
     console.print(f"best cell (lowest APE odometry): {res.best_settings}")
-    _print_results(res)
+    _print_results(res, args.table_style)
     console.print(f"demo finished in {time.perf_counter() - t0:.0f} s")
     print(f"report: {res.report.index.resolve()}")
     return 0
