@@ -100,3 +100,20 @@ def test_cell_stats_reads_sweep_summaries() -> None:
     ref = stats.ttest_ind(a, b, equal_var=False, alternative="less").pvalue
     assert r.p_value == pytest.approx(float(ref), rel=1e-10)
     assert r.best is not None and r.best.cell is cells[0]
+
+
+def test_tied_cells_are_those_the_leader_does_not_separate_from() -> None:
+    from tuning.ranking import tied_cells, welch_p
+
+    a, b, c = [10.0, 11.0, 12.0], [10.5, 11.5, 12.5], [20.0, 20.5, 19.5]
+    rows = [_row("c", c), _row("b", b), _row("a", a), _row("d", [40.0])]
+    r = best_cell(rows, "ape")
+    assert r.tie
+    # c is beaten beyond the spread (scipy's p on the raw samples); d has one run: no test
+    assert stats.ttest_ind(a, c, equal_var=False, alternative="less").pvalue < 0.05
+    assert welch_p(rows[2], rows[0]) == pytest.approx(
+        float(stats.ttest_ind(a, c, equal_var=False, alternative="less").pvalue), rel=1e-10)
+    assert welch_p(rows[2], rows[3]) is None
+    assert [t.label for t in tied_cells(rows, r)] == ["a", "b", "d"]
+    sep = best_cell([_row("a", a), _row("c", c)], "ape")
+    assert sep.best is not None and tied_cells(rows, sep) == []
