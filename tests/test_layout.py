@@ -238,30 +238,22 @@ def upward_imports() -> list[str]:
 
 
 # ----------------------------------------------------------------------------- the tests
-#: (a)–(c) fail until every owner has split their files (issue 18); strict, so the marker
-#: has to go the moment the tree is clean.
-STILL_SPLITTING = pytest.mark.xfail(strict=True, reason="issue 18: others still splitting")
-
-
 def _report(violations: list[str]) -> str:
     return f"{len(violations)} violation(s):\n" + "\n".join(violations)
 
 
-@STILL_SPLITTING
 def test_no_module_over_600_lines() -> None:
     """(a) Every library module stays within 600 lines."""
     violations = long_modules()
     assert not violations, _report(violations)
 
 
-@STILL_SPLITTING
 def test_no_function_over_80_lines() -> None:
     """(b) Every library function stays within 80 lines."""
     violations = long_functions()
     assert not violations, _report(violations)
 
 
-@STILL_SPLITTING
 def test_no_private_name_crosses_a_package() -> None:
     """(c) No package reaches into another package's private names."""
     violations = private_crossings()
