@@ -217,8 +217,12 @@ class Lighting:
 
 
 def _wave_sum(x: F64, y: F64, k: F64, phase: F64) -> F64:
-    """Σᵢ sin(kᵢ·(x, y) + φᵢ) / √(n/2) at points of any shape (unit-variance field)."""
-    pts = np.column_stack([np.ravel(x), np.ravel(y), np.ones(np.size(x))])
-    arg = pts @ np.vstack([k.T, phase[None, :]])  # (N, n) wave phases in one product
+    """Σᵢ sin(kᵢ·(x, y) + φᵢ) / √(n/2) at points of any shape (unit-variance field).
+
+    Evaluated in float32 (phases of a few hundred rad keep ~1e-5 rad, far below what a light
+    factor shows) as one matrix product and one vectorised sine."""
+    pts = np.column_stack([np.ravel(x), np.ravel(y), np.ones(np.size(x))]).astype(np.float32)
+    arg = pts @ np.vstack([k.T, phase[None, :]]).astype(np.float32)  # (N, n) wave phases
     np.sin(arg, out=arg)
-    return (arg.sum(axis=1) / math.sqrt(len(phase) / 2.0)).reshape(np.shape(x))
+    f = arg.sum(axis=1, dtype=np.float64) / math.sqrt(len(phase) / 2.0)
+    return f.reshape(np.shape(x))

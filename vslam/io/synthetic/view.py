@@ -60,6 +60,15 @@ def _clip_near(poly: F64, near: float) -> F64:
     return np.array(out).reshape(-1, 3)
 
 
+def _mark(ids: IDS, cover: U8, qid: int) -> None:
+    """Set ``ids`` to ``qid`` where ``cover`` (0/255) is set. Ids grow in painter's order, so
+    overwriting is a maximum: one OpenCV pass for 8-bit ids."""
+    if ids.dtype == np.uint8:
+        cv2.max(ids, cv2.bitwise_and(cover, qid), dst=ids)
+    else:
+        ids[cover > 0] = qid
+
+
 class _Visible(NamedTuple):
     """Quads that survive culling, in painter's order, with what drawing them needs."""
 
@@ -397,7 +406,7 @@ class ViewRenderer:
         cover = cv2.compare(ch[1], 127, cv2.CMP_GT)
         cv2.copyTo(ch[0], cover, self._img[ya:yb, xa:xb])
         if ids is not None and qid is not None:
-            ids[ya:yb, xa:xb][cover > 0] = qid
+            _mark(ids[ya:yb, xa:xb], cover, qid)
 
     def _draw_clipped(self, alpha: bool, tex: U8, Ht: F64, corners_c: F64, ids: IDS | None,
                       qid: int | None) -> None:
@@ -429,4 +438,4 @@ class ViewRenderer:
             gray, cover = warped, pm
         cv2.copyTo(gray, cover, self._img[ya:yb, xa:xb])
         if ids is not None and qid is not None:
-            ids[ya:yb, xa:xb][cover > 0] = qid
+            _mark(ids[ya:yb, xa:xb], cover, qid)
