@@ -29,6 +29,9 @@ COVIS_MIN_SHARED = 15
 
 #: Columns of the observation table (one row per keyframe-point observation).
 _OBS_COLUMNS = ("obs_kf", "obs_pt", "obs_feat", "obs_alive", "obs_w", "obs_oct")
+#: Per-point arrays, indexed by point id.
+_POINT_COLUMNS = ("pos", "desc", "normal_sum", "max_dist", "min_dist", "n_obs", "visible",
+                  "found", "first_kf", "ref_kf", "alive")
 
 F64 = NDArray[np.float64]
 I64 = NDArray[np.int64]
@@ -217,25 +220,32 @@ class Map:
             if b > a and w >= min_weight
         ]
 
+    def columns(self) -> tuple[dict[str, NDArray[np.generic]], dict[str, NDArray[np.generic]]]:
+        """(per-point, observation) arrays by name, their used parts only (views): what a map
+        file stores of the point and observation tables."""
+        pts = {name: getattr(self, name)[: self._n] for name in _POINT_COLUMNS}
+        return pts, {name: getattr(self, name)[: self._obs_n] for name in _OBS_COLUMNS}
+
+    def set_columns(
+        self, points: dict[str, NDArray[np.generic]], obs: dict[str, NDArray[np.generic]]
+    ) -> None:
+        """Replace the point and observation tables by :meth:`columns`-shaped arrays (a loaded
+        map file); keyframes, covisibility and the spanning tree are set separately."""
+        for cols, names in ((points, _POINT_COLUMNS), (obs, _OBS_COLUMNS)):
+            for name in names:
+                setattr(self, name, np.array(cols[name], dtype=getattr(self, name).dtype))
+        self._n = int(self.pos.shape[0])
+        self._obs_n = int(self.obs_kf.shape[0])
+        self._grow_points(self._n + 1)
+        self._grow_obs(self._obs_n + 1)
+
     # ----------------------------------------------------------------- storage
     def _grow_points(self, need: int) -> None:
         cap = self.pos.shape[0]
         if need <= cap:
             return
         new = max(need, 2 * cap)
-        for name in (
-            "pos",
-            "desc",
-            "normal_sum",
-            "max_dist",
-            "min_dist",
-            "n_obs",
-            "visible",
-            "found",
-            "first_kf",
-            "ref_kf",
-            "alive",
-        ):
+        for name in _POINT_COLUMNS:
             old = getattr(self, name)
             arr = np.zeros((new, *old.shape[1:]), old.dtype)
             arr[:cap] = old
