@@ -14,7 +14,7 @@ from typing import Any
 _EXPORTS: dict[str, str] = {
     "Plant": "plant",
     "RobotParams": "robot", "SkidSteerRobot": "robot", "wheel_jacobian": "robot",
-    "body_twist": "robot", "se2_rate": "robot",
+    "body_twist": "robot", "se2_rate": "robot", "SkidSteerKinematics": "kinematics",
     "Terrain": "terrain", "Asphalt": "terrain", "SoftSoil": "terrain",
     "IdealTerrain": "terrain", "make_terrain": "terrain",
     "DriveParams": "actuator", "DrivePair": "actuator",
