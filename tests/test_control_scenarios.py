@@ -120,7 +120,7 @@ def test_sdnn_errors_peak_at_the_tight_turn_on_asphalt() -> None:
 @pytest.mark.xfail(
     reason="on soft soil (2)'s largest errors come from the high-slip, high-resistance "
     "patches of the seeded field, not from the turn (measured: max E at t = 18.8 s, straight)",
-    strict=False,
+    strict=True,  # deterministic: if the peak ever moves to the turn, this must be revisited
 )
 def test_sdnn_errors_peak_at_the_tight_turn_on_soft_soil() -> None:
     _assert_errors_peak_in_the_tight_turn(run_scenario("soft-soil", "sdnn", laps=SHORT))
