@@ -93,19 +93,22 @@ def short_loop(world: SyntheticWorld, laps: float, config: str, terrain: str,
     print(json.dumps({k: m[k] for k in keys}, indent=1))
 
 
-def compare_workers(laps: float, configs: list[str], terrains: list[str]) -> None:
-    """The demo's closed loop fed by SLAM, inline vs background thread, same conditions."""
+def compare_workers(laps: float, configs: list[str], terrains: list[str], time_scale: float,
+                    workers: list[str]) -> None:
+    """The demo's closed loop fed by SLAM, render + track inline / on a thread / in a worker
+    process, one after the other in the same conditions."""
     from control_loop.safety import SafetyParams
     from control_loop.scenarios import run_scenario
     from control_loop.slam_source import make_slam_pose_source
 
-    print(f"\nclosed loop with SLAM ({laps} laps, SLAM defaults, queue latest, time scale 1, "
-          "pose timeout 0.5 s as the CLI):")
+    print(f"\nclosed loop with SLAM ({laps} laps, SLAM defaults, queue latest, time scale "
+          f"{time_scale:g}, pose timeout 0.5 s as the CLI):")
     for terrain in terrains:
         for config in configs:
-            for worker in ("inline", "thread"):
+            for worker in workers:
                 load0 = os.getloadavg()[0]
-                src = make_slam_pose_source(Settings(), params=SlamSourceParams(worker=worker))
+                src = make_slam_pose_source(Settings(), params=SlamSourceParams(
+                    worker=worker, time_scale=time_scale))  # type: ignore[arg-type]
                 w0 = time.perf_counter()
                 res = run_scenario(terrain, config, pose_source=src, laps=laps,
                                    safety_params=SafetyParams(pose_timeout_s=0.5))
@@ -119,7 +122,9 @@ def compare_workers(laps: float, configs: list[str], terrains: list[str]) -> Non
                       f"stopped_by={res.stopped_by} max_E={res.max_E:.3f} m; frames {st.frames}"
                       f"/{st.captures}, delay p50 {st.delay_ms_p50 or float('nan'):.0f} ms, "
                       f"late {st.late} (max {st.late_ms_max:.0f} ms); load "
-                      f"{load0:.1f}->{os.getloadavg()[0]:.1f}", flush=True)
+                      f"{load0:.1f}->{os.getloadavg()[0]:.1f}"
+                      + (f"; process start-up {src.slam.startup_s:.1f} s" if worker == "process"
+                         else ""), flush=True)
 
 
 def main() -> None:
@@ -141,10 +146,13 @@ def main() -> None:
     ap.add_argument("--configs", default="full", help="comma list for --compare-workers")
     ap.add_argument("--terrains", default="asphalt,soft-soil",
                     help="comma list for --compare-workers")
+    ap.add_argument("--workers", default="inline,thread,process",
+                    help="comma list for --compare-workers")
     args = ap.parse_args()
     print(f"load average before: {os.getloadavg()}, cpus: {os.cpu_count()}")
     if args.compare_workers:
-        compare_workers(args.laps, args.configs.split(","), args.terrains.split(","))
+        compare_workers(args.laps, args.configs.split(","), args.terrains.split(","),
+                        args.time_scale, args.workers.split(","))
         return
     w0 = time.perf_counter()
     world = control_world(LP)

@@ -34,6 +34,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from control_loop.reference import LemniscateParams, lemniscate_path
+from control_loop.slam_process import SlamProcess, SlamSpec
 from control_loop.slam_results import explain_stale_stop, received_pose_metrics
 from control_loop.slam_worker import FrameOutcome, SlamWorker, track_frame
 from vslam.camera import StereoCamera
@@ -62,9 +63,9 @@ log = logging.getLogger(__name__)
 
 F64 = NDArray[np.float64]
 QueuePolicy = Literal["latest", "all", "independent"]
-WorkerKind = Literal["thread", "inline"]
+WorkerKind = Literal["auto", "process", "thread", "inline"]
 _QUEUES = ("latest", "all", "independent")
-_WORKERS = ("thread", "inline")
+_WORKERS = ("auto", "process", "thread", "inline")
 _EPS = 1e-9
 
 
@@ -83,9 +84,12 @@ class SlamSourceParams:
     the whole ``track`` call counts). ``delay_hint_s`` is
     exposed as ``delay_s`` (the scheduler keeps that much wheel history, plus 0.5 s, for
     replaying odometry from a pose's stamp), so set it near the worst delay you expect.
-    ``worker``: ``"thread"`` renders and tracks on a background thread while the loop simulates
-    on (it waits only where a pose could be due or the next capture needs the SLAM's state),
-    ``"inline"`` inside ``measure`` (the loop stands still meanwhile); the delays are the same.
+    ``worker``: where render + track run while the loop simulates on (it waits only where a
+    pose could be due or the next capture needs the SLAM's state): ``"process"`` a worker
+    process with its own world and SLAM (only through :func:`make_slam_pose_source` without a
+    ``world``), ``"thread"`` a background thread, ``"inline"`` inside ``measure`` (the loop
+    stands still meanwhile); ``"auto"``: process where possible, else inline (measured: a
+    thread shares the GIL with the loop and made the loop slower than inline). Same delays.
     """
 
     rate_hz: float = 20.0
@@ -94,7 +98,7 @@ class SlamSourceParams:
     queue: QueuePolicy = "latest"
     delay_hint_s: float = 0.5
     mapping_in_thread: bool = True
-    worker: WorkerKind = "thread"
+    worker: WorkerKind = "auto"
 
     def __post_init__(self) -> None:
         checks = (
@@ -223,6 +227,17 @@ def control_world(
     )
 
 
+def _make_worker(slam: Any, world: Any, kind: str) -> SlamProcess | SlamWorker | None:
+    """The engine for ``SlamSourceParams.worker``: a :class:`SlamProcess` passed as the SLAM is
+    its own; a SLAM object runs on a thread (``thread``) or inline (``auto``/``inline``)."""
+    if isinstance(slam, SlamProcess):
+        return slam
+    if kind == "process":
+        raise ControlError("SlamSourceParams.worker: 'process' needs the SLAM built in the "
+                           "worker (make_slam_pose_source without a world); got a SLAM object")
+    return SlamWorker(world, slam) if kind == "thread" else None
+
+
 class SlamPoseSource:
     """A :class:`control_loop.pose_source.PoseSource` backed by the real SLAM on rendered stereo.
 
@@ -266,7 +281,7 @@ class SlamPoseSource:
         self._records: list[CaptureRecord] = []
         self._last_stamp = -math.inf
         self._last_yaw: float | None = None
-        self._worker = SlamWorker(world, slam) if self.params.worker == "thread" else None
+        self._worker = _make_worker(slam, world, self.params.worker)
         self._in_flight: tuple[int, float] | None = None  # (record index, processing start)
         self._t_prev = -math.inf  # the previous measure() time
 
@@ -536,7 +551,8 @@ class SlamPoseSource:
         self._settle()
         if self._worker is not None:
             self._worker.close()
-        self.slam.close()
+        if self._worker is not self.slam:
+            self.slam.close()
         self.world.close()
 
     def __enter__(self) -> SlamPoseSource:
@@ -558,9 +574,19 @@ def make_slam_pose_source(
 ) -> SlamPoseSource:
     """A SLAM source for the closed-loop lemniscate: the world built around the control path
     (:func:`control_world`), ``Slam(settings, world.camera)``, and the surveyed start pose =
-    the reference's start pose (what ``run_scenario`` places the robot at)."""
-    w = world if world is not None else control_world(path_params, world_params)
+    the reference's start pose (what ``run_scenario`` places the robot at). With
+    ``params.worker`` ``"auto"`` (default) and no ``world`` given, the SLAM and a world of its
+    own run in a worker process (:class:`~control_loop.slam_process.SlamProcess`)."""
+    p = params if params is not None else SlamSourceParams()
     s = settings if settings is not None else Settings()
-    slam = Slam(s, w.camera, local_ba=local_ba)
+    if p.worker == "process" and world is not None:
+        raise ControlError("make_slam_pose_source: worker 'process' builds its own world; "
+                           "expected world=None (or worker 'thread'/'inline')")
+    slam: Slam | SlamProcess | None = None
+    if world is None and p.worker in ("auto", "process"):  # starts building while we do
+        slam = SlamProcess(SlamSpec(s, path_params, world_params, local_ba))
+    w = world if world is not None else control_world(path_params, world_params)
+    if slam is None:
+        slam = Slam(s, w.camera, local_ba=local_ba)
     start = start_pose if start_pose is not None else lemniscate_path(path_params).start_pose
-    return SlamPoseSource(slam, w, start, params)
+    return SlamPoseSource(slam, w, start, p)  # type: ignore[arg-type]

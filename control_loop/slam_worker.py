@@ -13,6 +13,7 @@ ORB extraction, the renderer's numpy kernels and local mapping release the GIL; 
 from __future__ import annotations
 
 import logging
+import math
 import queue
 import threading
 import time
@@ -25,7 +26,7 @@ from numpy.typing import NDArray
 
 from vslam.camera import StereoFrame
 
-__all__ = ["FrameOutcome", "SlamWorker", "track_frame"]
+__all__ = ["FrameOutcome", "SlamWorker", "track_frame", "tracked_s"]
 
 log = logging.getLogger(__name__)
 
@@ -49,25 +50,35 @@ def track_frame(
     T_w_c: F64,
     stamp: float,
     index: int,
-    on_track_start: Callable[[float], None] | None = None,
+    on_track: Callable[[float, float], None] | None = None,
 ) -> FrameOutcome:
-    """Render the stereo pair at ``T_w_c`` and track it; ``on_track_start`` gets the
-    ``perf_counter`` time just before ``Slam.track`` starts."""
+    """Render the stereo pair at ``T_w_c`` and track it; ``on_track(start, end)`` gets the
+    ``perf_counter`` time ``Slam.track`` starts (end NaN) and then both when it returned."""
     r0 = time.perf_counter()
     left, right = world.render(T_w_c, index=index)[:2]
     map_times = slam.timings.get("map", [])
     n_map = len(map_times)
     r1 = time.perf_counter()
-    if on_track_start is not None:
-        on_track_start(r1)
+    if on_track is not None:
+        on_track(r1, math.nan)
     res = slam.track(StereoFrame(stamp, left, right, index))
     r2 = time.perf_counter()
+    if on_track is not None:
+        on_track(r1, r2)
     return FrameOutcome(
         render_ms=(r1 - r0) * 1e3,
         track_ms=(r2 - r1) * 1e3,
         map_ms=float(sum(map_times[n_map:])),
         T_slam_cam=None if res is None else np.asarray(res.T_wc, dtype=np.float64),
     )
+
+
+def tracked_s(start: float, end: float) -> float:
+    """Seconds ``Slam.track`` has run: ``end − start`` once it returned (``end`` finite), else
+    up to now (``perf_counter``); 0 before it started (``start`` NaN)."""
+    if not math.isfinite(start):
+        return 0.0
+    return (end if math.isfinite(end) else time.perf_counter()) - start
 
 
 class SlamWorker:
@@ -85,7 +96,7 @@ class SlamWorker:
         self._done.set()
         self._outcome: FrameOutcome | None = None
         self._error: BaseException | None = None
-        self._track_start: float | None = None
+        self._track: tuple[float, float] | None = None  # (start, end or NaN) of track()
         self._thread = threading.Thread(target=self._run, name="slam-worker", daemon=True)
         self._thread.start()
 
@@ -93,14 +104,15 @@ class SlamWorker:
         """Start rendering + tracking one frame (the previous one must have been collected)."""
         if not self._done.is_set() or self._outcome is not None:
             raise RuntimeError("SlamWorker.submit: the previous frame was not collected")
-        self._track_start = None
+        self._track = None
         self._done.clear()
         self._jobs.put((T_w_c, stamp, index))
 
     def tracking_for_s(self) -> float:
-        """Wall seconds the frame in flight has been tracked so far (0 while it renders)."""
-        t0 = self._track_start
-        return 0.0 if t0 is None else time.perf_counter() - t0
+        """Wall seconds the frame in flight has been tracked so far (0 while it renders; its
+        whole track time once tracking returned)."""
+        tr = self._track
+        return 0.0 if tr is None else tracked_s(*tr)
 
     def wait(self, timeout: float | None = None) -> FrameOutcome | None:
         """The submitted frame's outcome once done (None if still running after ``timeout`` s);
@@ -113,13 +125,13 @@ class SlamWorker:
         out, self._outcome = self._outcome, None
         return out
 
-    def _mark(self, t: float) -> None:
-        self._track_start = t
+    def _mark(self, start: float, end: float) -> None:
+        self._track = (start, end)
 
     def _run(self) -> None:
         while (job := self._jobs.get()) is not None:
             try:
-                self._outcome = track_frame(self.world, self.slam, *job, on_track_start=self._mark)
+                self._outcome = track_frame(self.world, self.slam, *job, on_track=self._mark)
             except BaseException as exc:  # handed to the loop thread by wait()
                 log.debug("SLAM worker: frame %d raised %r", job[2], exc)
                 self._error = exc

@@ -13,12 +13,14 @@ import pytest
 
 from control_loop.pose_source import PoseSource
 from control_loop.reference import LemniscateParams, lemniscate_path
+from control_loop.slam_process import SlamProcess
 from control_loop.slam_source import (
     SlamPoseSource,
     SlamSourceParams,
     base_poses_from_camera,
     control_site_xy,
     control_world,
+    make_slam_pose_source,
     received_pose_metrics,
 )
 from vslam.errors import ControlError
@@ -96,7 +98,13 @@ def test_bad_params_are_rejected() -> None:
     with pytest.raises(ControlError, match="rate_hz"):
         SlamSourceParams(rate_hz=0.0)
     with pytest.raises(ControlError, match="worker"):
-        SlamSourceParams(worker="process")  # type: ignore[arg-type]
+        SlamSourceParams(worker="fork")  # type: ignore[arg-type]
+    world = FakeWorld()
+    with pytest.raises(ControlError, match="process"):  # its world is built in the process
+        make_slam_pose_source(world=world, params=SlamSourceParams(worker="process"))  # type: ignore[arg-type]
+    with pytest.raises(ControlError, match="process"):
+        SlamPoseSource(PerfectSlam(world, lambda k: 0.0), world, lemniscate_pose(0.0),  # type: ignore[arg-type]
+                       SlamSourceParams(worker="process"))
 
 
 # ----------------------------------------------------------------------- perfect fake SLAM
@@ -350,6 +358,29 @@ def test_received_pose_ape_matches_the_slam_runs(slam_run: tuple) -> None:
     # And against the SLAM run's own score (its own frame, SE(3)-aligned): same to a few mm.
     m = received_pose_metrics(src)
     assert abs(m["pose_ape_se3_rmse"] - m["slam_ape_se3_rmse"]) <= lever * rot + z + 2e-3
+
+
+@pytest.mark.slow
+def test_slam_in_a_worker_process_matches_the_truth_and_reports_after_close() -> None:
+    # The default source: render + SLAM in a worker process with its own world. Poses arrive
+    # at their ready time near the true pose; the map, the SLAM's own trajectory and the
+    # stats are there after the process has stopped.
+    src = make_slam_pose_source(path_params=LP)
+    assert isinstance(src.slam, SlamProcess)
+    got = drive(src, 3.0)
+    pts = src.world_map_points()
+    src.close()
+    assert not src.slam._proc.is_alive()
+    recs = {r.stamp: r for r in src.records}
+    assert len(got) >= 3
+    for t, pose, stamp in got:
+        r = recs[stamp]
+        assert t >= r.ready - 1e-9 and (r.late_ms > 0.0 or t < r.ready + DT + 1e-9)
+        assert np.hypot(*(pose[:2] - lemniscate_pose(stamp)[:2])) < 0.05
+    assert pts.shape[0] > 100 and np.isfinite(pts).all()
+    m = received_pose_metrics(src)
+    assert m["delivered"] == len(got) and m["keyframes"] >= 1 and m["maps"] == 1
+    assert m["slam_ape_se3_rmse"] is not None and m["slam_ape_se3_rmse"] < 0.05
 
 
 def test_lost_tracking_delivers_nothing_and_recovers(
