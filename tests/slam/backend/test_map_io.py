@@ -234,6 +234,29 @@ def test_other_format_or_version_is_refused(small_file) -> None:
     _refused(path, "header")
 
 
+
+def test_header_of_wrong_types_is_refused(small_file) -> None:
+    path, _ = small_file
+    head = _header(path)
+    for key, bad in (("maps", "two"), ("place_order", ["a"]), ("active_map", True),
+                     ("camera", {"fx": 1.0}), ("counts", {"maps": -1})):
+        _rewrite(path, header={**head, key: bad})
+        _refused(path, key)
+
+
+def test_damaged_bytes_are_refused(small_file) -> None:
+    """A byte flipped inside the compressed arrays: the archive's checksum catches it."""
+    path, _ = small_file
+    data = bytearray(path.read_bytes())
+    with np.load(path, allow_pickle=False) as z:
+        assert "pt_pos" in z.files
+    at = data.find(b"pt_pos.npy") + 200  # inside that member's compressed data
+    data[at] ^= 0xFF
+    path.write_bytes(bytes(data))
+    with pytest.raises(MapFileError) as info:
+        load_map(path)
+    assert str(info.value).startswith(f"{path}: ") and "\n" not in str(info.value)
+
 def test_header_disagreeing_with_arrays_is_refused(small_file) -> None:
     path, _ = small_file
     head = _header(path)
