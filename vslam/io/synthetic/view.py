@@ -377,6 +377,9 @@ class ViewRenderer:
         tids, lvls = wp.tid.tolist(), wp.level.tolist()
         boxes = wp.boxes.tolist()
         clip_l, good_l = vis.clipped.tolist(), wp.good.tolist()
+        # Corner polygons for the id buffer, 1/16 px fixed point (all quads in one go).
+        polys = (np.round(np.stack([vis.u, vis.v], axis=-1) * 16).astype(np.int32)
+                 if ids is not None else None)
         for k in range(len(tids)):
             if not good_l[k]:
                 continue
@@ -393,9 +396,8 @@ class ViewRenderer:
                 continue
             cv2.warpPerspective(tex, wp.Mi[k], (xb - xa, yb - ya), dst=self._img[ya:yb, xa:xb],
                                 flags=_WARP, borderMode=cv2.BORDER_TRANSPARENT)
-            if ids is not None and qid is not None:
-                pts = np.column_stack([vis.u[k], vis.v[k]])
-                cv2.fillConvexPoly(ids, np.round(pts * 16).astype(np.int32), qid, shift=4)
+            if polys is not None and qid is not None:
+                cv2.fillConvexPoly(ids, polys[k], qid, shift=4)
         return coef
 
     def _blit_alpha(self, tex: U8, Mi: F64, xa: int, xb: int, ya: int, yb: int,
