@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import logging
 import sys
@@ -31,6 +32,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     p.add_argument("--max-frames", type=int, default=None, metavar="N",
                    help="stop after N frames")
     p.add_argument("--seed", type=int, default=None, help="seed for RANSAC")
+    p.add_argument("--deterministic", action="store_true",
+                   help="repeatable run: local mapping and loop closing inline after each "
+                   "keyframe (no threads, no BA process), every random choice seeded from "
+                   "--seed (default 0); same command, same frames.tum bytes; slower")
     p.add_argument("--rerun", default=None, metavar="FILE.rrd", help="write a Rerun recording")
     p.add_argument("--no-loop-closure", action="store_true", help="disable loop closing")
     p.add_argument("--no-local-ba", action="store_true", help="disable local bundle adjustment")
@@ -66,6 +71,8 @@ def run_command(args: argparse.Namespace) -> int:
     if args.no_loop_closure:
         overrides.append("System.LoopClosing=0")
     settings = apply_overrides(settings, overrides)
+    if args.deterministic:
+        settings = dataclasses.replace(settings, deterministic=True)
     res = run_slam(
         args.uri, settings, args.out, max_frames=args.max_frames, rerun_path=args.rerun,
         progress=not args.quiet, seed=args.seed, local_ba=not args.no_local_ba,

@@ -150,16 +150,26 @@ def run_slam(
     frames.tum), and ``run.json``'s ``realtime`` records dropped frames and pose latency.
     Frames are then read ahead, so ``strict`` stops at the first frame tracked after the
     reader met the skipped one.
+
+    ``settings.deterministic`` runs local mapping and loop closing inline at each keyframe,
+    seeded from ``seed`` (None: 0), so the same call writes the same bytes; ``run.json``'s
+    ``mode`` says which mode ran. A real-time replay, which drops frames by the wall clock,
+    cannot repeat and is refused with it.
     """
     out = _output_folder(Path(out_dir))
     speed = check_speed(realtime_speed) if realtime_speed is not None else None
+    if speed is not None and settings.deterministic:
+        raise SettingsError(
+            "--deterministic: not with --realtime (a real-time replay drops frames by the "
+            "wall clock, so it cannot repeat); drop one of the two"
+        )
     _seed_rngs(seed)
     with _open(uri_or_sequence) as seq:
         camera = seq.camera
         _warn_camera_mismatch(settings, camera)
         skips = _SkipWatch(seq)
         stopped = skips.first_new() if strict else None  # dropped when the sequence opened
-        slam = Slam(settings, camera, local_ba=local_ba)
+        slam = Slam(settings, camera, local_ba=local_ba, seed=seed)
         rr_log = _RerunLog(Path(rerun_path), camera) if rerun_path else None
         run = _track_frames(
             seq, slam, max_frames, _RunControl(strict, speed, progress), skips, stopped, rr_log
@@ -183,7 +193,7 @@ def run_slam(
         **_timing_figures(slam, run.monitor),
         "reference": ("ins" if use_ins else "truth") if scored is not None else None,
         **figures,
-        **_run_config(slam, settings, camera, local_ba, strict),
+        **_run_config(slam, settings, camera, local_ba, strict, seed),
         # real-time replay (None: every frame tracked, as fast as tracking goes)
         "realtime": run.replay.summary() if run.replay is not None else None,
         "wall_s": round(run.monitor.wall, 3),
@@ -398,12 +408,20 @@ def _timing_figures(slam: Slam, mon: ResourceMonitor) -> dict[str, Any]:
 
 
 def _run_config(
-    slam: Slam, settings: Settings, camera: StereoCamera, local_ba: bool, strict: bool
+    slam: Slam,
+    settings: Settings,
+    camera: StereoCamera,
+    local_ba: bool,
+    strict: bool,
+    seed: int | None,
 ) -> dict[str, Any]:
-    """run.json's record of what ran: front end, back-end switches, camera and settings."""
+    """run.json's record of what ran: front end, back-end switches, scheduling mode and
+    seed (a deterministic run's is the one it used), camera and settings."""
     used = dataclasses.replace(settings, camera=camera)
     return {
         "frontend": slam.front.backend,
+        "mode": slam.mode,
+        "seed": slam.seed if slam.seed is not None else seed,
         "local_ba": local_ba,
         "loop_closure": slam.loop_closer is not None,
         "camera": dataclasses.asdict(camera),

@@ -129,6 +129,10 @@ class Settings:
 
     ``camera`` is the rectified stereo camera read from a settings file, or ``None`` (the
     sequence's own calibration is then used). ``source`` names the file it came from.
+    ``deterministic`` runs local mapping and loop closing inline at each keyframe with every
+    random choice seeded, so a run repeats byte for byte (``vslam run --deterministic``); it
+    is how the system runs, not a tuning value, so it stays out of :meth:`to_dict` and the
+    settings hash.
     """
 
     n_features: int = 1000
@@ -142,9 +146,14 @@ class Settings:
     loop_closing: int = 1
     camera: StereoCamera | None = None
     source: str = ""
+    deterministic: bool = False
 
     def __post_init__(self) -> None:
         where = self.source or "settings"
+        if not isinstance(self.deterministic, bool):
+            raise SettingsError(
+                f"{where}: deterministic must be True or False, got {self.deterministic!r}"
+            )
         for key in KEYS.values():
             _check_range(key, getattr(self, key.field), where)
         if self.min_th_fast > self.ini_th_fast:

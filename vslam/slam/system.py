@@ -6,6 +6,11 @@ hooks of the back-end, e.g. loop closing) and the bookkeeping needed for the thr
 trajectories: online poses as published, keyframe poses after the last optimisation (culled
 keyframes left out), and every frame re-derived from its reference keyframe at the end
 (through the spanning-tree parent when that keyframe was culled). World = first camera frame.
+
+``Settings.deterministic`` runs the same steps at fixed points instead: local mapping and
+loop closing inline right after each keyframe, in order, the bundle adjustments (local and
+global) in this process, and every random choice seeded from ``seed`` (OpenCV's and numpy's
+generators, the loop-verification RANSAC), so the same input gives the same bytes.
 """
 
 from __future__ import annotations
@@ -44,7 +49,7 @@ from vslam.trajectory import Trajectory
 if TYPE_CHECKING:
     from vslam.slam.places.loop_closing import LoopCloser
 
-__all__ = ["Pose", "Slam"]
+__all__ = ["Pose", "Slam", "deterministic_seed"]
 
 log = logging.getLogger(__name__)
 
@@ -67,20 +72,38 @@ class Pose:
 
 
 def _make_loop_closer(
-    camera: StereoCamera, on_correction: Callable[[], None], offload: Callable[..., Any]
+    camera: StereoCamera,
+    on_correction: Callable[[], None],
+    offload: Callable[..., Any],
+    seed: int | None = None,
 ) -> LoopCloser:
-    """The loop-closing hook. Loop closing was asked for (``System.LoopClosing``), so a
-    back-end that cannot run (gtsam, the vocabulary) is an error that says so, not a run
-    silently without loops."""
+    """The loop-closing hook (``seed`` given: deterministic, global BA inline, verification
+    seeded). Loop closing was asked for (``System.LoopClosing``), so a back-end that cannot
+    run (gtsam, the vocabulary) is an error that says so, not a run silently without loops."""
     try:
-        from vslam.slam.places.loop_closing import LoopCloser
+        from vslam.slam.backend.global_ba import GlobalBAParams
+        from vslam.slam.places.loop_closing import LoopCloser, LoopClosingParams
 
-        return LoopCloser(camera, on_correction=on_correction, offload=offload)
+        params = None
+        if seed is not None:
+            params = LoopClosingParams(global_ba=GlobalBAParams(mode="inline"), seed=seed)
+        return LoopCloser(camera, params=params, on_correction=on_correction, offload=offload)
     except (ImportError, VslamError) as err:
         raise BackendUnavailableError(
             f"System.LoopClosing: loop closing cannot run ({err}); install what it needs "
             "or turn it off (--no-loop-closure, or System.LoopClosing: 0)"
         ) from err
+
+
+def deterministic_seed(seed: int | None) -> int:
+    """The seed of a deterministic run: ``seed`` (0 when none was given), folded into the
+    32 bits numpy's global generator takes; OpenCV's and numpy's generators are seeded."""
+    import cv2
+
+    s = 0 if seed is None else int(seed) % 2**32
+    cv2.setRNGSeed(s)
+    np.random.seed(s)
+    return s
 
 
 def _timings(mapper: LocalMapper, tracker: Tracker) -> dict[str, list[float]]:
@@ -115,10 +138,13 @@ class Slam:
         hooks: list[KeyframeHook] | None = None,
         tracker_options: TrackerOptions | None = None,
         mapping_options: LocalMappingOptions | None = None,
+        seed: int | None = None,
     ) -> None:
         """``local_ba`` switches the mapper's bundle adjustment; ``mapping_options`` picks the
-        rest (``threaded=False`` for deterministic runs; without it the tracker options'
-        triangulation choices are used); ``hooks`` run before loop closing."""
+        rest (``threaded=False`` runs it inline; without it the tracker options'
+        triangulation choices are used); ``hooks`` run before loop closing. With
+        ``settings.deterministic`` the mapper runs inline whatever ``mapping_options`` say
+        and ``seed`` (None: 0) seeds every random choice."""
         cam = camera if camera is not None else settings.camera
         if cam is None:
             raise SettingsError("no camera: pass one or load settings with Camera.* entries")
@@ -133,13 +159,20 @@ class Slam:
         )
         if not local_ba and mopt.local_ba:
             mopt = dataclasses.replace(mopt, local_ba=False)
+        #: The seed of a deterministic run (None: concurrent, timing-dependent).
+        self.seed: int | None = None
+        if settings.deterministic:
+            self.seed = deterministic_seed(seed)
+            mopt = dataclasses.replace(mopt, threaded=False)  # no thread, no BA process
         # shared by the mapper (local BA), loop closing (large pose graphs) and tracking
         worker = BAWorker(mopt.threaded and mopt.ba_process)
         map_corrected = threading.Event()  # set by loop closing, read by tracking
         self.loop_closer: LoopCloser | None = None
         if settings.loop_closing:
             try:
-                self.loop_closer = _make_loop_closer(cam, map_corrected.set, worker.run)
+                self.loop_closer = _make_loop_closer(
+                    cam, map_corrected.set, worker.run, self.seed
+                )
             except BackendUnavailableError:
                 self._blas_limit.restore_original_limits()  # no system: no BLAS limit left
                 raise
@@ -233,6 +266,11 @@ class Slam:
         self._blas_limit.restore_original_limits()
 
     # ----------------------------------------------------------------- accessors
+    @property
+    def mode(self) -> str:
+        """``"deterministic"`` (fixed-point scheduling, seeded) or ``"concurrent"``."""
+        return "deterministic" if self.settings.deterministic else "concurrent"
+
     @property
     def map(self) -> Map:
         """The active map."""

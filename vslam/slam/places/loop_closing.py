@@ -101,7 +101,8 @@ class LoopClosingParams:
     ``pose_graph_worker_keyframes``: an essential graph this large is optimised in the
     worker process given as ``LoopCloser.offload`` (measured: gtsam holds the GIL for the
     whole solve, 30 ms at 200 keyframes, 56 ms at 400, 95 ms at 800; smaller ones solve in
-    the mapper thread, unlocked).
+    the mapper thread, unlocked). ``seed``: of the verification RANSAC (its re-fit uses
+    ``seed + 1``); a deterministic run sets it from ``--seed``.
     """
 
     min_keyframes: int = 12
@@ -123,6 +124,7 @@ class LoopClosingParams:
     reassociation_consecutive: int = 3
     reassociation_max_chord: float = 0.5
     pose_graph_worker_keyframes: int = 100
+    seed: int = 0
 
 
 @dataclass(frozen=True, slots=True)
@@ -434,7 +436,9 @@ class LoopCloser:
         for c, cand, T_wc_cand, travelled in snaps:
             self._unlocked(mp, "verify", kf.id, c)
             tv = time.perf_counter()
-            res = verify_loop(self.camera, cur, cand, params=self.params.verify)
+            res = verify_loop(
+                self.camera, cur, cand, params=self.params.verify, seed=self.params.seed
+            )
             self.unlocked_ms.setdefault("verify", []).append((time.perf_counter() - tv) * 1e3)
             if not res.accepted:
                 self.rejected.append((kf.id, c, res.reason))
