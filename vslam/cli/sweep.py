@@ -72,6 +72,9 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
                    "cell that costs more CPU drops more frames; part of every run key")
     p.add_argument("--realtime-speed", type=float, default=None, metavar="X",
                    help="with --realtime: X times the camera's rate (default 1.0)")
+    p.add_argument("--deterministic", action="store_true",
+                   help="every run is vslam run --deterministic: repetitions differ only by "
+                   "their seed (grid sweeps only)")
     p.add_argument("--launcher", default=None, metavar="CMD",
                    help="command prefix that starts each run, e.g. 'docker run IMG vslam' "
                    "(default: this Python's vslam); part of every run key")
@@ -176,7 +179,11 @@ def _checked_args(args: argparse.Namespace) -> tuple[tuple[str, ...] | None,
             log.warning("--workers %d: a search keeps --parallel %d runs in flight",
                         workers_given, args.parallel)
         args.workers = args.parallel  # the pool's slots bound the trials in flight
-    return objectives, _launcher(args.launcher), _realtime_args(args)
+    if args.deterministic and (args.search == "optuna" or args.realtime):
+        raise SettingsError("--deterministic: grid sweeps only, not with --search optuna or "
+                            "--realtime (a real-time replay cannot repeat)")
+    det = ("--deterministic",) if args.deterministic else ()
+    return objectives, _launcher(args.launcher), _realtime_args(args) + det
 
 
 def _total_runs(args: argparse.Namespace, spec: object, sequences: tuple[str, ...]) -> int:
