@@ -236,3 +236,28 @@ def test_any_pose_including_clipped_and_rolled() -> None:
     T2[:3, :3] = T2[:3, :3] @ rot
     l2, _ = w.render(T2)
     assert l2.std() > 5
+
+
+def test_depth_exact_with_more_quads_than_8bit_ids() -> None:
+    """A wall of 320 small boards (plus the 24 horizon quads: more than an 8-bit id buffer
+    holds) still gets the analytic depth of its plane everywhere inside it."""
+    scene = build_scene(WorldParams(seed=5, density=0.0, far_structures=0),
+                        straight(distance=4.0).xy)
+    tex = np.full((8, 8), 180, np.uint8)
+    for iy in range(20):
+        for iz in range(16):
+            c = np.array([10.0, -2.5 + 0.25 * (iy + 0.5), 0.25 * (iz + 0.5)])
+            scene.add_quad(*_facing_quad(c, 0.0, 0.25), tex, two_sided=True)
+    world = SyntheticWorld(WorldParams(seed=5), scene=scene, sensor=SensorModel(noise=0.0))
+    T = camera_pose_from_robot(0.0, 0.0, 0.0, world.mount)
+    left, _, depth = world.render(T, clean=True, depth=True)
+    H, W = left.shape
+    vv, uu = np.mgrid[0:H, 0:W]
+    rays = world.camera.backproject(np.column_stack([uu.ravel(), vv.ravel()]).astype(float),
+                                    np.ones(uu.size)) @ T[:3, :3].T
+    lam = (10.0 - T[0, 3]) / rays[:, 0]  # depth where the ray meets the wall plane x = 10
+    hit = T[:3, 3] + lam[:, None] * rays
+    inside = ((np.abs(hit[:, 1]) < 2.4) & (hit[:, 2] > 0.1) & (hit[:, 2] < 3.9)).reshape(H, W)
+    assert inside.sum() > 5000
+    np.testing.assert_allclose(depth[inside], lam.reshape(H, W)[inside], rtol=1e-4)
+    assert (left[inside] > 150).mean() > 0.99  # the boards are drawn there, not the ground
