@@ -480,27 +480,13 @@ def check_ray_address(address: str, timeout_s: float = 3.0) -> None:
 def _run_ray(specs: Sequence[McRunSpec], runner: Runner, address: str | None
              ) -> Iterator[tuple[McRunSpec, McRun]]:
     """Each run a Ray task (one CPU); a local Ray when ``address`` is None."""
-    try:
-        import ray
-    except ImportError:
-        raise ControlError(
-            "--executor ray: needs Ray (pip install 'vslam-workbench[cluster]')"
-        ) from None
+    from vslam.cluster import start_ray
+
     if address:
         check_ray_address(address)
-    started = False
-    if not ray.is_initialized():
-        try:
-            if address:
-                ray.init(address=address, log_to_driver=False)
-            else:
-                ray.init(log_to_driver=False, include_dashboard=False)
-        except (ConnectionError, RuntimeError, ValueError) as err:
-            where = address or "a local Ray"
-            raise ControlError(f"--ray-address: cannot connect to Ray at {where}: {err}"
-                               ) from None
-        started = True
-    try:
+    with start_ray(address, error=ControlError, prefix="--ray-address: ",
+                   missing="--executor ray: needs Ray (pip install 'vslam-workbench[cluster]')"
+                   ) as ray:
         task = ray.remote(num_cpus=1)(_pool_task)
         pending = {task.remote(runner, s, None): s for s in specs}
         try:
@@ -513,9 +499,6 @@ def _run_ray(specs: Sequence[McRunSpec], runner: Runner, address: str | None
             for ref in pending:
                 ray.cancel(ref, force=True)
             raise
-    finally:
-        if started:
-            ray.shutdown()
 
 
 def make_specs(params: MonteCarloParams, options: RunOptions) -> tuple[McRunSpec, ...]:

@@ -19,6 +19,10 @@ the SLAM is still busy waits and is replaced by a newer one, so a slow SLAM sees
 and its poses arrive late, as on the robot. Lost tracking delivers nothing for that capture
 (the supervisor handles stale poses); a pose from a map other than the anchored first map
 (after a reset) is unusable in the world frame and is not delivered either.
+
+Render + track run inline, on a thread or in a worker process (``SlamSourceParams.worker``):
+the loop simulates on while the SLAM works and waits only where the frame in flight could be
+due, so the delays (and the experiment) are those of the inline run.
 """
 
 from __future__ import annotations
