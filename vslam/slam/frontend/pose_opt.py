@@ -5,12 +5,13 @@ each is weighted by its octave's inverse variance and robustified with a Huber k
 sqrt(χ²₀.₉₅) (7.815 for 3 dof, 5.991 for 2). Four rounds of Levenberg–Marquardt are run; after
 each, every observation is re-classified as inlier/outlier by its χ², outliers leave the next
 round, and the kernel is dropped after the second round, as ORB-SLAM's PoseOptimization does.
-Vectorised Gauss–Newton in numpy: ~1000 points cost well under a millisecond per iteration.
+The Levenberg–Marquardt loop is one compiled numba kernel (:mod:`.orb_kernels`).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -18,7 +19,7 @@ from numpy.typing import NDArray
 from vslam.camera import StereoCamera
 from vslam.slam.constants import CHI2_MONO_95, CHI2_STEREO_95
 from vslam.slam.frontend.frame import Frame, Pyramid
-from vslam.slam.geometry import orthonormalize, se3_exp
+from vslam.slam.geometry import orthonormalize
 
 __all__ = [
     "CHI2_MONO",
@@ -45,21 +46,28 @@ class PoseResult:
     n_inliers: int
 
 
+def _kernels() -> Any:
+    """The compiled kernels (numba is imported on first use, not with this module)."""
+    from vslam.slam.frontend import orb_kernels
+
+    return orb_kernels
+
+
+def _cam_row(cam: StereoCamera) -> F64:
+    """(fx, fy, cx, cy, bf): the intrinsics the kernels read."""
+    return np.array([cam.fx, cam.fy, cam.cx, cam.cy, cam.bf], dtype=np.float64)
+
+
 def _residuals(
     T_cw: F64, pw: F64, obs: F64, is_stereo: NDArray[np.bool_], cam: StereoCamera
 ) -> tuple[F64, F64, NDArray[np.bool_]]:
     """Residuals obs − proj (M,3) (third entry 0 for mono), camera points (M,3), z > 0 mask."""
-    pc = pw @ T_cw[:3, :3].T + T_cw[:3, 3]
-    z = pc[:, 2]
-    front = z > 1e-6
-    inv_z = 1.0 / np.where(front, z, 1.0)
-    u = cam.fx * pc[:, 0] * inv_z + cam.cx
-    v = cam.fy * pc[:, 1] * inv_z + cam.cy
-    ur = u - cam.bf * inv_z
-    e = np.empty((pw.shape[0], 3))
-    e[:, 0] = obs[:, 0] - u
-    e[:, 1] = obs[:, 1] - v
-    e[:, 2] = np.where(is_stereo, obs[:, 2] - ur, 0.0)
+    m = pw.shape[0]
+    e, pc, front = np.empty((m, 3)), np.empty((m, 3)), np.empty(m, dtype=bool)
+    _kernels()._pose_residuals(
+        np.ascontiguousarray(T_cw, dtype=np.float64), pw, obs, is_stereo, _cam_row(cam), e, pc,
+        front,
+    )
     return e, pc, front
 
 
@@ -91,54 +99,16 @@ def _normal_equations(
     active: NDArray[np.bool_],
     delta: F64 | None,
     cam: StereoCamera,
-    res: tuple[F64, F64, NDArray[np.bool_]] | None = None,
 ) -> tuple[F64, F64, float]:
-    """H (6,6), b (6,) and robust cost of the active observations at ``T_cw``; ``res`` is
-    :func:`_residuals` at ``T_cw`` when the caller already has it."""
-    e, pc, front = res if res is not None else _residuals(T_cw, pw, obs, is_stereo, cam)
-    act = active & front
-    e, pc, w_info = e[act], pc[act], info[act]
-    st = is_stereo[act]
-    chi2 = w_info * np.einsum("ij,ij->i", e, e)
-    if delta is not None:
-        d = delta[act]
-        r = np.sqrt(chi2)
-        w = np.where(r <= d, 1.0, d / np.maximum(r, 1e-12))
-        cost = float(np.where(r <= d, chi2, 2.0 * d * r - d * d).sum())
-    else:
-        w = np.ones_like(chi2)
-        cost = float(chi2.sum())
-    x, y, z = pc[:, 0], pc[:, 1], pc[:, 2]
-    iz = 1.0 / z
-    xz, yz = x * iz, y * iz
-    m = pc.shape[0]
-    # J = d(u, v, ur)/d(pc) · [I, -[pc]x] (left perturbation (rho, phi)), written out: (m,3,6)
-    J = np.empty((m, 3, 6))
-    fxz, fyz = cam.fx * iz, cam.fy * iz
-    J[:, 0, 0] = fxz
-    J[:, 0, 1] = 0.0
-    J[:, 0, 2] = -fxz * xz
-    J[:, 0, 3] = -cam.fx * xz * yz
-    J[:, 0, 4] = cam.fx * (1.0 + xz * xz)
-    J[:, 0, 5] = -cam.fx * yz
-    J[:, 1, 0] = 0.0
-    J[:, 1, 1] = fyz
-    J[:, 1, 2] = -fyz * yz
-    J[:, 1, 3] = -cam.fy * (1.0 + yz * yz)
-    J[:, 1, 4] = cam.fy * xz * yz
-    J[:, 1, 5] = cam.fy * xz
-    bz2 = cam.bf * iz * iz  # the right image's extra term on u: d(-bf/z)
-    J[:, 2, :] = J[:, 0, :]
-    J[:, 2, 2] += bz2
-    J[:, 2, 3] += bz2 * y
-    J[:, 2, 4] -= bz2 * x
-    J[~st, 2, :] = 0.0
-    # H = Σ w Jᵀ J and b = Σ w Jᵀ e as one (3m,6) product each (BLAS, no 3-operand einsum)
-    sw = np.sqrt(w * w_info)
-    A = (J * sw[:, None, None]).reshape(-1, 6)
-    H = A.T @ A
-    b = A.T @ (e * sw[:, None]).reshape(-1)
-    return H, b, cost
+    """H (6,6), b (6,) and robust cost of the active observations at ``T_cw`` (the compiled
+    kernels :func:`optimize_pose` iterates with, exposed for the derivative checks)."""
+    e, pc, front = _residuals(T_cw, pw, obs, is_stereo, cam)
+    d = np.zeros(pw.shape[0]) if delta is None else np.asarray(delta, dtype=np.float64)
+    k = _kernels()
+    H, b = k._pose_normal_equations(
+        e, pc, front, is_stereo, info, active, d, delta is not None, _cam_row(cam)
+    )
+    return H, b, _robust_cost(T_cw, pw, obs, is_stereo, info, active, delta, cam)
 
 
 def _robust_cost(
@@ -150,20 +120,12 @@ def _robust_cost(
     active: NDArray[np.bool_],
     delta: F64 | None,
     cam: StereoCamera,
-    res: tuple[F64, F64, NDArray[np.bool_]] | None = None,
 ) -> float:
-    """Robust cost at ``T_cw`` (+1e6 per active point behind the camera); ``res`` as in
-    :func:`_normal_equations`."""
-    e, _, front = res if res is not None else _residuals(T_cw, pw, obs, is_stereo, cam)
-    act = active & front
-    chi2 = info[act] * np.einsum("ij,ij->i", e[act], e[act])
-    if delta is None:
-        return float(chi2.sum()) + 1e6 * float((active & ~front).sum())
-    d = delta[act]
-    r = np.sqrt(chi2)
-    return float(np.where(r <= d, chi2, 2.0 * d * r - d * d).sum()) + 1e6 * float(
-        (active & ~front).sum()
-    )
+    """Robust (Huber at ``delta``; plain when None) cost at ``T_cw``, +1e6 per active point
+    behind the camera."""
+    e, _, front = _residuals(T_cw, pw, obs, is_stereo, cam)
+    d = np.zeros(pw.shape[0]) if delta is None else np.asarray(delta, dtype=np.float64)
+    return float(_kernels()._pose_cost(e, front, info, active, d, delta is not None))
 
 
 def optimize_pose(
@@ -181,52 +143,22 @@ def optimize_pose(
     """Optimise ``T_cw`` against fixed ``points_w`` (M,3) observed at ``obs`` (M,3).
 
     ``obs`` rows are ``(u_l, v, u_r)`` with ``u_r < 0`` meaning monocular. Returns the pose
-    and the inlier mask after the last re-classification.
+    and the inlier mask after the last re-classification. The loop runs compiled (one numba
+    call, GIL released): in numpy its ~400 small array operations per call cost more than the
+    arithmetic.
     """
     T = np.array(T_cw, dtype=np.float64)
-    pw = np.asarray(points_w, dtype=np.float64)
-    obs = np.asarray(obs, dtype=np.float64)
-    info = np.asarray(inv_sigma2, dtype=np.float64)
+    pw = np.ascontiguousarray(points_w, dtype=np.float64)
+    obs = np.ascontiguousarray(obs, dtype=np.float64)
+    info = np.ascontiguousarray(inv_sigma2, dtype=np.float64)
     m = pw.shape[0]
-    is_stereo = obs[:, 2] >= 0
-    thr = np.where(is_stereo, chi2_stereo, chi2_mono)
-    delta_all = np.sqrt(thr)
-    inlier = np.ones(m, dtype=bool)
     if m < 3:
         return PoseResult(T, np.zeros(m, bool), 0)
-    res = _residuals(T, pw, obs, is_stereo, camera)  # always the residuals at T
-    for rnd in range(rounds):
-        delta = delta_all if rnd < 2 else None
-        lam = 1e-4
-        cost = _robust_cost(T, pw, obs, is_stereo, info, inlier, delta, camera, res)
-        for _ in range(iterations):
-            # res at T comes from the accepted step's cost: residuals computed once per pose
-            H, b, _ = _normal_equations(T, pw, obs, is_stereo, info, inlier, delta, camera, res)
-            improved = False
-            for _try in range(6):
-                Hd = H + lam * np.diag(np.diag(H) + 1e-9)
-                try:
-                    step = np.linalg.solve(Hd, b)
-                except np.linalg.LinAlgError:
-                    lam *= 10.0
-                    continue
-                T_new = orthonormalize(se3_exp(step) @ T)
-                new_res = _residuals(T_new, pw, obs, is_stereo, camera)
-                new_cost = _robust_cost(
-                    T_new, pw, obs, is_stereo, info, inlier, delta, camera, new_res
-                )
-                if new_cost <= cost:
-                    T, cost, res = T_new, new_cost, new_res
-                    lam = max(lam * 0.1, 1e-7)
-                    improved = True
-                    break
-                lam *= 10.0
-            if not improved or float(np.abs(step).max()) < 1e-7:
-                break
-        chi2, _ = reprojection_chi2(T, pw, obs, info, camera, res)
-        inlier = chi2 <= thr
-        if inlier.sum() < 10:
-            break
+    is_stereo = obs[:, 2] >= 0
+    thr = np.where(is_stereo, chi2_stereo, chi2_mono)
+    T, inlier = _kernels().pose_levenberg_marquardt(
+        T, pw, obs, info, is_stereo, thr, _cam_row(camera), rounds, iterations
+    )
     return PoseResult(orthonormalize(T), inlier, int(inlier.sum()))
 
 
