@@ -75,9 +75,9 @@ def atlas() -> tuple[object, list[Map], MapMeta, KeyframeDatabase]:
     db = slam.mapper.database
     assert db is not None and slam.map.n_keyframes >= 5
     second = _hand_map(map_id=slam.map.map_id + 1, first_id=1000)
-    meta = MapMeta(seq.camera, settings_hash(settings), active_map=slam.map.map_id,
-                   vocabulary=vocabulary_id(db.vocab), place_order=place_order(db),
-                   extra={"uri": URI})
+    meta = MapMeta.of(seq.camera, settings, db, active_map=slam.map.map_id, extra={"uri": URI})
+    assert meta.settings_hash == settings_hash(settings)
+    assert meta.vocabulary == vocabulary_id(db.vocab) and meta.place_order == place_order(db)
     return slam, [slam.map, second], meta, db
 
 

@@ -40,6 +40,7 @@ from vslam.slam.backend.map_format import (
     vocabulary_id,
 )
 from vslam.slam.frontend.frame import Pyramid
+from vslam.slam.settings import Settings, settings_hash
 
 if TYPE_CHECKING:
     from vslam.slam.backend.keyframe_db import KeyframeDatabase
@@ -74,6 +75,26 @@ class MapMeta:
     place_order: tuple[int, ...] = ()
     #: Free JSON-serialisable notes (e.g. the sequence the map was built on).
     extra: Mapping[str, Any] = field(default_factory=dict)
+
+    @classmethod
+    def of(
+        cls,
+        camera: StereoCamera,
+        settings: Settings,
+        database: KeyframeDatabase | None = None,
+        active_map: int = 0,
+        extra: Mapping[str, Any] | None = None,
+    ) -> MapMeta:
+        """The meta of maps built with ``camera`` and ``settings`` and indexed in ``database``
+        (its vocabulary and row order; None: no place index)."""
+        return cls(
+            camera,
+            settings_hash(settings),
+            active_map,
+            None if database is None else vocabulary_id(database.vocab),
+            () if database is None else place_order(database),
+            dict(extra or {}),
+        )
 
 
 def place_order(database: KeyframeDatabase) -> tuple[int, ...]:
