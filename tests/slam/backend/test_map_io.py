@@ -200,6 +200,36 @@ def test_small_file_round_trip(small_file) -> None:
         _assert_same_map(a, b)
 
 
+
+def _grow(mp: Map, kf_id: int) -> None:
+    """Local mapping's edits on a map: a new keyframe observing old and new points, its
+    connections, a culled keyframe and dropped points."""
+    rng = np.random.default_rng(9)
+    pts = rng.uniform([-3, -2, 5], [3, 2, 12], (40, 3))
+    T = np.eye(4)
+    T[0, 3] = 0.6
+    kf, vis = observing_keyframe(kf_id, T, T, pts, rng, 0.3, CAM)
+    kf.map_id = mp.map_id
+    mp.add_keyframe(kf)
+    old = mp.point_ids()[:25]
+    mp.add_observations(kf, np.arange(min(25, len(vis))), old[: min(25, len(vis))])
+    new = np.arange(25, len(vis))
+    mp.create_points(kf, new, pts[vis[new]])
+    mp.update_connections(kf_id)
+    mp.erase_keyframe(kf_id - 3)
+    mp.erase_points(mp.point_ids()[::7])
+
+
+def test_a_loaded_map_grows_as_the_original(small_file) -> None:
+    """Mapping goes on in a loaded map exactly as in the map it was saved from."""
+    path, _ = small_file
+    loaded, _ = load_map(path)
+    original = _hand_map(1, 100)
+    for mp in (original, loaded[1]):
+        _grow(mp, 104)
+    _assert_same_map(original, loaded[1])
+    assert original.n_culled_keyframes == 2 and 104 in loaded[1].keyframes
+
 def test_truncated_files_are_refused(small_file, tmp_path: Path) -> None:
     path, _ = small_file
     data = path.read_bytes()
