@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from control_loop.report import ClosedLoopReport
+from reports.demo_defaults import DEMO_SEQUENCE, QUICK_GRID
 from reports.html import Report, build_report
 from tuning.sweep import SweepResult
 from vslam.errors import SettingsError
@@ -23,11 +24,6 @@ __all__ = ["DEMO_SEQUENCE", "QUICK_GRID", "DemoParams", "DemoResult", "run_demo"
 
 log = logging.getLogger(__name__)
 
-#: The sweep's sequence: ~5 m of the 19 m × 10 m lemniscate at 20 Hz (about 320 frames).
-DEMO_SEQUENCE = "synthetic:lemniscate?laps=0.08&seed=0"
-#: ``--quick``'s grid (4 cells), written to ``OUT/quick_grid.yaml``.
-QUICK_GRID = ("grid:\n  ORBextractor.nFeatures: [1000, 2000]\n"
-              "  Stereo.ThDepth: [40, 50]\nfixed:\n  ORBextractor.iniThFAST: 20\n")
 
 
 @dataclass(frozen=True)

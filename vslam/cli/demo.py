@@ -14,7 +14,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from reports.demo import DEMO_SEQUENCE
+from reports.demo_defaults import DEMO_SEQUENCE
 
 __all__ = ["DEMO_SEQUENCE", "register"]
 
