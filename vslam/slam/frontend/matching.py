@@ -7,8 +7,6 @@ uint64 words, ``np.bitwise_count``). Thresholds are ORB-SLAM's: ``TH_HIGH = 100`
 
 from __future__ import annotations
 
-import itertools
-
 import cv2
 import numpy as np
 from numpy.typing import NDArray
@@ -68,6 +66,31 @@ def _tree(xy: NDArray[np.float64]) -> cKDTree:
     return cKDTree(xy) if xy.shape[0] else cKDTree(np.zeros((1, 2)) + 1e9)
 
 
+class _RankCache:
+    """The last few feature sets' k-d-tree orders, so the searches of one frame (constant
+    velocity at 7 and 14 px, then the local map) build the tree once. Entries are compared by
+    content, and swapped in as one tuple (safe across the tracking and mapping threads)."""
+
+    def __init__(self, size: int = 4) -> None:
+        self.size = size
+        self.entries: tuple[tuple[NDArray[np.float64], I64], ...] = ()
+
+    def rank(self, xy: NDArray[np.float64], tree: cKDTree | None) -> I64:
+        """Position of each feature in the k-d tree's leaf order (its ball queries' order)."""
+        if tree is None:
+            for key, rank in self.entries:
+                if key.shape == xy.shape and np.array_equal(key, xy):
+                    return rank
+            tree = _tree(xy)
+        rank = np.empty(xy.shape[0], dtype=np.int64)
+        rank[tree.indices] = np.arange(xy.shape[0], dtype=np.int64)
+        self.entries = ((xy.copy(), rank), *self.entries[: self.size - 1])
+        return rank
+
+
+_RANKS = _RankCache()
+
+
 def search_by_projection(
     feat_xy: NDArray[np.float64],
     feat_octave: NDArray[np.int32],
@@ -93,54 +116,36 @@ def search_by_projection(
     Returns ``(point_idx, feature_idx, distance)``; each feature is used at most once (the
     closest descriptor wins). ``ratio`` rejects a best match whose distance exceeds
     ``ratio × second best`` at the same level (ORB-SLAM's local-map rule), or at any level
-    with ``ratio_any_level``.
+    with ``ratio_any_level``. Equal distances go to the feature a k-d-tree ball query
+    (``tree``, built on ``feat_xy`` when None) lists first; the search itself is one compiled
+    grid scan (:func:`.orb_kernels.projection_best_matches`): the ball query's Python lists
+    cost more than the matching.
     """
-    empty = (np.zeros(0, np.int64),) * 3
+    from vslam.slam.frontend import orb_kernels
+
     if uv.shape[0] == 0 or feat_xy.shape[0] == 0:
-        return empty
-    tree = tree if tree is not None else _tree(feat_xy)
-    lists = tree.query_ball_point(uv, r=radius, return_sorted=False)
-    lens = np.fromiter((len(x) for x in lists), dtype=np.int64, count=len(lists))
-    if lens.sum() == 0:
-        return empty
-    fi = np.fromiter(itertools.chain.from_iterable(lists), dtype=np.int64, count=int(lens.sum()))
-    pi = np.repeat(np.arange(uv.shape[0], dtype=np.int64), lens)
-    oc = feat_octave[fi]
-    ok = (oc >= min_level[pi]) & (oc <= max_level[pi])
-    if feat_free is not None:
-        ok &= feat_free[fi]
-    if u_right is not None and feat_u_right is not None:
-        fur = feat_u_right[fi]
-        ok &= (fur < 0) | (np.abs(u_right[pi] - fur) <= radius[pi])
-    pi, fi = pi[ok], fi[ok]
-    if pi.size == 0:
-        return empty
-    d = hamming(desc[pi], feat_desc[fi])
-    order = np.lexsort((d, pi))
-    pi, fi, d = pi[order], fi[order], d[order]
-    first = np.ones(pi.size, dtype=bool)
-    first[1:] = pi[1:] != pi[:-1]
-    best_idx = np.flatnonzero(first)
-    keep = d[best_idx] <= th
-    if ratio is not None:
-        # second-best at the same level, per point
-        has_second = np.zeros(best_idx.size, dtype=bool)
-        nxt = best_idx + 1
-        valid_nxt = nxt < pi.size
-        has_second[valid_nxt] = pi[nxt[valid_nxt]] == pi[best_idx[valid_nxt]]
-        sec = np.where(has_second, nxt, best_idx)
-        same_level = has_second & (
-            ratio_any_level | (feat_octave[fi[sec]] == feat_octave[fi[best_idx]])
-        )
-        keep &= ~(same_level & (d[best_idx] > ratio * d[sec]))
-    best_idx = best_idx[keep]
-    pi, fi, d = pi[best_idx], fi[best_idx], d[best_idx]
-    # one point per feature: the smallest distance wins
-    order = np.lexsort((d, fi))
-    pi, fi, d = pi[order], fi[order], d[order]
-    first = np.ones(fi.size, dtype=bool)
-    first[1:] = fi[1:] != fi[:-1]
-    return pi[first], fi[first], d[first]
+        return (np.zeros(0, np.int64),) * 3
+    xy = np.ascontiguousarray(feat_xy, dtype=np.float64)
+    m, n = uv.shape[0], xy.shape[0]
+    use_right = u_right is not None and feat_u_right is not None
+    return orb_kernels.projection_best_matches(
+        xy,
+        np.ascontiguousarray(feat_octave, dtype=np.int32),
+        np.ascontiguousarray(feat_desc, dtype=np.uint8).view(np.uint64),
+        np.ones(n, bool) if feat_free is None else np.ascontiguousarray(feat_free, dtype=bool),
+        np.ascontiguousarray(feat_u_right if use_right else np.zeros(n), dtype=np.float64),
+        _RANKS.rank(xy, tree),
+        np.ascontiguousarray(uv, dtype=np.float64),
+        np.ascontiguousarray(np.broadcast_to(radius, (m,)), dtype=np.float64),
+        np.ascontiguousarray(desc, dtype=np.uint8).view(np.uint64),
+        np.ascontiguousarray(np.broadcast_to(min_level, (m,)), dtype=np.int64),
+        np.ascontiguousarray(np.broadcast_to(max_level, (m,)), dtype=np.int64),
+        np.ascontiguousarray(u_right if use_right else np.zeros(m), dtype=np.float64),
+        use_right,
+        int(th),
+        -1.0 if ratio is None else float(ratio),
+        bool(ratio_any_level),
+    )
 
 
 def knn_match(

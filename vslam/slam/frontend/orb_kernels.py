@@ -482,3 +482,108 @@ def pose_levenberg_marquardt(
         if n_in < 10:
             break
     return T, inlier
+
+
+# --- search by projection (tracking's and fusion's descriptor search in a radius) -----------
+
+_M1 = np.uint64(0x5555555555555555)
+_M2 = np.uint64(0x3333333333333333)
+_M4 = np.uint64(0x0F0F0F0F0F0F0F0F)
+_H01 = np.uint64(0x0101010101010101)
+
+
+@numba.njit(cache=True, nogil=True)
+def _hamming_words(a: NDArray[np.uint64], b: NDArray[np.uint64]) -> int:
+    """Hamming distance of two descriptors viewed as four uint64 words (SWAR popcount)."""
+    n = 0
+    for k in range(4):
+        x = a[k] ^ b[k]
+        x = x - ((x >> np.uint64(1)) & _M1)
+        x = (x & _M2) + ((x >> np.uint64(2)) & _M2)
+        x = (x + (x >> np.uint64(4))) & _M4
+        n += int((x * _H01) >> np.uint64(56))
+    return n
+
+
+@numba.njit(cache=True, nogil=True)
+def _feature_grid(
+    xy: NDArray[np.float64], cell: float
+) -> tuple[NDArray[np.int64], NDArray[np.int64], float, float, int, int]:
+    """Features bucketed by a ``cell``-px grid: (start offsets, order, x0, y0, width, height)."""
+    n = xy.shape[0]
+    x0, y0 = xy[:, 0].min(), xy[:, 1].min()
+    gw = int((xy[:, 0].max() - x0) // cell) + 1
+    gh = int((xy[:, 1].max() - y0) // cell) + 1
+    cid = np.empty(n, dtype=np.int64)
+    start = np.zeros(gw * gh + 1, dtype=np.int64)
+    for i in range(n):
+        cid[i] = int((xy[i, 1] - y0) // cell) * gw + int((xy[i, 0] - x0) // cell)
+        start[cid[i] + 1] += 1
+    for c in range(gw * gh):
+        start[c + 1] += start[c]
+    fill = start[:-1].copy()
+    order = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        order[fill[cid[i]]] = i
+        fill[cid[i]] += 1
+    return start, order, x0, y0, gw, gh
+
+
+@numba.njit(cache=True, nogil=True)
+def projection_best_matches(
+    feat_xy: NDArray[np.float64], feat_octave: NDArray[np.int32], feat_desc: NDArray[np.uint64],
+    feat_ok: NDArray[np.bool_], feat_ur: NDArray[np.float64], rank: NDArray[np.int64],
+    uv: NDArray[np.float64], radius: NDArray[np.float64], desc: NDArray[np.uint64],
+    lo: NDArray[np.int64], hi: NDArray[np.int64], ur: NDArray[np.float64], use_right: bool,
+    th: int, ratio: float, ratio_any_level: bool,
+) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:
+    """Per point, the best feature within its radius (ties: lowest ``rank``) passing the octave,
+    free and right-coordinate tests, ``th`` and the ratio test (``ratio`` < 0: none) against
+    the runner-up; then one point per feature (smallest distance, then lowest point index).
+    Returns (point, feature, distance) sorted by feature.
+    """
+    n = feat_xy.shape[0]
+    start, order, x0, y0, gw, gh = _feature_grid(feat_xy, 16.0)
+    best_d = np.full(n, 1 << 30, dtype=np.int64)
+    best_p = np.full(n, -1, dtype=np.int64)
+    for p in range(uv.shape[0]):
+        u, v, r = uv[p, 0], uv[p, 1], radius[p]
+        cx0 = max(int(np.floor((u - r - x0) / 16.0)), 0)
+        cx1 = min(int(np.floor((u + r - x0) / 16.0)), gw - 1)
+        cy0 = max(int(np.floor((v - r - y0) / 16.0)), 0)
+        cy1 = min(int(np.floor((v + r - y0) / 16.0)), gh - 1)
+        d1, f1, d2, f2 = 1 << 30, -1, 1 << 30, -1
+        for cy in range(cy0, cy1 + 1):
+            for cx in range(cx0, cx1 + 1):
+                c = cy * gw + cx
+                for j in range(start[c], start[c + 1]):
+                    f = order[j]
+                    dx, dy = feat_xy[f, 0] - u, feat_xy[f, 1] - v
+                    if dx * dx + dy * dy > r * r or not feat_ok[f]:
+                        continue
+                    if feat_octave[f] < lo[p] or feat_octave[f] > hi[p]:
+                        continue
+                    if use_right and feat_ur[f] >= 0 and not abs(ur[p] - feat_ur[f]) <= r:
+                        continue
+                    d = _hamming_words(desc[p], feat_desc[f])
+                    if d < d1 or (d == d1 and rank[f] < rank[f1]):
+                        d2, f2, d1, f1 = d1, f1, d, f
+                    elif d < d2 or (d == d2 and rank[f] < rank[f2]):
+                        d2, f2 = d, f
+        if f1 < 0 or d1 > th:
+            continue
+        same_level = ratio_any_level or feat_octave[f2] == feat_octave[f1]
+        if ratio >= 0 and f2 >= 0 and same_level and d1 > ratio * d2:
+            continue
+        if d1 < best_d[f1]:
+            best_d[f1], best_p[f1] = d1, p
+    k = 0
+    for f in range(n):
+        k += best_p[f] >= 0
+    pi, fi, dd = np.empty(k, np.int64), np.empty(k, np.int64), np.empty(k, np.int64)
+    k = 0
+    for f in range(n):
+        if best_p[f] >= 0:
+            pi[k], fi[k], dd[k] = best_p[f], f, best_d[f]
+            k += 1
+    return pi, fi, dd
