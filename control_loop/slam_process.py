@@ -15,7 +15,9 @@ from __future__ import annotations
 import logging
 import math
 import multiprocessing as mp
+import multiprocessing.util as mp_util
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from multiprocessing.connection import Connection
 from typing import Any
@@ -115,27 +117,32 @@ def _serve(conn: Connection, spec: SlamSpec, track_times: Any) -> None:
         track_times[0] = start
 
     try:
-        while True:
-            try:
-                msg = conn.recv()
-            except (EOFError, OSError):  # the loop's process went away: stop
-                slam.close()
-                return
-            if msg[0] == "frame":
-                try:
-                    out = track_frame(world, slam, *msg[1:], on_track=mark)
-                    conn.send(("done", out, _state(slam)))
-                except Exception as exc:  # handed to the loop by wait()
-                    conn.send(("error", exc, None))
-            elif msg[0] == "snapshot":
-                conn.send(("snapshot", _snapshot(slam), _state(slam)))
-            else:  # "finish"
-                slam.close()
-                conn.send(("final", _snapshot(slam), _state(slam)))
-                return
+        while _answer(conn, conn.recv(), world, slam, mark):
+            pass
+    except (EOFError, OSError):  # the loop's process hung up: stop
+        slam.close()
     finally:
         world.close()
         _stop_children()
+
+
+def _answer(conn: Connection, msg: tuple[Any, ...], world: Any, slam: Any,
+            mark: Callable[[float, float], None]) -> bool:
+    """Answer one request (frame / snapshot / finish); False after "finish"."""
+    if msg[0] == "frame":
+        try:
+            out = track_frame(world, slam, *msg[1:], on_track=mark)
+        except Exception as exc:  # handed to the loop by wait()
+            conn.send(("error", exc, None))
+        else:
+            conn.send(("done", out, _state(slam)))
+        return True
+    if msg[0] == "snapshot":
+        conn.send(("snapshot", _snapshot(slam), _state(slam)))
+        return True
+    slam.close()
+    conn.send(("final", _snapshot(slam), _state(slam)))
+    return False
 
 
 def _stop_children(wait_s: float = 5.0) -> None:
@@ -149,6 +156,11 @@ def _stop_children(wait_s: float = 5.0) -> None:
             child.join(wait_s)
 
 
+def _hang_up(conn: Connection) -> None:
+    """Close the parent's end of the pipe (the worker process then stops)."""
+    conn.close()
+
+
 class SlamProcess:
     """Render + track in a worker process; the pose source's worker and SLAM (module doc)."""
 
@@ -160,6 +172,9 @@ class SlamProcess:
                                  name="slam-worker")  # not daemonic: its SLAM has a BA pool
         self._proc.start()
         child.close()
+        # An unclosed source must not hang the interpreter's exit (which joins the process
+        # after running these finalisers): hanging up the pipe makes the process stop.
+        mp_util.Finalize(self, _hang_up, args=(self._conn,), exitpriority=10)
         self._busy = False
         self._final: tuple[Trajectory, F64] | None = None
         self.n_maps, self.relocalizations, self.n_keyframes = 0, 0, 0
