@@ -151,18 +151,11 @@ def run_slam(
     Frames are then read ahead, so ``strict`` stops at the first frame tracked after the
     reader met the skipped one.
 
-    ``settings.deterministic`` runs local mapping and loop closing inline at each keyframe,
-    seeded from ``seed`` (None: 0), so the same call writes the same bytes; ``run.json``'s
-    ``mode`` says which mode ran. A real-time replay, which drops frames by the wall clock,
-    cannot repeat and is refused with it.
+    ``settings.deterministic`` runs the back-end inline at each keyframe, seeded from
+    ``seed`` (None: 0): the same call writes the same bytes (``run.json``'s ``mode``).
     """
     out = _output_folder(Path(out_dir))
-    speed = check_speed(realtime_speed) if realtime_speed is not None else None
-    if speed is not None and settings.deterministic:
-        raise SettingsError(
-            "--deterministic: not with --realtime (a real-time replay drops frames by the "
-            "wall clock, so it cannot repeat); drop one of the two"
-        )
+    speed = _replay_speed(realtime_speed, settings)
     _seed_rngs(seed)
     with _open(uri_or_sequence) as seq:
         camera = seq.camera
@@ -213,6 +206,19 @@ def _warn_camera_mismatch(settings: Settings, camera: StereoCamera) -> None:
             settings.source or "settings",
             mismatch,
         )
+
+
+def _replay_speed(realtime_speed: float | None, settings: Settings) -> float | None:
+    """The checked real-time replay speed (None: none); refused in a deterministic run, as a
+    replay drops frames by the wall clock and so cannot repeat."""
+    if realtime_speed is None:
+        return None
+    if settings.deterministic:
+        raise SettingsError(
+            "--deterministic: not with --realtime (a real-time replay drops frames by the "
+            "wall clock, so it cannot repeat); drop one of the two"
+        )
+    return check_speed(realtime_speed)
 
 
 def _strict_error(stopped: SkippedFrame | None, out: Path) -> str | None:
