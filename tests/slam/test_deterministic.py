@@ -66,6 +66,14 @@ def test_the_repeated_run_is_a_real_one(three_runs: list[RunResult]) -> None:
     assert 0.0 < s["ape_odom_rmse_truth"] < 0.02 and 0.0 < s["ape_kf_rmse_truth"] < 0.02
 
 
+def _schedule(slam: Slam) -> tuple[object, ...]:
+    """How a system runs: mode, seed, mapper thread, BA process, global BA, verify seed."""
+    closer = slam.loop_closer
+    assert closer is not None
+    return (slam.mode, slam.seed, slam.mapper.options.threaded, slam.mapper.worker.enabled,
+            closer.params.global_ba.mode, closer.params.seed)
+
+
 def test_deterministic_schedules_inline_and_seeds() -> None:
     """Deterministic: no mapper thread, no BA process, global BA inline, loop verification and
     the global generators seeded from ``seed`` (even when the options asked for a thread);
@@ -73,22 +81,13 @@ def test_deterministic_schedules_inline_and_seeds() -> None:
     cam = PlanarCorridor(n=2, step=0.25, seed=2).camera
     det = Slam(DET, cam, mapping_options=LocalMappingOptions(threaded=True), seed=5)
     try:
-        drawn = np.random.random()
-        assert drawn == np.random.RandomState(5).random_sample()
-        assert det.mode == "deterministic" and det.seed == 5
-        assert det.mapper.options.threaded is False and det.mapper.worker.enabled is False
-        assert det.loop_closer is not None
-        assert det.loop_closer.params.global_ba.mode == "inline"
-        assert det.loop_closer.params.seed == 5
+        assert np.random.random() == np.random.RandomState(5).random_sample()
+        assert _schedule(det) == ("deterministic", 5, False, False, "inline", 5)
     finally:
         det.close()
     conc = Slam(Settings(), cam, seed=5)
     try:
-        assert conc.mode == "concurrent" and conc.seed is None
-        assert conc.mapper.options.threaded is True and conc.mapper.worker.enabled is True
-        assert conc.loop_closer is not None
-        assert conc.loop_closer.params.global_ba.mode == "background"
-        assert conc.loop_closer.params.seed == 0
+        assert _schedule(conc) == ("concurrent", None, True, True, "background", 0)
     finally:
         conc.close()
 
