@@ -118,17 +118,17 @@ def search_by_projection(
     ``ratio × second best`` at the same level (ORB-SLAM's local-map rule), or at any level
     with ``ratio_any_level``. Equal distances go to the feature a k-d-tree ball query
     (``tree``, built on ``feat_xy`` when None) lists first; the search itself is one compiled
-    grid scan (:func:`.orb_kernels.projection_best_matches`): the ball query's Python lists
+    grid scan (:func:`.track_kernels.projection_best_matches`): the ball query's Python lists
     cost more than the matching.
     """
-    from vslam.slam.frontend import orb_kernels
+    from vslam.slam.frontend import track_kernels
 
     if uv.shape[0] == 0 or feat_xy.shape[0] == 0:
         return (np.zeros(0, np.int64),) * 3
     xy = np.ascontiguousarray(feat_xy, dtype=np.float64)
     m, n = uv.shape[0], xy.shape[0]
     use_right = u_right is not None and feat_u_right is not None
-    return orb_kernels.projection_best_matches(
+    return track_kernels.projection_best_matches(
         xy,
         np.ascontiguousarray(feat_octave, dtype=np.int32),
         np.ascontiguousarray(feat_desc, dtype=np.uint8).view(np.uint64),

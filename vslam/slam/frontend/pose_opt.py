@@ -5,7 +5,7 @@ each is weighted by its octave's inverse variance and robustified with a Huber k
 sqrt(χ²₀.₉₅) (7.815 for 3 dof, 5.991 for 2). Four rounds of Levenberg–Marquardt are run; after
 each, every observation is re-classified as inlier/outlier by its χ², outliers leave the next
 round, and the kernel is dropped after the second round, as ORB-SLAM's PoseOptimization does.
-The Levenberg–Marquardt loop is one compiled numba kernel (:mod:`.orb_kernels`).
+The Levenberg–Marquardt loop is one compiled numba kernel (:mod:`.track_kernels`).
 """
 
 from __future__ import annotations
@@ -48,9 +48,9 @@ class PoseResult:
 
 def _kernels() -> Any:
     """The compiled kernels (numba is imported on first use, not with this module)."""
-    from vslam.slam.frontend import orb_kernels
+    from vslam.slam.frontend import track_kernels
 
-    return orb_kernels
+    return track_kernels
 
 
 def _cam_row(cam: StereoCamera) -> F64:
@@ -64,7 +64,7 @@ def _residuals(
     """Residuals obs − proj (M,3) (third entry 0 for mono), camera points (M,3), z > 0 mask."""
     m = pw.shape[0]
     e, pc, front = np.empty((m, 3)), np.empty((m, 3)), np.empty(m, dtype=bool)
-    _kernels()._pose_residuals(
+    _kernels().pose_residuals(
         np.ascontiguousarray(T_cw, dtype=np.float64), pw, obs, is_stereo, _cam_row(cam), e, pc,
         front,
     )
@@ -105,7 +105,7 @@ def _normal_equations(
     e, pc, front = _residuals(T_cw, pw, obs, is_stereo, cam)
     d = np.zeros(pw.shape[0]) if delta is None else np.asarray(delta, dtype=np.float64)
     k = _kernels()
-    H, b = k._pose_normal_equations(
+    H, b = k.pose_normal_equations(
         e, pc, front, is_stereo, info, active, d, delta is not None, _cam_row(cam)
     )
     return H, b, _robust_cost(T_cw, pw, obs, is_stereo, info, active, delta, cam)
@@ -125,7 +125,7 @@ def _robust_cost(
     behind the camera."""
     e, _, front = _residuals(T_cw, pw, obs, is_stereo, cam)
     d = np.zeros(pw.shape[0]) if delta is None else np.asarray(delta, dtype=np.float64)
-    return float(_kernels()._pose_cost(e, front, info, active, d, delta is not None))
+    return float(_kernels().pose_cost(e, front, info, active, d, delta is not None))
 
 
 def optimize_pose(
