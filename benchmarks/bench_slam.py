@@ -5,6 +5,7 @@
     .venv/bin/python benchmarks/bench_slam.py --source 'synthetic:lemniscate?laps=0.3' --frames 0
     .venv/bin/python benchmarks/bench_slam.py --sync        # local mapping inline, not threaded
     .venv/bin/python benchmarks/bench_slam.py --set ORBextractor.nFeatures=1000 --no-local-ba
+    .venv/bin/python benchmarks/bench_slam.py --tracking-split   # pose opt / search / rest
 
 Frames are streamed; only ``Slam.track`` is timed (decoding/rendering is not). Issue 4's
 target is ≥ 15 frames/s median at 752×480 with nFeatures 2000; issue 5's that local mapping
@@ -62,6 +63,42 @@ def _standin_ms(orb: Any, frame: Any) -> float:
     return 1.6e3 * (time.perf_counter() - t0)
 
 
+class _TrackingSplit:
+    """Wall time of tracking's pose optimisation and projection searches per frame (issue 19):
+    wraps the names the tracking modules call (the mapper's fuse search is not counted)."""
+
+    def __init__(self) -> None:
+        from vslam.slam.frontend import local_map, motion_model, pose_opt
+
+        self.frame = {"pose": 0.0, "search": 0.0}
+        self.per_frame: dict[str, list[float]] = {"pose": [], "search": []}
+        pose_opt.optimize_pose = self._timed("pose", pose_opt.optimize_pose)
+        motion_model.search_by_projection = self._timed("search", motion_model.search_by_projection)
+        local_map.search_by_projection = self._timed("search", local_map.search_by_projection)
+
+    def _timed(self, key: str, fn: Any) -> Any:
+        def run(*a: Any, **kw: Any) -> Any:
+            t0 = time.perf_counter()
+            try:
+                return fn(*a, **kw)
+            finally:
+                self.frame[key] += 1e3 * (time.perf_counter() - t0)
+        return run
+
+    def end_frame(self) -> None:
+        """Close one frame's sums."""
+        for k, v in self.frame.items():
+            self.per_frame[k].append(v)
+            self.frame[k] = 0.0
+
+    def report(self, track: list[float]) -> None:
+        """Print p50/p95 of each part and of the rest of tracking."""
+        rest = list(np.subtract(track, np.add(self.per_frame["pose"], self.per_frame["search"])))
+        for k, v in (("pose optimisation", self.per_frame["pose"]),
+                     ("projection search", self.per_frame["search"]), ("rest of track", rest)):
+            print(f"    {k:18s} p50 {np.median(v):6.1f}  p95 {_pct(v, 95):6.1f} ms")
+
+
 def _pct(v: list[float], q: float) -> float:
     return float(np.percentile(v, q)) if v else float("nan")
 
@@ -88,7 +125,10 @@ def main() -> None:
                     help="skip the ORB-SLAM3 stand-in timing (two cv2 ORB calls per frame)")
     ap.add_argument("--ba-in-thread", action="store_true",
                     help="threaded mapping with the BA in the mapper thread, not a worker process")
+    ap.add_argument("--tracking-split", action="store_true",
+                    help="also time tracking's pose optimisation and projection searches")
     args = ap.parse_args()
+    split = _TrackingSplit() if args.tracking_split else None
     frames, camera, gt, closer = _stream(args.source, args.frames)
     settings = apply_overrides(Settings(), args.overrides)
     if args.no_loop_closure:
@@ -108,6 +148,8 @@ def main() -> None:
         slam.track(f)
         wall += time.perf_counter() - t0
         n += 1
+        if split is not None:
+            split.end_frame()
         rss.append(proc.memory_info().rss / 2**20)
         if not args.no_standin:
             standin.append(_standin_ms(orb, f))
@@ -132,6 +174,8 @@ def main() -> None:
     for k in ("extract", "stereo", "track"):
         v = tm[k]
         print(f"  {k:8s} p50 {np.median(v):6.1f}  p95 {_pct(v, 95):6.1f}  max {max(v):6.1f}")
+    if split is not None:
+        split.report(tm["track"])
     if standin:
         st = float(np.median(standin))
         print(f"  ORB-SLAM3 stand-in (1.6 x two sequential cv2.ORB_create(nFeatures) calls on the "
