@@ -159,6 +159,8 @@ def run_slam(
     _seed_rngs(seed)
     with _open(uri_or_sequence) as seq:
         camera = seq.camera
+        _check_reference(reference, getattr(seq, "uri", str(uri_or_sequence)),
+                         getattr(seq, "ins", None))  # before tracking, not after
         _warn_camera_mismatch(settings, camera)
         skips = _SkipWatch(seq)
         stopped = skips.first_new() if strict else None  # dropped when the sequence opened
@@ -340,6 +342,14 @@ def _write_trajectories(slam: Slam, out: Path) -> tuple[Trajectory, Trajectory, 
     return online, kfs, final
 
 
+def _check_reference(reference: str, uri: str, ins: Trajectory | None) -> None:
+    """Refuse a ``reference`` that is unknown or names an INS the sequence does not have."""
+    if reference not in ("auto", "ins", "truth"):
+        raise SettingsError(f"reference: expected auto, ins or truth, got {reference!r}")
+    if reference == "ins" and ins is None:
+        raise SettingsError(f"{uri}: --reference ins but the sequence has no INS channel")
+
+
 def _score(
     reference: str,
     uri: str,
@@ -353,10 +363,7 @@ def _score(
     that is the INS); writes ground_truth.tum / ins.tum. (INS used, the reference, figures)."""
     from vslam.io import write_trajectory
 
-    if reference not in ("auto", "ins", "truth"):
-        raise SettingsError(f"reference: expected auto, ins or truth, got {reference!r}")
-    if reference == "ins" and ins is None:
-        raise SettingsError(f"{uri}: --reference ins but the sequence has no INS channel")
+    _check_reference(reference, uri, ins)
     use_ins = ins is not None and reference != "truth"
     scored = ins if use_ins else gt
     figures = _metrics(scored, online, kfs)
