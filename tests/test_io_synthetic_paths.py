@@ -17,8 +17,8 @@ def _lap_length(length: float, width: float) -> float:
     def speed(s: float) -> float:
         return math.hypot(0.5 * length * math.cos(s), width * math.cos(2.0 * s))
 
-    return sum(quad(speed, k * math.pi / 2, (k + 1) * math.pi / 2, epsabs=1e-13,
-                    epsrel=1e-14)[0] for k in range(4))
+    return sum(quad(speed, k * math.pi / 2, (k + 1) * math.pi / 2, epsabs=1e-12, limit=200,
+                    epsrel=1e-12)[0] for k in range(4))
 
 
 def test_lap_length_matches_quadrature_at_both_table_sizes() -> None:
