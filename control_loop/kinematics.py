@@ -74,6 +74,13 @@ class SkidSteerKinematics:
         r, c = self.wheel_radius, self.half_track
         return np.stack([(v_ + c * w_) / r, (v_ - c * w_) / r], axis=-1)
 
+    def wheel_speeds_for_rates(self, poses: ArrayLike, rates: ArrayLike) -> FloatArray:
+        """J⁺ of pose rates (..., 3) at poses (..., 3): the body twist v = ẋ cos α + ẏ sin α,
+        ω = α̇, then :meth:`wheel_speeds` (the lateral rate is dropped: skid-steer has none)."""
+        a = np.asarray(poses, dtype=np.float64)[..., 2]
+        r = np.asarray(rates, dtype=np.float64)
+        return self.wheel_speeds(r[..., 0] * np.cos(a) + r[..., 1] * np.sin(a), r[..., 2])
+
     def se2_rate(self, pose: ArrayLike, theta_dot: ArrayLike) -> FloatArray:
         """ẋ = Ad_G·J·θ̇ = (v cos α, v sin α, ω) for poses (..., 3), no slip, vectorised."""
         a = np.asarray(pose, dtype=np.float64)[..., 2]

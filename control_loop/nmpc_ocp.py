@@ -204,10 +204,8 @@ def ocp_cost(
 
 def reference_controls(p: NmpcParams, ref_states: FloatArray, ref_rates: FloatArray) -> FloatArray:
     """θ̇ʳ = J⁺ (v, 0, ω) from the reference rates, clipped to the box (cold start guess)."""
-    a = ref_states[:-1, 2]
-    v = ref_rates[:-1, 0] * np.cos(a) + ref_rates[:-1, 1] * np.sin(a)
-    w = ref_rates[:-1, 2]
-    return np.clip(p.kinematics.wheel_speeds(v, w), p.theta_dot_min, p.theta_dot_max)
+    return np.clip(p.kinematics.wheel_speeds_for_rates(ref_states[:-1], ref_rates[:-1]),
+                   p.theta_dot_min, p.theta_dot_max)
 
 
 def next_period(p: NmpcParams, elapsed_s: float | None) -> float:

@@ -9,6 +9,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from control_loop.kinematics import SkidSteerKinematics
 from control_loop.plant import FloatArray
 from vslam.errors import ControlError
 from vslam.io.synthetic.paths import Lemniscate
@@ -75,12 +76,7 @@ def inverse_kinematics(
 ) -> FloatArray:
     """θ̇ = J⁺·(v, 0, ω) (n, 2) for poses (n, 3) and pose rates (n, 3): the body twist is
     v = ẋ cos α + ẏ sin α, ω = α̇, and J⁺ gives θ̇_R = (v + cω)/r, θ̇_L = (v − cω)/r."""
-    a = states[..., 2]
-    v = rates[..., 0] * np.cos(a) + rates[..., 1] * np.sin(a)
-    w = rates[..., 2]
-    return np.stack(
-        [(v + half_track * w) / wheel_radius, (v - half_track * w) / wheel_radius], axis=-1
-    )
+    return SkidSteerKinematics(wheel_radius, half_track).wheel_speeds_for_rates(states, rates)
 
 
 class ReferencePath:
