@@ -29,6 +29,7 @@ from tuning.tables import (
     cells_from_summary,
     column,
     format_cell,
+    rank_columns,
     reps_differ,
     row_texts,
     tables_by_depth,
@@ -63,8 +64,7 @@ def _mark(rank: Ranking | None, cell: CellSummary) -> tuple[str, str]:
 
 def sweep_table(cells: Sequence[CellSummary], title: str) -> dict[str, Any]:
     """One table; a column's best cell marked only when it beats the runner-up (Welch)."""
-    ranks = {c.summary_key: _rank(cells, c.summary_key, c.better) for c in COLUMNS
-             if c.better in ("low", "high") and len(cells) > 1}
+    ranks = rank_columns(cells, COLUMNS, label=lambda c: cell_label(c.settings))
     show_n = reps_differ(cells)  # (n=k) where the cells' repetition counts differ
     rows = []
     for cell in cells:

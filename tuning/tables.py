@@ -12,7 +12,7 @@ import csv
 import io
 import math
 from collections import defaultdict
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -262,12 +262,15 @@ def cell_name(c: CellSummary, cells: Sequence[CellSummary] = ()) -> str:
 
 
 def rank_columns(cells: Sequence[CellSummary], columns: Sequence[Column] = COLUMNS,
-                 alpha: float = ALPHA) -> dict[str, Ranking]:
-    """Welch's verdict (best or tie) per ranked column; none for a table of one cell."""
+                 alpha: float = ALPHA, label: Callable[[CellSummary], str] | None = None
+                 ) -> dict[str, Ranking]:
+    """Welch's verdict (best or tie) per ranked column; none for a table of one cell.
+    ``label`` names a cell in the verdicts (default :func:`cell_name` among ``cells``)."""
     if len(cells) < 2:
         return {}
-    return {col.summary_key: rank_cells(cells, col.summary_key, col.better,
-                                        label=lambda c: cell_name(c, cells), alpha=alpha)
+    name = label or (lambda c: cell_name(c, cells))
+    return {col.summary_key: rank_cells(cells, col.summary_key, col.better, label=name,
+                                        alpha=alpha)
             for col in columns if col.better in ("low", "high")}
 
 
