@@ -5,6 +5,7 @@ command helpers. The problem itself is stated in :mod:`control_loop.nmpc`."""
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import Any, Literal, Protocol
@@ -126,7 +127,7 @@ class NmpcParams:
         """Settings whose model geometry is ``robot``'s (other fields from ``kwargs``)."""
         return cls(wheel_radius=robot.wheel_radius, half_track=robot.half_track, **kwargs)
 
-    @property
+    @functools.cached_property
     def kinematics(self) -> SkidSteerKinematics:
         """The prediction model's skid-steer equations on this geometry."""
         return SkidSteerKinematics(self.wheel_radius, self.half_track)
