@@ -33,7 +33,7 @@ from control_loop.plant import FloatArray
 from control_loop.thresholds import CHI2_3DOF_1E4
 from vslam.errors import ControlError
 
-__all__ = ["PoseGateParams", "PoseMonitor", "PoseNoise", "source_noise"]
+__all__ = ["CHI2_3DOF_1E4", "PoseGateParams", "PoseMonitor", "PoseNoise", "source_noise"]
 
 
 @dataclass(frozen=True)

@@ -21,9 +21,10 @@ from enum import IntEnum
 import numpy as np
 
 from control_loop.plant import FloatArray
+from control_loop.thresholds import MARGIN_SIGMAS  # re-exported: its home before thresholds
 from vslam.errors import ControlError
 
-__all__ = ["SafetyParams", "SafetySupervisor", "SupervisorState", "Transition"]
+__all__ = ["MARGIN_SIGMAS", "SafetyParams", "SafetySupervisor", "SupervisorState", "Transition"]
 
 _LOG = logging.getLogger(__name__)
 
