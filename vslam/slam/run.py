@@ -28,7 +28,7 @@ from vslam.io.sequences import SkippedFrame
 from vslam.sequence import StereoSequence
 from vslam.slam.resources import ResourceMonitor
 from vslam.slam.settings import Settings, settings_hash
-from vslam.slam.system import Pose, Slam
+from vslam.slam.system import Pose, Slam, seed_global_rngs
 from vslam.trajectory import Trajectory
 
 __all__ = ["ResourceMonitor", "RunResult", "camera_mismatch", "run_slam"]
@@ -159,8 +159,9 @@ def run_slam(
     _seed_rngs(seed)
     with _open(uri_or_sequence) as seq:
         camera = seq.camera
-        _check_reference(reference, getattr(seq, "uri", str(uri_or_sequence)),
-                         getattr(seq, "ins", None))  # before tracking, not after
+        ins = getattr(seq, "ins", None)
+        uri = getattr(seq, "uri", str(uri_or_sequence))
+        _check_reference(reference, uri, ins)  # before tracking, not after
         _warn_camera_mismatch(settings, camera)
         skips = _SkipWatch(seq)
         stopped = skips.first_new() if strict else None  # dropped when the sequence opened
@@ -174,8 +175,6 @@ def run_slam(
         if rr_log is not None:
             rr_log.close()
         gt = seq.ground_truth
-        ins = getattr(seq, "ins", None)
-        uri = getattr(seq, "uri", str(uri_or_sequence))
     online, kfs, final = _write_trajectories(slam, out)
     use_ins, scored, figures = _score(reference, uri, gt, ins, online, kfs, out)
     error = _strict_error(run.stopped, out)
@@ -236,10 +235,7 @@ def _strict_error(stopped: SkippedFrame | None, out: Path) -> str | None:
 def _seed_rngs(seed: int | None) -> None:
     """Seed OpenCV's and numpy's global generators (RANSAC) when a seed is given."""
     if seed is not None:
-        import cv2
-
-        cv2.setRNGSeed(int(seed))
-        np.random.seed(int(seed) % 2**32)
+        seed_global_rngs(seed)
 
 
 def _open(uri_or_sequence: str | StereoSequence) -> AbstractContextManager[Any]:
@@ -360,10 +356,10 @@ def _score(
     out: Path,
 ) -> tuple[bool, Trajectory | None, dict[str, Any]]:
     """APE/RPE against the reference picked by ``reference`` (and against exact truth too when
-    that is the INS); writes ground_truth.tum / ins.tum. (INS used, the reference, figures)."""
+    that is the INS); writes ground_truth.tum / ins.tum. (INS used, the reference, figures).
+    ``reference`` was checked (:func:`_check_reference`) before tracking."""
     from vslam.io import write_trajectory
 
-    _check_reference(reference, uri, ins)
     use_ins = ins is not None and reference != "truth"
     scored = ins if use_ins else gt
     figures = _metrics(scored, online, kfs)

@@ -95,15 +95,21 @@ def _make_loop_closer(
         ) from err
 
 
-def deterministic_seed(seed: int | None) -> int:
-    """The seed of a deterministic run: ``seed`` (0 when none was given), folded into the
-    32 bits numpy's global generator takes; OpenCV's and numpy's generators are seeded."""
+def seed_global_rngs(seed: int) -> int:
+    """Seed OpenCV's and numpy's global generators from ``seed`` folded into 32 bits (numpy's
+    unsigned seed; OpenCV takes the same bits as a signed C int). Returns the folded seed."""
     import cv2
 
-    s = 0 if seed is None else int(seed) % 2**32
-    cv2.setRNGSeed(s)
+    s = int(seed) % 2**32
+    cv2.setRNGSeed(s - 2**32 if s >= 2**31 else s)
     np.random.seed(s)
     return s
+
+
+def deterministic_seed(seed: int | None) -> int:
+    """The seed of a deterministic run: ``seed`` (0 when none was given), folded into 32 bits;
+    OpenCV's and numpy's generators are seeded (:func:`seed_global_rngs`)."""
+    return seed_global_rngs(0 if seed is None else seed)
 
 
 def _timings(mapper: LocalMapper, tracker: Tracker) -> dict[str, list[float]]:
