@@ -17,7 +17,7 @@ from vslam.errors import SettingsError
 from vslam.slam.backend.local_mapping import LocalMappingOptions
 from vslam.slam.run import RunResult, run_slam
 from vslam.slam.settings import Settings, settings_hash
-from vslam.slam.system import Slam
+from vslam.slam.system import Slam, deterministic_seed
 
 #: 30 frames of the built-in world at a small image size (about 4 s a run on a free core).
 SEQ = "synthetic:lemniscate?laps=0.05&speed=1&rate=10&width=480&height=320"
@@ -124,3 +124,17 @@ def test_kitti_clip_repeats_byte_for_byte(shared_data: Path, tmp_path: Path) -> 
     assert a.summary["mode"] == "deterministic"
     assert a.summary["tracked_frames"] == a.summary["frames"] == 51
     assert a.summary["ape_odom_rmse"] <= 0.10
+
+
+@pytest.mark.parametrize("seed", [-1, 2**31, 2**32 + 7])
+def test_seed_outside_c_int_seeds_both_generators(seed: int) -> None:
+    """A seed outside OpenCV's C int is folded into 32 bits, not a crash: numpy gets the
+    unsigned bits, OpenCV the same bits read as a signed int (two's complement)."""
+    s = seed % 2**32
+    np.random.seed(s)
+    want_np = np.random.rand(3)
+    cv2.setRNGSeed(s - 2**32 if s >= 2**31 else s)
+    want_cv = cv2.randu(np.zeros(3), 0.0, 1.0).copy()
+    assert deterministic_seed(seed) == s
+    assert np.array_equal(np.random.rand(3), want_np)
+    assert np.array_equal(cv2.randu(np.zeros(3), 0.0, 1.0), want_cv)
