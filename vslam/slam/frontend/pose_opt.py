@@ -108,7 +108,7 @@ def _normal_equations(
     H, b = k.pose_normal_equations(
         e, pc, front, is_stereo, info, active, d, delta is not None, _cam_row(cam)
     )
-    return H, b, _robust_cost(T_cw, pw, obs, is_stereo, info, active, delta, cam)
+    return H, b, float(k.pose_cost(e, front, info, active, d, delta is not None))
 
 
 def _robust_cost(
