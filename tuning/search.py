@@ -28,7 +28,7 @@ from tuning.sweep import check_counts, validate_sequences
 from tuning.tables import COLUMNS, CellSummary, summarize
 from vslam.errors import SettingsError
 
-__all__ = ["OBJECTIVE_ALIASES", "SearchResult", "Trial", "non_dominated", "parse_objectives",
+__all__ = ["OBJECTIVE_ALIASES", "SearchResult", "Trial", "parse_objectives",
            "run_search", "write_front"]
 
 log = logging.getLogger(__name__)
@@ -79,19 +79,6 @@ def parse_objectives(text: str, flag: str = "--objectives") -> tuple[str, ...]:
 def _direction(key: str) -> str:
     """optuna direction of a summary column (``fps`` up, errors and load down)."""
     return "maximize" if _BETTER.get(key) == "high" else "minimize"
-
-
-def non_dominated(points: Sequence[Sequence[float]], directions: Sequence[str]) -> list[int]:
-    """Indices of the points no other point dominates (plain O(n²) filter, numpy-free)."""
-    sign = [1.0 if d == "minimize" else -1.0 for d in directions]
-    pts = [[s * v for s, v in zip(sign, p, strict=True)] for p in points]
-    keep = []
-    for i, p in enumerate(pts):
-        dominated = any(all(a <= b for a, b in zip(q, p, strict=True)) and q != p
-                        for j, q in enumerate(pts) if j != i)
-        if not dominated:
-            keep.append(i)
-    return keep
 
 
 def _study_name(space: SearchSpace, sequences: Sequence[str], objectives: Sequence[str],
