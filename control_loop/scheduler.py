@@ -113,6 +113,16 @@ class SchedulerParams:
         if self.log_every < 1:
             raise ControlError(f"SchedulerParams.log_every: expected >= 1, got {self.log_every}")
 
+    @property
+    def nmpc_every(self) -> int:
+        """Physics steps between high-level updates."""
+        return round(self.nmpc_period_s / self.dt)
+
+    @property
+    def lowlevel_every(self) -> int:
+        """Physics steps between supervisor + low-level updates."""
+        return round(self.lowlevel_period_s / self.dt)
+
 
 @dataclass(frozen=True)
 class LoopLog:
@@ -183,8 +193,7 @@ def run_closed_loop(
     dt = p.dt
     t_end = reference.duration + p.settle_s
     n_steps = math.ceil(t_end / dt)
-    k_nmpc = round(p.nmpc_period_s / dt)
-    k_ll = round(p.lowlevel_period_s / dt)
+    k_nmpc, k_ll = p.nmpc_every, p.lowlevel_every
     st = _Stages.build(robot, drives, low_level, reference, supervisor, pose_source, nmpc, p,
                        n_steps, pose_gate)
     wheels, poses, high, act, monitor = st.wheels, st.poses, st.high, st.act, st.poses.monitor
@@ -260,13 +269,11 @@ class _Stages:
             robot.params.kinematics,
             predict=p.predict_pose,
         )
-        k_nmpc = round(p.nmpc_period_s / p.dt)
-        k_ll = round(p.lowlevel_period_s / p.dt)
         return _Stages(
             wheels=WheelSensors(drives, p.wheel_noise_std, n_steps, p.seed),
             poses=PosePredictor(pose_source, monitor),
-            high=HighLevel(nmpc, reference, n_steps // k_nmpc + 2),
-            act=Actuation(supervisor, low_level, p.zero_speed_cmd, k_ll * p.dt),
+            high=HighLevel(nmpc, reference, n_steps // p.nmpc_every + 2),
+            act=Actuation(supervisor, low_level, p.zero_speed_cmd, p.lowlevel_every * p.dt),
             rec=LoopRecorder(n_steps // p.log_every + 2),
         )
 
