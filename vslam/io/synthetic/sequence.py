@@ -429,8 +429,7 @@ class SyntheticSequence(BaseSequence):
                                 f"{float(self.path.timestamps[-1]):.6g} s is more than "
                                 f"{MAX_PATH_SAMPLES} INS samples; lower ins_rate or shorten it")
         t_ins = np.arange(0.0, float(self.path.timestamps[-1]) + 1e-9, 1.0 / config.ins_rate)
-        bx, by, byaw = self.base_at(t_ins)
-        ins_base = self._body(t_ins) if self._rough else robot_poses(bx, by, byaw)
+        ins_base = self._body(t_ins) if self._rough else robot_poses(*self.base_at(t_ins))
         self.ins = ins_camera_trajectory(ins_base, t_ins,
                                          self.mount.T_base_cleft(), noise, config.seed,
                                          config.ins_rate)
