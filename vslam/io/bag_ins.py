@@ -124,14 +124,16 @@ def _fix_frame(reader: Any, topic: str) -> str:
 
 
 def read_ins_trajectory(path: str | Path, fix_topic: str, orientation_topic: str,
-                        camera_frame: str) -> Trajectory:
+                        camera_frame: str, reader: Any = None) -> Trajectory:
     """The INS as poses of ``camera_frame`` in local ENU (origin: the first valid fix).
 
     Raises FormatError when no fix is valid or the orientation does not overlap the fixes.
     Without a ``/tf_static`` chain from the fix's frame to ``camera_frame`` the INS frame is
-    used as is, with a warning (the lever arm then biases APE by its length)."""
+    used as is, with a warning (the lever arm then biases APE by its length). ``reader``: the
+    bag already open (left open), else it is opened and closed here."""
     path = Path(path)
-    reader = open_reader(path)
+    own = reader is None
+    reader = open_reader(path) if own else reader
     try:
         base = _read_fix(path, reader, fix_topic, orientation_topic)
         frame = _fix_frame(reader, fix_topic)
@@ -142,7 +144,8 @@ def read_ins_trajectory(path: str | Path, fix_topic: str, orientation_topic: str
         raise FormatError(f"{path}#{fix_topic}: cannot read the INS (truncated or corrupt "
                           f"bag?): {err}") from err
     finally:
-        reader.close()
+        if own:
+            reader.close()
     if lever is None:
         log.warning("%s: no /tf_static chain from the INS frame %r to the camera frame %r: the "
                     "INS is scored as if it were the camera (lever arm ignored)", path, frame,

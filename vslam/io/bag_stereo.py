@@ -304,7 +304,8 @@ class BagStereoSequence(BaseSequence):
         self.ins_topic: str | None = None
         picked = find_ins_topics(str(self.path), self._types, ins, orientation)
         if picked is not None:
-            self.ins = read_ins_trajectory(self.path, picked[0], picked[1], self.left_frame)
+            self.ins = read_ins_trajectory(self.path, picked[0], picked[1], self.left_frame,
+                                           reader=self._reader)
             self.ins_topic = picked[0]
 
     def _calibration_from_info(
