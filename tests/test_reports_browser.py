@@ -110,13 +110,20 @@ class Browser:
         probe = ("JSON.stringify({title: document.title, ready: document.readyState,"
                  " images: Array.from(document.images).map(i => ({src: i.getAttribute('src'),"
                  " ok: i.complete && i.naturalWidth > 0, w: i.naturalWidth}))})")
-        rid = self.send("Runtime.evaluate", expression=probe, returnByValue=True)
+        # A load event left over from an earlier navigation can arrive first: probe until the
+        # document this navigation opened is complete (or the timeout passes).
         result: dict[str, Any] = {}
-        for msg in self.events(time.monotonic() + timeout):
-            errors += _console_errors(msg)
-            if msg.get("id") == rid:
-                result = json.loads(msg["result"]["result"]["value"])
+        until = time.monotonic() + timeout
+        while time.monotonic() < until:
+            rid = self.send("Runtime.evaluate", expression=probe, returnByValue=True)
+            for msg in self.events(until):
+                errors += _console_errors(msg)
+                if msg.get("id") == rid:
+                    result = json.loads(msg["result"]["result"]["value"])
+                    break
+            if not loaded or result.get("ready") == "complete":
                 break
+            time.sleep(0.05)
         return PageLoad(loaded and result.get("ready") == "complete", result.get("title", ""),
                         result.get("images", []), errors)
 
