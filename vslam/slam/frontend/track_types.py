@@ -26,7 +26,8 @@ class TrackerOptions:
     projection search (ORB-SLAM: none). ``reloc_keyframe_lockout``: frames after a
     relocalisation without new keyframes (ORB-SLAM: one second; inline mapping needs fewer).
     ``map_descriptors_for_last_frame``: match the last frame's map points by the map point's
-    descriptor (ORB-SLAM) rather than the last observation's.
+    descriptor (ORB-SLAM) rather than the last observation's. ``localization_only``: ORB-SLAM3's
+    localisation mode: track against the map, add no keyframes or points, never start a map.
     """
 
     min_new_points: int = 100
@@ -36,6 +37,7 @@ class TrackerOptions:
     reloc_keyframe_lockout: int = 2
     map_descriptors_for_last_frame: bool = True
     triangulation_neighbours: int = 6
+    localization_only: bool = False
 
 
 class TrackState(Enum):

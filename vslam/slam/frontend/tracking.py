@@ -206,7 +206,7 @@ class Tracker:
             return self._after_success(frame, fid, relocalized=True)
         self.lost_frames += 1
         self.lost_in_row += 1
-        if self.lost_in_row >= self.settings.max_lost_frames:
+        if self.lost_in_row >= self.settings.max_lost_frames and not self.options.localization_only:
             self._start_new_map()
         return TrackResult(None, TrackState.LOST)
 
@@ -321,10 +321,9 @@ class Tracker:
         """Abandon the active map and start a new one from the last good pose."""
         self.new_maps += 1
         self.new_map_frames.append(self.n_frames)
-        log.warning(
-            "relocalisation failed %d times: starting map %d", self.lost_in_row, self.map.map_id + 1
-        )
-        self.map = Map(self.pyramid, map_id=self.map.map_id + 1, lock=self.lock)
+        new_id = max(m.map_id for m in self.maps) + 1  # unique after a loaded Atlas too
+        log.warning("relocalisation failed %d times: starting map %d", self.lost_in_row, new_id)
+        self.map = Map(self.pyramid, map_id=new_id, lock=self.lock)
         self.maps.append(self.map)
         self.state = TrackState.NOT_INITIALIZED
         self.last_frame = None
@@ -451,7 +450,7 @@ class Tracker:
         self.lost_in_row = 0
         is_kf = False
         map_ms = 0.0
-        if self._need_keyframe(frame, fid):
+        if not self.options.localization_only and self._need_keyframe(frame, fid):
             t0 = time.perf_counter()
             self._create_keyframe(frame, fid)
             map_ms = (time.perf_counter() - t0) * 1e3
