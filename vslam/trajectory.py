@@ -14,12 +14,20 @@ from scipy.spatial.transform import Rotation
 
 from vslam.errors import TrajectoryError
 
-__all__ = ["UNIT_QUAT_TOL", "Trajectory", "matrices_to_pq", "pq_to_matrices"]
+__all__ = ["UNIT_QUAT_TOL", "Trajectory", "first_non_unit", "matrices_to_pq", "pq_to_matrices"]
 
 #: |‖q‖ − 1| above this is rejected as a non-unit quaternion; below it q is renormalised.
 UNIT_QUAT_TOL = 1e-3
 
 F64 = NDArray[np.float64]
+
+
+def first_non_unit(quaternions: F64) -> tuple[F64, int | None]:
+    """Norms of (N,4) quaternions and the first row off unit by more than UNIT_QUAT_TOL (or
+    None): the one unit check every reader and the Trajectory constructor share."""
+    norms = np.linalg.norm(quaternions, axis=1)
+    off = np.abs(norms - 1.0) > UNIT_QUAT_TOL
+    return norms, (int(np.argmax(off)) if off.any() else None)
 
 
 def _rot(quaternions: F64) -> Rotation:
@@ -79,10 +87,8 @@ class Trajectory:
                     f"{label}: non-finite {what} at pose {int(np.argmax(bad))}"
                 )
         if n:
-            norms = np.linalg.norm(q, axis=1)
-            off = np.abs(norms - 1.0) > UNIT_QUAT_TOL
-            if off.any():
-                i = int(np.argmax(off))
+            norms, i = first_non_unit(q)
+            if i is not None:
                 raise TrajectoryError(
                     f"{label}: quaternion at pose {i} has norm {norms[i]:.6f}, expected 1"
                 )

@@ -26,7 +26,7 @@ from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation, Slerp
 
 from vslam.errors import FormatError, InputFileError, VslamError
-from vslam.trajectory import UNIT_QUAT_TOL, Trajectory
+from vslam.trajectory import Trajectory, first_non_unit
 
 __all__ = [
     "BAG_SUFFIXES",
@@ -167,10 +167,8 @@ def _pose_arrays(msgs: list[Any], path_attrs: tuple[str, ...]) -> tuple[F64, F64
 
 def _check_quats(path: Path, topic: str, quats: F64) -> None:
     """FormatError naming bag, topic and message index for a non-unit quaternion."""
-    norms = np.linalg.norm(quats, axis=1)
-    bad = np.abs(norms - 1.0) > UNIT_QUAT_TOL
-    if bad.any():
-        i = int(np.argmax(bad))
+    norms, i = first_non_unit(quats)
+    if i is not None:
         raise FormatError(
             f"{path}#{topic}: message {i} has a quaternion of norm {norms[i]:.6g}, "
             "expected a unit quaternion"

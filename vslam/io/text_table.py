@@ -15,7 +15,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from vslam.errors import FormatError, InputFileError
-from vslam.trajectory import UNIT_QUAT_TOL
+from vslam.trajectory import first_non_unit
 
 __all__ = [
     "NS_STAMP_THRESHOLD",
@@ -141,10 +141,8 @@ def read_table(
 
 def check_quaternions(path: Path, quats: NDArray[np.float64], order: str) -> None:
     """FormatError naming the row when a quaternion is not unit (|‖q‖−1| > UNIT_QUAT_TOL)."""
-    norms = np.linalg.norm(quats, axis=1)
-    bad = np.abs(norms - 1.0) > UNIT_QUAT_TOL
-    if bad.any():
-        i = int(np.argmax(bad))
+    norms, i = first_non_unit(quats)
+    if i is not None:
         raise FormatError(
             f"{path}: quaternion ({order}) in data row {i + 1} has norm {norms[i]:.6g}, "
             "expected a unit quaternion"
