@@ -40,7 +40,13 @@ from vslam.io.calibration import (
     rectify,
 )
 from vslam.io.euroc import pair_stamps
-from vslam.io.sequences import BaseSequence, SequenceSpec, ns_to_seconds, to_gray_u8
+from vslam.io.sequences import (
+    BaseSequence,
+    SequenceSpec,
+    first_non_increasing,
+    ns_to_seconds,
+    to_gray_u8,
+)
 from vslam.trajectory import Trajectory
 
 __all__ = [
@@ -302,11 +308,12 @@ class BagStereoSequence(BaseSequence):
         #: the INS as the left camera's trajectory in local ENU (None: the bag has no INS)
         self.ins: Trajectory | None = None
         self.ins_topic: str | None = None
+        self.ins_orientation_topic: str | None = None
         picked = find_ins_topics(str(self.path), self._types, ins, orientation)
         if picked is not None:
             self.ins = read_ins_trajectory(self.path, picked[0], picked[1], self.left_frame,
                                            reader=self._reader)
-            self.ins_topic = picked[0]
+            self.ins_topic, self.ins_orientation_topic = picked
 
     def _calibration_from_info(
         self, left: str, right: str, left_info: str | None, right_info: str | None
@@ -364,9 +371,8 @@ class BagStereoSequence(BaseSequence):
             arr = np.asarray(out[topic], dtype=np.int64)
             if arr.size == 0:
                 raise SequenceError(f"{where}#{topic}: image topic has no messages")
-            bad = np.flatnonzero(np.diff(arr) <= 0)
-            if bad.size:
-                i = int(bad[0]) + 1
+            i = first_non_increasing(arr)
+            if i is not None:
                 raise SequenceError(
                     f"{where}#{topic}: header stamps not strictly increasing at message {i + 1} "
                     f"({arr[i]} ns after {arr[i - 1]} ns)"

@@ -32,7 +32,13 @@ from numpy.typing import NDArray
 from vslam.camera import StereoFrame
 from vslam.errors import CalibrationError, FormatError, InputFileError, SequenceError
 from vslam.io.calibration import StereoRig, normalise_distortion_model, rectify
-from vslam.io.sequences import BaseSequence, SequenceSpec, decode_gray_image, ns_to_seconds
+from vslam.io.sequences import (
+    BaseSequence,
+    SequenceSpec,
+    decode_gray_image,
+    first_non_increasing,
+    ns_to_seconds,
+)
 from vslam.trajectory import Trajectory
 
 __all__ = [
@@ -127,9 +133,8 @@ def read_euroc_csv(path: Path) -> tuple[NDArray[np.int64], list[str]]:
             ) from err
         names.append(name.strip() if sep else f"{ts}.png")
     arr = np.asarray(stamps, dtype=np.int64)
-    bad = np.flatnonzero(np.diff(arr) <= 0)
-    if bad.size:
-        i = int(bad[0]) + 1
+    i = first_non_increasing(arr)
+    if i is not None:
         raise FormatError(
             f"{path}: timestamps not strictly increasing at entry {i + 1} "
             f"({arr[i]} after {arr[i - 1]})"
@@ -159,9 +164,9 @@ def read_euroc_pose_csv(path: Path, name: str = "") -> Trajectory:
     if not rows:
         raise FormatError(f"{path}: no poses found")
     ns = np.asarray(stamps, dtype=np.int64)
-    bad = np.flatnonzero(np.diff(ns) <= 0)
-    if bad.size:
-        raise FormatError(f"{path}: timestamps not strictly increasing at pose {int(bad[0]) + 2}")
+    i = first_non_increasing(ns)
+    if i is not None:
+        raise FormatError(f"{path}: timestamps not strictly increasing at pose {i + 1}")
     data = np.asarray(rows, dtype=np.float64)
     q_xyzw = data[:, [4, 5, 6, 3]]
     return Trajectory(ns_to_seconds(ns), data[:, :3], q_xyzw, name=name)

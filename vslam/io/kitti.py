@@ -19,7 +19,12 @@ from numpy.typing import NDArray
 
 from vslam.camera import StereoCamera, StereoFrame
 from vslam.errors import CalibrationError, FormatError, InputFileError, SequenceError
-from vslam.io.sequences import BaseSequence, SequenceSpec, decode_gray_image
+from vslam.io.sequences import (
+    BaseSequence,
+    SequenceSpec,
+    decode_gray_image,
+    first_non_increasing,
+)
 from vslam.trajectory import Trajectory
 
 __all__ = ["KittiSequence", "read_kitti_calib", "read_kitti_poses", "read_kitti_times"]
@@ -48,22 +53,27 @@ def read_kitti_calib(path: Path) -> dict[str, NDArray[np.float64]]:
     return out
 
 
+def _load_numbers(path: Path, what: str, expected: str, ndmin: int) -> NDArray[np.float64]:
+    """The numbers of a KITTI text file: InputFileError when it is missing, FormatError
+    saying what was ``expected`` when numpy cannot parse it."""
+    if not path.is_file():
+        raise InputFileError(f"{path}: KITTI {what} file not found")
+    try:
+        return np.loadtxt(path, dtype=np.float64, ndmin=ndmin)
+    except ValueError as err:
+        raise FormatError(f"{path}: expected {expected}: {err}") from err
+
+
 def read_kitti_times(path: Path) -> NDArray[np.float64]:
     """``times.txt`` stamps (s), checked strictly increasing."""
-    if not path.is_file():
-        raise InputFileError(f"{path}: KITTI times file not found")
-    try:
-        t = np.loadtxt(path, dtype=np.float64, ndmin=1)
-    except ValueError as err:
-        raise FormatError(f"{path}: expected one timestamp (s) per line: {err}") from err
+    t = _load_numbers(path, "times", "one timestamp (s) per line", ndmin=1)
     if t.ndim != 1 or t.size == 0:
         raise FormatError(f"{path}: expected one timestamp (s) per line, got shape {t.shape}")
     if not np.all(np.isfinite(t)):
         line = int(np.argmin(np.isfinite(t))) + 1
         raise FormatError(f"{path}: non-finite timestamp at line {line}")
-    bad = np.flatnonzero(np.diff(t) <= 0)
-    if bad.size:
-        i = int(bad[0]) + 1
+    i = first_non_increasing(t)
+    if i is not None:
         raise FormatError(
             f"{path}: timestamps not strictly increasing at line {i + 1} "
             f"({t[i]:.6f} after {t[i - 1]:.6f})"
@@ -73,12 +83,7 @@ def read_kitti_times(path: Path) -> NDArray[np.float64]:
 
 def read_kitti_poses(path: Path, timestamps: NDArray[np.float64], name: str = "") -> Trajectory:
     """KITTI poses file (N×12 row-major ``[R|t]``) stamped with ``timestamps`` (equal count)."""
-    if not path.is_file():
-        raise InputFileError(f"{path}: KITTI poses file not found")
-    try:
-        rows = np.loadtxt(path, dtype=np.float64, ndmin=2)
-    except ValueError as err:
-        raise FormatError(f"{path}: expected 12 numbers per line: {err}") from err
+    rows = _load_numbers(path, "poses", "12 numbers per line", ndmin=2)
     if rows.shape[1] != 12:
         raise FormatError(f"{path}: expected 12 numbers per line, got {rows.shape[1]}")
     if rows.shape[0] != timestamps.shape[0]:

@@ -41,6 +41,7 @@ __all__ = [
     "decode_gray_image",
     "describe_sequence",
     "detect_scheme",
+    "first_non_increasing",
     "ns_to_seconds",
     "open_sequence",
     "opener_registry",
@@ -59,6 +60,13 @@ def ns_to_seconds(ns: NDArray[np.int64] | list[int]) -> NDArray[np.float64]:
     arr = np.asarray(ns, dtype=np.int64)
     whole, frac = np.divmod(arr, 1_000_000_000)
     return whole.astype(np.float64) + frac.astype(np.float64) * 1e-9
+
+
+def first_non_increasing(stamps: NDArray[np.int64] | NDArray[np.float64]) -> int | None:
+    """Index i ≥ 1 of the first stamp not after stamp i − 1 (None: strictly increasing), so
+    every reader names the same entry in its error."""
+    bad = np.flatnonzero(np.diff(stamps) <= 0)
+    return int(bad[0]) + 1 if bad.size else None
 
 
 def seconds_to_ns(seconds: NDArray[np.float64] | list[float]) -> NDArray[np.int64]:
