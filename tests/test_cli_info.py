@@ -182,3 +182,39 @@ def test_info_shows_the_true_and_the_given_calibration(tmp_path: Path,
     assert main(["info", "synthetic:straight?duration=1", "--json", str(out)]) == 0
     assert "calibration true" not in capsys.readouterr().out
     assert "true_camera" not in json.loads(out.read_text())
+
+
+def test_info_of_bag_shows_the_ins_topics_it_scores_against(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """A bag with a NavSatFix + Imu INS: both topics are marked, the picked line names them,
+    and the INS line counts the fixes written (5, 50 ms apart → 0.2 s); ``ins=none`` says
+    there is none; a bag without INS says so too (JSON: ``ins_topic`` null)."""
+    from tests.bag_ins_support import write_ins_bag
+
+    bag = write_ins_bag(tmp_path / "ins_bag", frames=5)
+    assert main(["info", f"bag:{bag}", "--json", str(tmp_path / "i.json")]) == 0
+    rows = capsys.readouterr().out.splitlines()
+    assert any("/ins/fix" in r and " 5 msgs" in r and "NavSatFix" in r
+               and r.endswith("<- INS position") for r in rows)
+    assert any("/ins/imu" in r and r.endswith("<- INS orientation") for r in rows)
+    assert any(r.startswith("picked") and r.endswith("INS /ins/fix + /ins/imu") for r in rows)
+    (ins_row,) = [r for r in rows if r.startswith("ins ")]
+    assert "5 fixes over 0.200 s (start 1.000000 s) from /ins/fix + /ins/imu" in ins_row
+    info = json.loads((tmp_path / "i.json").read_text())
+    assert (info["ins_topic"], info["ins_orientation_topic"]) == ("/ins/fix", "/ins/imu")
+    assert info["ins_poses"] == 5
+    assert info["ins_duration"] == pytest.approx(0.2, abs=1e-9)
+    assert info["ins_start"] == pytest.approx(1.0, abs=1e-9)
+
+    assert main(["info", f"bag:{bag}?ins=none", "--json", str(tmp_path / "n.json")]) == 0
+    rows = capsys.readouterr().out.splitlines()
+    assert not any("<- INS" in r for r in rows)
+    assert any(r.startswith("ins         none") for r in rows)
+    assert any(r.startswith("picked") and "INS none" in r for r in rows)
+    assert json.loads((tmp_path / "n.json").read_text())["ins_topic"] is None
+
+    plain = write_ins_bag(tmp_path / "plain_bag", fixes=(), imus=(), frames=3)
+    assert main(["info", f"bag:{plain}", "--json", str(tmp_path / "p.json")]) == 0
+    assert any(r.startswith("ins         none") for r in capsys.readouterr().out.splitlines())
+    got = json.loads((tmp_path / "p.json").read_text())
+    assert got["ins_topic"] is None and got["ins_poses"] == 0

@@ -22,11 +22,15 @@ log = logging.getLogger(__name__)
 
 
 def bag_lines(topics: list[tuple[str, str, int]], left: str | None = None,
-              right: str | None = None, gt: str | None = None) -> list[str]:
-    """``rosbag info``-like topic lines (name, messages, type, role) and the picked topics."""
+              right: str | None = None, gt: str | None = None,
+              ins: tuple[str, str] | None = None) -> list[str]:
+    """``rosbag info``-like topic lines (name, messages, type, role) and the picked topics
+    (``ins``: the INS's NavSatFix and orientation topics, None when the bag has no INS)."""
     if not topics:
         return ["topics      none"]
-    roles = {t: r for t, r in ((left, "left"), (right, "right"), (gt, "ground truth")) if t}
+    picks = ((left, "left"), (right, "right"), (gt, "ground truth"),
+             *(((ins[0], "INS position"), (ins[1], "INS orientation")) if ins else ()))
+    roles = {t: r for t, r in picks if t}
     wt = max(len(t) for t, _, _ in topics)
     wn = max(len(str(n)) for _, _, n in topics)
     out = []
@@ -36,8 +40,28 @@ def bag_lines(topics: list[tuple[str, str, int]], left: str | None = None,
                    f"{msgtype}{role}")
     if left or right:
         out.append(f"picked      left {left}, right {right}, ground truth "
-                   f"{gt or 'none (gt=TOPIC to choose one)'}")
+                   f"{gt or 'none (gt=TOPIC to choose one)'}, INS "
+                   f"{f'{ins[0]} + {ins[1]}' if ins else 'none (ins=TOPIC to choose one)'}")
     return out
+
+
+def _ins_lines(seq: Any) -> tuple[list[str], dict[str, Any]]:
+    """For a bag: the INS it is scored against by default (topics, fixes, span), so a user
+    sees before a run which topic ``--reference ins`` will use, or that there is none."""
+    if getattr(seq, "topics", None) is None:
+        return [], {}
+    fix = getattr(seq, "ins_topic", None)
+    ins = getattr(seq, "ins", None)
+    orient = getattr(seq, "ins_orientation_topic", None)
+    if fix is None or ins is None or len(ins) == 0:
+        return (["ins         none (runs are scored against ground truth; ins=TOPIC to pick "
+                 "a NavSatFix)"], {"ins_topic": None, "ins_orientation_topic": None,
+                                   "ins_poses": 0})
+    start, span = float(ins.timestamps[0]), float(ins.duration())
+    line = (f"ins         {len(ins)} fixes over {span:.3f} s (start {start:.6f} s) from {fix}"
+            f" + {orient} (runs are scored against it by default)")
+    return [line], {"ins_topic": fix, "ins_orientation_topic": orient, "ins_poses": len(ins),
+                    "ins_start": start, "ins_duration": span}
 
 
 def _bag_path(uri: str) -> Path | None:
@@ -108,10 +132,13 @@ def run_info(args: argparse.Namespace) -> int:
         picks = (getattr(seq, "left_topic", None), getattr(seq, "right_topic", None),
                  getattr(seq, "gt_topic", None))
         calib = _calibration_lines(seq)
-    lines = info.lines() + calib[0]
-    payload = {**info.as_dict(), **calib[1]}
+        ins = _ins_lines(seq)
+        ins_pick = ((ins[1]["ins_topic"], ins[1]["ins_orientation_topic"])
+                    if ins[1].get("ins_topic") else None)
+    lines = info.lines() + calib[0] + ins[0]
+    payload = {**info.as_dict(), **calib[1], **ins[1]}
     if topics is not None:
-        lines += bag_lines(topics, *picks)
+        lines += bag_lines(topics, *picks, ins=ins_pick)
         payload = {**payload,
                    "topics": [{"topic": t, "type": m, "messages": n} for t, m, n in topics],
                    "left_topic": picks[0], "right_topic": picks[1], "gt_topic": picks[2]}
