@@ -28,6 +28,15 @@ __all__ = [
 ]
 
 
+def _save(fig: plt.Figure, path: Path) -> Path:
+    """Lay out, write ``fig`` as ``path`` (its folder made) and free it: every figure's ending."""
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
 def pareto_front(points: np.ndarray) -> np.ndarray:
     """Boolean mask of the non-dominated rows of ``points`` (N,2), both columns minimised."""
     pts = np.asarray(points, dtype=float)
@@ -78,11 +87,7 @@ def pareto_plot(cells: Sequence[CellSummary], path: Path, accuracy: str = "auto"
     ax.set_ylabel(_ACCURACY_LABELS.get(accuracy, accuracy))
     ax.set_title("Accuracy vs CPU per grid cell (nFeatures/iniThFAST)")
     ax.grid(alpha=0.3)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 #: Names of the top-view planes ``--plane`` accepts, as position-column pairs.
@@ -138,11 +143,7 @@ def trajectory_topview(
     ax.set_title(title or "Trajectories (top view)")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def error_over_time(t: np.ndarray, err: np.ndarray, path: Path, label: str,
@@ -159,11 +160,7 @@ def error_over_time(t: np.ndarray, err: np.ndarray, path: Path, label: str,
     ax.set_title(title)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 #: Supervisor states by code as the closed loop logs them, with the shade used for each.
@@ -193,11 +190,7 @@ def barrier_plot(runs: Sequence[tuple[str, np.ndarray, np.ndarray, np.ndarray]],
     ax.set_title(title or "Tracking error against the safety barrier")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7, ncol=2)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def wheel_tracking_plot(t: np.ndarray, ref: np.ndarray, meas: np.ndarray, path: Path,
@@ -212,8 +205,4 @@ def wheel_tracking_plot(t: np.ndarray, ref: np.ndarray, meas: np.ndarray, path: 
         ax.legend(fontsize=7)
     axes[-1].set_xlabel("time (s)")
     axes[0].set_title(title or "Wheel-speed tracking")
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
