@@ -60,11 +60,16 @@ def _result_set(root: Path) -> None:
          "settling_time_s": 6.0, "steady_state_error_mps": 0.05}]}))
 
 
+def _report(results: Path) -> tuple[Path, str]:
+    """``vslam report results --out results/report`` (must exit 0): the folder and its page."""
+    out = results / "report"
+    assert main(["report", str(results), "--out", str(out)]) == 0
+    return out, (out / "index.html").read_text()
+
+
 def test_report_holds_tables_and_figures(tmp_path: Path, capsys) -> None:
     _result_set(tmp_path)
-    out = tmp_path / "report"
-    assert main(["report", str(tmp_path), "--out", str(out)]) == 0
-    html = (out / "index.html").read_text()
+    out, html = _report(tmp_path)
     assert 'id="sweep-table-1"' in html and "APE KF (mm)" in html
     # 2000 features has the lowest APE KF (20.0 mm) but one repetition per cell: a tie, not bold
     assert 'class="lead" title="tie (1 repetition: no spread)">20.0<' in html
@@ -84,9 +89,7 @@ def test_partial_results_render_and_list_what_is_missing(tmp_path: Path, capsys)
     _result_set(tmp_path)
     (tmp_path / "actuation.json").unlink()
     (tmp_path / "closed_loop" / "soft-soil_full.npz").unlink()
-    out = tmp_path / "report"
-    assert main(["report", str(tmp_path), "--out", str(out)]) == 0
-    html = (out / "index.html").read_text()
+    _, html = _report(tmp_path)
     assert "Partial results" in html and "actuation comparison" in html
     assert "soft-soil_full.npz" in html
     assert 'id="sweep-table-1"' in html
@@ -107,9 +110,7 @@ def test_old_closed_loop_file_is_listed_as_unreadable_not_guessed(tmp_path: Path
     doc = json.loads(path.read_text())
     del doc["format_version"]  # as written before the format had a version
     path.write_text(json.dumps(doc))
-    out = tmp_path / "report"
-    assert main(["report", str(tmp_path), "--out", str(out)]) == 0
-    html = (out / "index.html").read_text()
+    _, html = _report(tmp_path)
     assert 'id="closed-loop-table"' not in html and "barrier_soft-soil.png" not in html
     err = capsys.readouterr().err
     assert f"missing: {path}: format_version: expected 1" in err
