@@ -24,10 +24,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import ArrayLike
 
 from control_loop.actuator import RPM_TO_RAD_S, DriveParams
-from control_loop.plant import FloatArray, as_finite_vector, check_dt
+from control_loop.plant import FloatArray
 from control_loop.rsdnn import LowLevelController
 from vslam.errors import ControlError
 
@@ -110,13 +109,8 @@ class ModelFreeRAC(LowLevelController):
         self.u_hat[:] = 0.0
         self.rho_hat[:] = 0.0
 
-    def command(
-        self, theta_dot_ref: ArrayLike, theta_dot_meas: ArrayLike, E: float, dt: float
-    ) -> FloatArray:
+    def control_law(self, ref: FloatArray, meas: FloatArray, E: float, dt: float) -> FloatArray:
         """One control step (E is ignored: no barrier)."""
-        ref = as_finite_vector(theta_dot_ref, 2, "theta_dot_ref")
-        meas = as_finite_vector(theta_dot_meas, 2, "theta_dot_meas")
-        dt = check_dt(dt)
         g = self.gains
         e = meas - ref
         if g.robust == "gain":
@@ -180,13 +174,8 @@ class ModelBasedRAC(LowLevelController):
     def _phi(self, x: FloatArray) -> FloatArray:
         return np.exp(-0.5 * ((x[:, None] - self.centres[None, :]) / self.gains.width) ** 2)
 
-    def command(
-        self, theta_dot_ref: ArrayLike, theta_dot_meas: ArrayLike, E: float, dt: float
-    ) -> FloatArray:
+    def control_law(self, ref: FloatArray, meas: FloatArray, E: float, dt: float) -> FloatArray:
         """One control step (E is ignored: no barrier)."""
-        ref = as_finite_vector(theta_dot_ref, 2, "theta_dot_ref")
-        meas = as_finite_vector(theta_dot_meas, 2, "theta_dot_meas")
-        dt = check_dt(dt)
         g = self.gains
         e = meas - ref
         phi = self._phi(ref)

@@ -115,7 +115,14 @@ class LowLevelController:
     def command(
         self, theta_dot_ref: ArrayLike, theta_dot_meas: ArrayLike, E: float, dt: float
     ) -> FloatArray:
-        """Return the PMSM rpm command (2,)."""
+        """Return the PMSM rpm command (2,): the inputs checked once here (ControlError for a
+        wrong shape, a NaN/Inf or dt ≤ 0), then :meth:`control_law` on them."""
+        ref = as_finite_vector(theta_dot_ref, 2, "theta_dot_ref")
+        meas = as_finite_vector(theta_dot_meas, 2, "theta_dot_meas")
+        return self.control_law(ref, meas, E, check_dt(dt))
+
+    def control_law(self, ref: FloatArray, meas: FloatArray, E: float, dt: float) -> FloatArray:
+        """The controller's law on checked inputs: rpm (2,) for wheel speeds ``ref``/``meas``."""
         raise NotImplementedError
 
     def reset(self) -> None:
@@ -166,17 +173,12 @@ class RSDNN(LowLevelController):
         self.integral = np.zeros(2)
         self._L2_held = 0.0
 
-    def command(
-        self, theta_dot_ref: ArrayLike, theta_dot_meas: ArrayLike, E: float, dt: float
-    ) -> FloatArray:
+    def control_law(self, ref: FloatArray, meas: FloatArray, E: float, dt: float) -> FloatArray:
         """One control step; updates χ̂ (exact exponential integration over ``dt``, so χ̂
         stays positive) after computing u with the current χ̂. An E that is not finite or
         is at/over the barrier (the supervisor is braking) is not trusted: the barrier term
         keeps its last value and neither χ̂ nor the integral integrate (otherwise log² at
         the clip would multiply the gain by ~40 and drive the wheels hard while braking)."""
-        ref = as_finite_vector(theta_dot_ref, 2, "theta_dot_ref")
-        meas = as_finite_vector(theta_dot_meas, 2, "theta_dot_meas")
-        dt = check_dt(dt)
         u_ff = self.sdnn.rpm_for_wheel_speed(ref)
         self.last_feedforward = u_ff
         u_max = self.gains.u_max
