@@ -85,6 +85,17 @@ def test_timeout_is_a_failed_run_not_a_stopped_sweep(tmp_path: Path) -> None:
     assert all("timed out" in (r.error or "") for r in rows)
 
 
+def _wait_ok_rows(db: Path, n: int, deadline: float, poll_s: float) -> None:
+    """Poll the store until it holds ``n`` 'ok' rows or the deadline passes (the callers then
+    check what they got)."""
+    done = 0
+    while time.time() < deadline and done < n:
+        time.sleep(poll_s)
+        if db.exists():
+            with ResultsStore(db) as s:
+                done = len(s.rows("ok"))
+
+
 def test_resume_after_kill_loses_and_duplicates_nothing(tmp_path: Path) -> None:
     db, out = tmp_path / "r.sqlite", tmp_path / "out"
     script = textwrap.dedent(f"""
@@ -100,13 +111,7 @@ def test_resume_after_kill_loses_and_duplicates_nothing(tmp_path: Path) -> None:
                   check_sequence=None)
     """)
     proc = subprocess.Popen([sys.executable, "-c", script])
-    deadline = time.time() + 60
-    done = 0
-    while time.time() < deadline and done < 4:
-        time.sleep(0.2)
-        if db.exists():
-            with ResultsStore(db) as s:
-                done = len(s.rows("ok"))
+    _wait_ok_rows(db, 4, time.time() + 60, 0.2)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     with ResultsStore(db) as s:
@@ -391,12 +396,7 @@ def test_interrupted_sweep_leaves_nothing_running_and_rerun_completes(
     count.mkdir()
     proc = _cli_sweep(tmp_path, db, out, count, 1.5)
     deadline = time.time() + 60
-    ok = 0
-    while time.time() < deadline and ok < 2:
-        time.sleep(0.1)
-        if db.exists():
-            with ResultsStore(db) as s:
-                ok = len(s.rows("ok"))
+    _wait_ok_rows(db, 2, deadline, 0.1)
     _wait_in_flight(count, deadline)  # (a fixed sleep is not enough on a loaded machine)
     proc.send_signal(signum)
     _, err = proc.communicate(timeout=30)
