@@ -371,8 +371,7 @@ class BagStereoSequence(BaseSequence):
             arr = np.asarray(out[topic], dtype=np.int64)
             if arr.size == 0:
                 raise SequenceError(f"{where}#{topic}: image topic has no messages")
-            i = first_non_increasing(arr)
-            if i is not None:
+            if (i := first_non_increasing(arr)) is not None:
                 raise SequenceError(
                     f"{where}#{topic}: header stamps not strictly increasing at message {i + 1} "
                     f"({arr[i]} ns after {arr[i - 1]} ns)"

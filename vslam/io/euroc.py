@@ -133,8 +133,7 @@ def read_euroc_csv(path: Path) -> tuple[NDArray[np.int64], list[str]]:
             ) from err
         names.append(name.strip() if sep else f"{ts}.png")
     arr = np.asarray(stamps, dtype=np.int64)
-    i = first_non_increasing(arr)
-    if i is not None:
+    if (i := first_non_increasing(arr)) is not None:
         raise FormatError(
             f"{path}: timestamps not strictly increasing at entry {i + 1} "
             f"({arr[i]} after {arr[i - 1]})"
@@ -164,8 +163,7 @@ def read_euroc_pose_csv(path: Path, name: str = "") -> Trajectory:
     if not rows:
         raise FormatError(f"{path}: no poses found")
     ns = np.asarray(stamps, dtype=np.int64)
-    i = first_non_increasing(ns)
-    if i is not None:
+    if (i := first_non_increasing(ns)) is not None:
         raise FormatError(f"{path}: timestamps not strictly increasing at pose {i + 1}")
     data = np.asarray(rows, dtype=np.float64)
     q_xyzw = data[:, [4, 5, 6, 3]]

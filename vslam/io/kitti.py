@@ -19,12 +19,7 @@ from numpy.typing import NDArray
 
 from vslam.camera import StereoCamera, StereoFrame
 from vslam.errors import CalibrationError, FormatError, InputFileError, SequenceError
-from vslam.io.sequences import (
-    BaseSequence,
-    SequenceSpec,
-    decode_gray_image,
-    first_non_increasing,
-)
+from vslam.io.sequences import BaseSequence, SequenceSpec, decode_gray_image, first_non_increasing
 from vslam.trajectory import Trajectory
 
 __all__ = ["KittiSequence", "read_kitti_calib", "read_kitti_poses", "read_kitti_times"]
@@ -72,8 +67,7 @@ def read_kitti_times(path: Path) -> NDArray[np.float64]:
     if not np.all(np.isfinite(t)):
         line = int(np.argmin(np.isfinite(t))) + 1
         raise FormatError(f"{path}: non-finite timestamp at line {line}")
-    i = first_non_increasing(t)
-    if i is not None:
+    if (i := first_non_increasing(t)) is not None:
         raise FormatError(
             f"{path}: timestamps not strictly increasing at line {i + 1} "
             f"({t[i]:.6f} after {t[i - 1]:.6f})"
