@@ -69,19 +69,13 @@ def _keys(base: int, idx: NDArray[np.int64]) -> list[int]:
 
 
 def _build_graph(
-    camera: StereoCamera,
-    kf_fixed: NDArray[np.bool_],
-    kf_poses_wc: NDArray[np.float64],
-    obs_kf: NDArray[np.int64],
-    obs_pt: NDArray[np.int64],
-    obs_uvr: NDArray[np.float64],
-    obs_octave: NDArray[np.int64],
-    inv_level_sigma2: NDArray[np.float64],
-    active: NDArray[np.bool_],
-    params: LocalBAParams,
+    camera: StereoCamera, problem: BAProblem, kf_fixed: NDArray[np.bool_],
+    kf_poses_wc: NDArray[np.float64], active: NDArray[np.bool_],
 ) -> tuple[gtsam.NonlinearFactorGraph, NDArray[np.int64]]:
-    """Factor graph of the active observations plus tight priors on the fixed keyframes, and
-    each observation's factor index in it (-1 when left out)."""
+    """Factor graph of the ``active`` observations of ``problem`` plus tight priors on the
+    fixed keyframes, and each observation's factor index in it (-1 when left out)."""
+    params, obs_uvr = problem.params, problem.obs_uvr
+    obs_kf, obs_pt, obs_octave = problem.obs_kf, problem.obs_pt, problem.obs_octave
     # 1. The graph and the calibrations.
     graph = gtsam.NonlinearFactorGraph()
     K_stereo = gtsam.Cal3_S2Stereo(camera.fx, camera.fy, 0.0, camera.cx, camera.cy, camera.baseline)
@@ -93,7 +87,7 @@ def _build_graph(
         graph.add(gtsam.PriorFactorPose3(X(i), gtsam.Pose3(kf_poses_wc[i]), prior_noise))
 
     # 3. Robust noise per octave: information = inv_level_sigma2 * I, Huber as ORB-SLAM.
-    sigmas = 1.0 / np.sqrt(inv_level_sigma2)
+    sigmas = 1.0 / np.sqrt(problem.inv_level_sigma2)
     huber_s = gtsam.noiseModel.mEstimator.Huber.Create(params.huber_stereo)
     huber_m = gtsam.noiseModel.mEstimator.Huber.Create(params.huber_mono)
     noise_s = [
@@ -290,8 +284,7 @@ class _TwoPassSolve:
             return
         kf_used, pt_used = self.used(active)
         self.graph, self.factor_of = _build_graph(
-            self.camera, self.fixed & kf_used, self.kf_wc, p.obs_kf, p.obs_pt, p.obs_uvr,
-            p.obs_octave, p.inv_level_sigma2, active, self.params,
+            self.camera, p, self.fixed & kf_used, self.kf_wc, active
         )
         init = _values(self.kf_wc, kf_used, p.points_w, pt_used)
         self.values = self.optimise(init, kf_used, pt_used, p.iterations)
