@@ -28,9 +28,6 @@ from dataclasses import dataclass, field
 from multiprocessing.connection import Connection
 from typing import Literal
 
-import numpy as np
-from numpy.typing import NDArray
-
 from vslam.camera import StereoCamera
 from vslam.errors import VslamError
 from vslam.slam.backend.ba_problem import (
@@ -54,9 +51,6 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
-
-F64 = NDArray[np.float64]
-I64 = NDArray[np.int64]
 
 
 class GlobalBAError(VslamError, ValueError):
