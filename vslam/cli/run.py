@@ -7,6 +7,7 @@ import dataclasses
 import json
 import logging
 import sys
+from pathlib import Path
 
 __all__ = ["realtime_speed", "register", "run_command"]
 
@@ -52,6 +53,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
                    "realtime records dropped frames and pose latency p50/p99")
     p.add_argument("--realtime-speed", type=float, default=None, metavar="X",
                    help="with --realtime: X times the camera's rate (default 1.0)")
+    p.add_argument("--save-map", default=None, metavar="FILE",
+                   help="save the maps (the Atlas) to FILE at the end of the run (a vslam-map "
+                   "file; ground truth is then written in the map's frame)")
+    p.add_argument("--load-map", default=None, metavar="FILE",
+                   help="start from the maps in FILE: the first frames relocalise in it and "
+                   "poses (and ground_truth.tum) come out in its frame")
+    p.add_argument("--localization-only", action="store_true",
+                   help="with --load-map: track in the loaded map without adding keyframes "
+                   "or points, never start a new map (ORB-SLAM3's localisation mode)")
     p.add_argument("--quiet", action="store_true", help="no progress bar or summary")
     p.set_defaults(func=run_command)
 
@@ -61,11 +71,17 @@ def run_command(args: argparse.Namespace) -> int:
     stdout (logs and the progress bar go to stderr), so ``vslam run … | jq`` works."""
     from vslam.errors import SettingsError
     from vslam.slam.run import run_slam
+    from vslam.slam.run_map import MapRunOptions
     from vslam.slam.settings import Settings, apply_overrides, load_settings
 
     if args.max_frames is not None and args.max_frames < 1:
         raise SettingsError(f"--max-frames must be >= 1, got {args.max_frames}")
     speed = realtime_speed(args.realtime, args.realtime_speed)
+    maps = MapRunOptions(
+        load=None if args.load_map is None else Path(args.load_map),
+        save=None if args.save_map is None else Path(args.save_map),
+        localization_only=args.localization_only,
+    )
     settings = load_settings(args.settings, strict=args.strict) if args.settings else Settings()
     overrides = list(args.overrides)
     if args.no_loop_closure:
@@ -76,7 +92,7 @@ def run_command(args: argparse.Namespace) -> int:
     res = run_slam(
         args.uri, settings, args.out, max_frames=args.max_frames, rerun_path=args.rerun,
         progress=not args.quiet, seed=args.seed, local_ba=not args.no_local_ba,
-        reference=args.reference, strict=args.strict, realtime_speed=speed,
+        reference=args.reference, strict=args.strict, realtime_speed=speed, maps=maps,
     )
     if not args.quiet:
         s = res.summary

@@ -27,6 +27,7 @@ from vslam.io.realtime import READ_AHEAD_MIB, ReadAhead, RealtimeReplay, check_s
 from vslam.io.sequences import SkippedFrame
 from vslam.sequence import StereoSequence
 from vslam.slam.resources import ResourceMonitor
+from vslam.slam.run_map import MapPlacement, MapRunOptions, start_from_map
 from vslam.slam.settings import Settings, settings_hash
 from vslam.slam.system import Pose, Slam, seed_global_rngs
 from vslam.trajectory import Trajectory
@@ -131,6 +132,7 @@ def run_slam(
     reference: str = "auto",
     strict: bool = False,
     realtime_speed: float | None = None,
+    maps: MapRunOptions | None = None,
 ) -> RunResult:
     """Track a whole sequence (or its first ``max_frames``) and write the run's outputs.
 
@@ -153,9 +155,15 @@ def run_slam(
 
     ``settings.deterministic`` runs the back-end inline at each keyframe, seeded from
     ``seed`` (None: 0): the same call writes the same bytes (``run.json``'s ``mode``).
+
+    ``maps`` loads a map file before the first frame (tracking relocalises into it; its
+    ``localization_only`` adds no keyframes) and saves the Atlas at the end (after the other
+    outputs: an error saving loses none of them); ground truth and INS are then written and
+    scored in the active map's frame (:mod:`vslam.slam.run_map`).
     """
     out = _output_folder(Path(out_dir))
     speed = _replay_speed(realtime_speed, settings)
+    maps = maps or MapRunOptions()
     _seed_rngs(seed)
     with _open(uri_or_sequence) as seq:
         camera = seq.camera
@@ -166,6 +174,7 @@ def run_slam(
         skips = _SkipWatch(seq)
         stopped = skips.first_new() if strict else None  # dropped when the sequence opened
         slam = Slam(settings, camera, local_ba=local_ba, seed=seed)
+        loaded = start_from_map(slam, maps)  # a refused map file: before tracking
         rr_log = _RerunLog(Path(rerun_path), camera) if rerun_path else None
         run = _track_frames(
             seq, slam, max_frames, _RunControl(strict, speed, progress), skips, stopped, rr_log
@@ -176,6 +185,10 @@ def run_slam(
             rr_log.close()
         gt = seq.ground_truth
     online, kfs, final = _write_trajectories(slam, out)
+    place = MapPlacement.of(slam, maps, loaded, gt, ins)
+    if place is not None:  # truth and INS in the active map's frame
+        gt, ins = place.in_map(gt, "truth"), place.in_map(ins, "ins")
+        place.save(slam, uri)
     use_ins, scored, figures = _score(reference, uri, gt, ins, online, kfs, out)
     error = _strict_error(run.stopped, out)
     skipped = skips.records(slam, run.last_index)
@@ -191,10 +204,13 @@ def run_slam(
         # real-time replay (None: every frame tracked, as fast as tracking goes)
         "realtime": run.replay.summary() if run.replay is not None else None,
         "wall_s": round(run.monitor.wall, 3),
+        **(place.summary(slam, scored, gt, online, kfs, use_ins) if place is not None else {}),
     }
     write_json_atomic(out / "run.json", summary)
     if error is not None:
         raise SequenceError(error)
+    if place is not None and place.save_error is not None:
+        raise place.save_error
     return RunResult(out, summary, online, kfs, final)
 
 

@@ -43,11 +43,15 @@ from vslam.slam.blas import single_threaded_blas
 from vslam.slam.frontend.frame import Frame, FrontEnd, Pyramid
 from vslam.slam.frontend.tracking import Tracker, TrackerOptions, TrackState
 from vslam.slam.geometry import invert
-from vslam.slam.settings import Settings
+from vslam.slam.settings import Settings, settings_hash
 from vslam.trajectory import Trajectory
 
 if TYPE_CHECKING:
+    import os
+
+    from vslam.slam.backend.map_io import MapMeta
     from vslam.slam.places.loop_closing import LoopCloser
+    from vslam.slam.places.vocabulary import Vocabulary
 
 __all__ = ["Pose", "Slam", "deterministic_seed"]
 
@@ -213,11 +217,22 @@ class Slam:
         self.frames_seen = 0
         self._last_stamp = -np.inf
         self.last_frame: Frame | None = None
+        #: ``frame.index`` of the first frame with a published pose (None: none yet).
+        self.first_pose_index: int | None = None
+        #: Live keyframes read by :meth:`load_map` (0: the run started from nothing).
+        self.keyframes_loaded = 0
+        #: Ids of the maps read by :meth:`load_map`.
+        self.loaded_map_ids: tuple[int, ...] = ()
 
     # ----------------------------------------------------------------- tracking
     def track(self, frame: StereoFrame) -> Pose | None:
         """Track one stereo frame; the online pose ``T_wc`` or None when lost/not started."""
         t0 = time.perf_counter()
+        if self.localization_only and self.tracker.state is TrackState.NOT_INITIALIZED:
+            raise SettingsError(
+                "localization-only: no map to localise in; load one first "
+                "(Slam.load_map, --load-map FILE)"
+            )
         self.frames_seen += 1
         if not np.isfinite(frame.timestamp) or frame.timestamp <= self._last_stamp:
             log.warning(
@@ -247,6 +262,8 @@ class Slam:
         self.timings["total"].append((t2 - t0) * 1e3)
         if res.state is not TrackState.OK or res.T_cw is None:
             return None
+        if self.first_pose_index is None:
+            self.first_pose_index = int(frame.index)
         T_cw = res.T_cw
         self._stamps.append(f.timestamp)
         self._online.append(invert(T_cw))
@@ -270,6 +287,83 @@ class Slam:
                 self.loop_closer.close(self.map, global_ba_wait)
         self.front.close()
         self._blas_limit.restore_original_limits()
+
+    # ----------------------------------------------------------------- map files
+    @property
+    def localization_only(self) -> bool:
+        """ORB-SLAM3's localisation mode: track in the map, add no keyframes or points."""
+        return self.tracker.options.localization_only
+
+    @localization_only.setter
+    def localization_only(self, on: bool) -> None:
+        self.tracker.options = dataclasses.replace(self.tracker.options, localization_only=on)
+
+    def _vocabulary(self) -> Vocabulary | None:
+        """The vocabulary bags of words are stored in (the place index's, else loop closing's)."""
+        db = self.mapper.database
+        if db is not None:
+            return db.vocab
+        return None if self.loop_closer is None else self.loop_closer.vocab
+
+    def map_settings_hash(self) -> str:
+        """The settings hash a map file records: every setting's value, not the camera (checked
+        on its own) and not the scheduling mode."""
+        return settings_hash(dataclasses.replace(self.settings, camera=None))
+
+    def save_map(
+        self, path: str | os.PathLike[str], extra: dict[str, Any] | None = None
+    ) -> int:
+        """Write every map with keyframes (the Atlas) to one map file once local mapping has
+        processed every keyframe; ``extra`` is stored as free JSON. Returns the file size."""
+        from vslam.slam.backend.map_io import MapFileError, MapMeta, save_map
+
+        self.flush()
+        with self.tracker.lock:
+            maps = [m for m in self.tracker.maps if m.n_keyframes > 0]
+            if not maps:
+                raise MapFileError(f"{path}: maps: a map with keyframes to save, none was built")
+            active = self.map.map_id if self.map.n_keyframes else maps[-1].map_id
+            notes = {"next_kf_id": self.tracker.next_kf_id,
+                     "settings": dataclasses.replace(self.settings, camera=None).to_dict(),
+                     **(extra or {})}
+            db = self.mapper.database
+            meta = MapMeta.of(self.camera, dataclasses.replace(self.settings, camera=None), db,
+                              active, notes)
+            vocab = self._vocabulary() if meta.vocabulary is not None else None
+            return save_map(path, maps, meta, vocabulary=vocab)
+
+    def load_map(self, path: str | os.PathLike[str]) -> MapMeta:
+        """Start from the Atlas of a map file (before the first frame): its active map becomes
+        the tracker's, keyframes are indexed for relocalisation and loop closing, and
+        tracking starts lost, relocalising into it. A map file for another camera, settings
+        or vocabulary is refused (:class:`~vslam.slam.backend.map_io.MapFileError`)."""
+        from vslam.slam.backend.map_io import index_keyframes, load_map
+
+        t = self.tracker
+        if self.frames_seen or t.map.n_keyframes or len(t.maps) > 1:
+            raise SettingsError(f"{path}: a map file is loaded before the first frame")
+        maps, meta = load_map(path, expect_camera=self.camera, vocabulary=self._vocabulary(),
+                              lock=t.lock)
+        _check_map_settings(path, meta, self.map_settings_hash(), self.settings)
+        order = list(meta.place_order) or sorted(k for m in maps for k in m.keyframes)
+        with t.lock:
+            t.maps = maps
+            t.map = next(m for m in maps if m.map_id == meta.active_map)
+            ids = [k for m in maps for k in m.keyframes]
+            t.next_kf_id = max(max(ids) + 1, int(meta.extra.get("next_kf_id", 0)))
+            t.state = TrackState.LOST
+            if self.mapper.database is not None:
+                index_keyframes(self.mapper.database, maps, order)
+            if self.loop_closer is not None:
+                by_id = {k: kf for m in maps for k, kf in m.keyframes.items()}
+                for k in order:
+                    if k in by_id:
+                        self.loop_closer.index.add(k, self.loop_closer.vocab.keyframe_bow(by_id[k]))
+        self.keyframes_loaded = len(ids)
+        self.loaded_map_ids = tuple(m.map_id for m in maps)
+        log.info("%s: %d maps, %d keyframes loaded; active map %d", path, len(maps), len(ids),
+                 meta.active_map)
+        return meta
 
     # ----------------------------------------------------------------- accessors
     @property
@@ -340,3 +434,26 @@ class Slam:
     def n_maps(self) -> int:
         """Maps started (1 + resets after failed relocalisation)."""
         return len(self.tracker.maps)
+
+
+def _check_map_settings(
+    path: str | os.PathLike[str], meta: MapMeta, expected: str, settings: Settings
+) -> None:
+    """Refuse a map built with other settings, naming the settings that differ (when the map
+    file lists them in ``extra["settings"]``)."""
+    if meta.settings_hash == expected:
+        return
+    from vslam.slam.backend.map_io import MapFileError
+
+    theirs = meta.extra.get("settings")
+    ours = dataclasses.replace(settings, camera=None).to_dict()
+    diff = ""
+    if isinstance(theirs, dict):
+        keys = sorted(k for k in set(theirs) | set(ours) if k != "camera"
+                      and theirs.get(k) != ours.get(k))
+        diff = "; they differ in " + ", ".join(
+            f"{k} (map {theirs.get(k)!r}, this run {ours.get(k)!r})" for k in keys[:4])
+    raise MapFileError(
+        f"{path}: settings_hash: expected the settings the map was built with "
+        f"({meta.settings_hash}), this run's are {expected}{diff}"
+    )

@@ -1,0 +1,225 @@
+"""Map files in a run (``vslam run --load-map FILE --save-map FILE --localization-only``).
+
+A run that loads or saves a map scores in the map's frame: the map file records, for each
+map, where its origin lies in the sequence's truth (and INS) world (``extra["origins"]``:
+the root keyframe's truth pose times its map pose). ``ground_truth.tum``/``ins.tum`` of such
+a run are written in the active map's frame, so ``--align none`` APE means something for a
+run that relocalised into a loaded map: its poses come out in that map's frame, not in its
+own first camera's. Without an origin for the active map the truth stays in the sequence's
+frame and a warning says unaligned figures mean nothing.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from vslam.errors import SettingsError, VslamError
+from vslam.fileio import OutputPathError
+from vslam.trajectory import Trajectory
+
+if TYPE_CHECKING:
+    from vslam.slam.backend.map import Map
+    from vslam.slam.backend.map_io import MapMeta
+    from vslam.slam.system import Slam
+
+__all__ = ["MapPlacement", "MapRunOptions", "pose_at", "start_from_map"]
+
+log = logging.getLogger(__name__)
+
+F64 = NDArray[np.float64]
+
+#: Largest gap (s) between a keyframe's stamp and the reference sample taken as its pose.
+ORIGIN_MAX_DT = 0.01
+#: The references a map origin is recorded against (``ground_truth.tum``, ``ins.tum``).
+REFERENCES = ("truth", "ins")
+
+
+@dataclass(frozen=True, slots=True)
+class MapRunOptions:
+    """What a run does with map files: ``load`` one before the first frame, ``save`` the Atlas
+    at the end, track ``localization_only`` (needs ``load``). Checked when built."""
+
+    load: Path | None = None
+    save: Path | None = None
+    localization_only: bool = False
+
+    def __post_init__(self) -> None:
+        if self.localization_only and self.load is None:
+            raise SettingsError(
+                "--localization-only: needs --load-map FILE (localisation mode tracks in a "
+                "loaded map and builds none)"
+            )
+        if self.save is not None and Path(self.save).is_dir():
+            raise OutputPathError(f"{self.save}: is a folder; --save-map expects a file path")
+
+    @property
+    def used(self) -> bool:
+        """Whether a map file is loaded or saved (the run then scores in the map's frame)."""
+        return self.load is not None or self.save is not None
+
+
+def start_from_map(slam: Slam, opts: MapRunOptions) -> MapMeta | None:
+    """Load ``opts.load`` into ``slam`` and set its mode (before the first frame)."""
+    if opts.load is None:
+        return None
+    try:
+        meta = slam.load_map(opts.load)
+    except BaseException:
+        slam.close()  # no mapper thread, BA worker or BLAS limit left behind
+        raise
+    slam.localization_only = opts.localization_only
+    return meta
+
+
+def pose_at(ref: Trajectory | None, stamp: float) -> F64 | None:
+    """The 4×4 pose of ``ref`` at its sample nearest ``stamp`` (None: none within
+    :data:`ORIGIN_MAX_DT`)."""
+    if ref is None or not len(ref):
+        return None
+    i = int(np.argmin(np.abs(ref.timestamps - stamp)))
+    if abs(float(ref.timestamps[i]) - stamp) > ORIGIN_MAX_DT:
+        return None
+    return ref[i : i + 1].matrices()[0]
+
+
+def _root(mp: Map) -> Any:
+    """The map's root keyframe (its first one when the root is gone)."""
+    if mp.root is not None and mp.root in mp.keyframes:
+        return mp.keyframes[mp.root]
+    return mp.keyframes[min(mp.keyframes)]
+
+
+def _origins(
+    slam: Slam, refs: dict[str, Trajectory | None], loaded: MapMeta | None
+) -> dict[str, dict[str, list[list[float]]]]:
+    """Per reference, per map id: T_ref_map of every map with keyframes. Loaded maps keep the
+    file's (their keyframe stamps belong to another run); this run's maps take the root
+    keyframe's reference pose times its map pose."""
+    known = dict(loaded.extra.get("origins", {})) if loaded is not None else {}
+    loaded_ids = {str(k) for k in slam.loaded_map_ids}
+    out: dict[str, dict[str, list[list[float]]]] = {}
+    for name in REFERENCES:
+        got = {str(k): v for k, v in dict(known.get(name, {})).items()}
+        for mp in slam.tracker.maps:
+            key = str(mp.map_id)
+            if key in got or key in loaded_ids or not mp.keyframes:
+                continue
+            root = _root(mp)
+            T = pose_at(refs.get(name), float(root.timestamp))
+            if T is not None:
+                got[key] = (T @ root.T_cw).tolist()
+        out[name] = got
+    return out
+
+
+@dataclass
+class MapPlacement:
+    """Where the maps of a run lie in the references' worlds, and the map file's outcome."""
+
+    opts: MapRunOptions
+    loaded: MapMeta | None
+    origins: dict[str, dict[str, list[list[float]]]]
+    map_id: int
+    #: The error saving the map (raised after run.json is written), None when saved or not asked.
+    save_error: VslamError | None = None
+    record: dict[str, Any] = field(default_factory=dict)
+
+    @classmethod
+    def of(
+        cls,
+        slam: Slam,
+        opts: MapRunOptions,
+        loaded: MapMeta | None,
+        gt: Trajectory | None,
+        ins: Trajectory | None,
+    ) -> MapPlacement | None:
+        """The placement of a run that loads or saves a map (None: it does neither)."""
+        if not opts.used:
+            return None
+        origins = _origins(slam, {"truth": gt, "ins": ins}, loaded)
+        return cls(opts, loaded, origins, slam.map.map_id)
+
+    def in_map(self, traj: Trajectory | None, name: str) -> Trajectory | None:
+        """``traj`` (reference ``name``) in the active map's frame; as is, with a warning,
+        when the map has no recorded origin for that reference."""
+        if traj is None:
+            return None
+        T = self.origins.get(name, {}).get(str(self.map_id))
+        if T is None:
+            log.warning("map %d has no %s origin: %s written in the sequence's frame, so APE "
+                        "without alignment means nothing", self.map_id, name, name)
+            return traj
+        T_map_ref = np.linalg.inv(np.asarray(T, np.float64))
+        return traj.transform(T_map_ref[:3, :3], T_map_ref[:3, 3]).with_name(traj.name)
+
+    def frame_name(self, name: str) -> str:
+        """``"map N"`` when reference ``name`` is written in map N's frame, else "sequence"."""
+        return f"map {self.map_id}" if str(self.map_id) in self.origins.get(name, {}) \
+            else "sequence"
+
+    def save(self, slam: Slam, uri: str) -> None:
+        """Save the Atlas to ``opts.save`` (if asked); an error is kept in :attr:`save_error`
+        so the run's other outputs are written first."""
+        path = self.opts.save
+        if path is None:
+            return
+        extra = {"origins": self.origins, "sequence": uri}
+        try:
+            size = slam.save_map(path, extra)
+        except VslamError as err:
+            self.save_error = err
+        except OSError as err:
+            self.save_error = OutputPathError(f"{path}: cannot write the map file "
+                                              f"({err.strerror or err})")
+        else:
+            self.record["saved_map_bytes"] = size
+            log.info("%s: map saved (%d bytes)", path, size)
+
+    def summary(
+        self, slam: Slam, scored: Trajectory | None, gt: Trajectory | None,
+        online: Trajectory, kfs: Trajectory, use_ins: bool,
+    ) -> dict[str, Any]:
+        """run.json's map record: files, mode, what was loaded, the first pose, the frames
+        the references are written in and APE without alignment (meaningful in a map frame)."""
+        out: dict[str, Any] = {
+            "loaded_map": None if self.opts.load is None else str(self.opts.load),
+            "saved_map": None if self.opts.save is None else str(self.opts.save),
+            "saved_map_bytes": self.record.get("saved_map_bytes"),
+            "map_save_error": None if self.save_error is None else str(self.save_error),
+            "localization_only": self.opts.localization_only,
+            "keyframes_loaded": slam.keyframes_loaded,
+            "first_pose_frame": slam.first_pose_index,
+            "ground_truth_frame": self.frame_name("truth"),
+            "ins_frame": self.frame_name("ins"),
+        }
+        pairs = [("", scored, "ins" if use_ins else "truth")]
+        if use_ins:
+            pairs.append(("_truth", gt, "truth"))
+        for suffix, ref, name in pairs:
+            if ref is None or self.frame_name(name) == "sequence":
+                continue
+            out.update({f"{k}{suffix}": v for k, v in _unaligned(ref, online, kfs).items()})
+        return out
+
+
+def _unaligned(ref: Trajectory, online: Trajectory, kfs: Trajectory) -> dict[str, float | None]:
+    """APE RMSE without alignment of the online poses and the keyframes against ``ref``."""
+    from vslam.metrics import ape
+
+    out: dict[str, float | None] = {}
+    for key, est in (("ape_odom_rmse_noalign", online), ("ape_kf_rmse_noalign", kfs)):
+        if not len(est):  # e.g. no keyframe in a localisation run
+            out[key] = None
+            continue
+        try:
+            out[key] = round(float(ape(ref, est, align="none").stats.rmse), 6)
+        except (VslamError, ValueError) as err:
+            log.warning("%s not computed: %s", key, err)
+            out[key] = None
+    return out
