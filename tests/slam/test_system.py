@@ -15,9 +15,22 @@ from vslam.slam.backend.local_mapping import LocalMappingOptions
 from vslam.slam.backend.map import COVIS_MIN_SHARED
 from vslam.slam.settings import Settings
 from vslam.slam.system import Slam
+from vslam.trajectory import Trajectory
 
 #: Local mapping inline at each keyframe: deterministic runs.
 INLINE = LocalMappingOptions(threaded=False)
+
+
+def track_all(uri: str) -> tuple[Slam, Trajectory | None]:
+    """Every frame of sequence ``uri`` through a default (concurrent) Slam: it and the
+    sequence's ground truth, as a user's first run would be."""
+    from vslam.io import open_sequence
+
+    with open_sequence(uri) as seq:
+        slam = Slam(Settings(), seq.camera)
+        for f in seq:
+            slam.track(f)
+        return slam, seq.ground_truth
 
 
 @pytest.fixture(scope="module")
@@ -77,13 +90,7 @@ def test_covisibility_graph_and_spanning_tree(tracked: tuple[PlanarCorridor, Sla
 @pytest.mark.slow
 def test_kitti_clip_ape_target(shared_data: Path) -> None:
     """Issue 4 target: APE odometry RMSE ≤ 0.10 m on kitti_clip#90 with default settings."""
-    from vslam.io import open_sequence
-
-    with open_sequence(f"kitti:{shared_data / 'kitti_clip'}#90") as seq:
-        slam = Slam(Settings(), seq.camera)
-        for f in seq:
-            slam.track(f)
-        gt = seq.ground_truth
+    slam, gt = track_all(f"kitti:{shared_data / 'kitti_clip'}#90")
     assert gt is not None and slam.lost_frames == 0
     assert ape(gt, slam.online_trajectory(), align="se3").stats.rmse <= 0.10
     assert ape(gt, slam.keyframe_trajectory(), align="se3").stats.rmse <= 0.10
@@ -93,12 +100,7 @@ def test_kitti_clip_ape_target(shared_data: Path) -> None:
 @pytest.mark.slow
 def test_static_euroc_clip_stays_put(shared_data: Path) -> None:
     """Issue 4 target: the MAV stands still; every position within 0.02 m of the first."""
-    from vslam.io import open_sequence
-
-    with open_sequence(f"euroc:{shared_data / 'euroc_v101_start'}") as seq:
-        slam = Slam(Settings(), seq.camera)
-        for f in seq:
-            slam.track(f)
+    slam, _ = track_all(f"euroc:{shared_data / 'euroc_v101_start'}")
     p = slam.online_trajectory().positions
     assert len(p) >= 90
     assert np.linalg.norm(p - p[0], axis=1).max() < 0.02
