@@ -10,6 +10,7 @@ use.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from pathlib import Path
 
@@ -174,6 +175,44 @@ def _ins_bag(**kw: object) -> Callable[[Path], None]:
 
 
 OUT = "--out {tmp}/o"
+
+#: A small image size of the built-in world: the map files below are built for this camera.
+SMALL = "speed=1&rate=10&width=320&height=240"
+SMALL_RUN = ["run", f"synthetic:lemniscate?laps=0.01&{SMALL}", "--out", "{tmp}/o", "--quiet"]
+
+
+@functools.cache
+def small_map_bytes() -> bytes:
+    """A real map file (12 frames of the built-in world at 320x240, default settings)."""
+    import tempfile
+
+    from vslam.io import open_sequence
+    from vslam.slam.settings import Settings
+    from vslam.slam.system import Slam
+
+    with open_sequence(f"synthetic:lemniscate?laps=0.02&{SMALL}") as seq:
+        slam = Slam(Settings(deterministic=True), seq.camera)
+        for frame in seq:
+            slam.track(frame)
+        slam.close()
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "m.vmap"
+        slam.save_map(path)
+        return path.read_bytes()
+
+
+def _map_file(name: str, cut: float | None = None) -> Callable[[Path], None]:
+    """Setup writing ``{tmp}/NAME``: the small map, or its first ``cut`` fraction of bytes."""
+    def setup(tmp: Path) -> None:
+        data = small_map_bytes()
+        (tmp / name).write_bytes(data if cut is None else data[: int(len(data) * cut)])
+    return setup
+
+
+def _foreign_files(tmp: Path) -> None:
+    """``{tmp}/other.npz`` (a numpy archive, not a map) and ``{tmp}/notes.vmap`` (text)."""
+    np.savez(tmp / "other.npz", a=np.arange(3), header=np.zeros(2))
+    (tmp / "notes.vmap").write_text("map of the site, v2\n")
 KITTI_ARGS = ["run", "kitti:{tmp}/kitti#90", "--out", "{tmp}/o", "--strict", "--quiet",
               "--no-local-ba", "--no-loop-closure"]
 EUROC_ARGS = ["run", "euroc:{tmp}/euroc", "--out", "{tmp}/o", "--strict", "--quiet",
@@ -259,6 +298,27 @@ CASES: list[Case] = [
          ("--reference ins", "no INS channel"),
          setup=_ins_bag(fixes=(), imus=()),
          tags=("run", "bag")),
+    # map files (issue 16 item 3): refused before the first frame, naming file and field
+    Case("map_file_truncated", [*SMALL_RUN, "--load-map", "{tmp}/cut.vmap"],
+         ("cut.vmap", "expected"), setup=_map_file("cut.vmap", 0.5), tags=("run", "map")),
+    Case("map_file_foreign_npz", [*SMALL_RUN, "--load-map", "{tmp}/other.npz"],
+         ("other.npz", "header"), setup=_foreign_files, tags=("run", "map")),
+    Case("map_file_text", [*SMALL_RUN, "--load-map", "{tmp}/notes.vmap"],
+         ("notes.vmap",), setup=_foreign_files, tags=("run", "map")),
+    Case("map_file_missing", [*SMALL_RUN, "--load-map", "{tmp}/none.vmap"],
+         ("none.vmap", "map file not found"), tags=("run", "map")),
+    Case("map_for_another_camera",
+         ["run", "synthetic:lemniscate?laps=0.01&width=480&height=320", "--out", "{tmp}/o",
+          "--quiet", "--load-map", "{tmp}/m.vmap"],
+         ("m.vmap", "camera"), setup=_map_file("m.vmap"), tags=("run", "map")),
+    Case("map_for_other_settings",
+         [*SMALL_RUN, "--load-map", "{tmp}/m.vmap", "--set", "ORBextractor.nFeatures=1500"],
+         ("m.vmap", "settings_hash", "ORBextractor.nFeatures (map 1000, this run 1500)"),
+         setup=_map_file("m.vmap"), tags=("run", "map")),
+    Case("localization_only_without_load_map", [*SMALL_RUN, "--localization-only"],
+         ("--localization-only", "needs --load-map"), tags=("run", "map")),
+    Case("save_map_on_a_folder", [*SMALL_RUN, "--save-map", "{tmp}"],
+         ("--save-map expects a file path",), tags=("run", "map")),
     # closed-loop reads --settings through the same loader
     Case("closed_loop_unparsable_settings",
          ["closed-loop", "--settings", "{tmp}/unparsable.yaml", "--out", "{tmp}/cl"],

@@ -159,6 +159,9 @@ class MapFileReader:
 
     def __init__(self, path: Path) -> None:
         self.path = path
+        if not zipfile.is_zipfile(path):  # numpy would guess a pickle: say what it is not
+            raise self.error("file", "a vslam map (.npz, a zip archive); this file is not one, "
+                                     "or one cut short")
         try:
             self.z = np.load(path, allow_pickle=False)
         except _READ_ERRORS as err:
