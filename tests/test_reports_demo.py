@@ -39,6 +39,35 @@ def _md_rows(md: str) -> dict[str, list[str]]:
     return rows
 
 
+def test_demo_sweeps_the_rough_site_and_the_old_world_stays_reachable() -> None:
+    """The demo's default sequence is the rough work site (issue 14): SLAM is handed the
+    calibration errors ``datasets/presets/rough-site.yaml`` sets, and the cameras heave and
+    roll on the rough ground; ``preset=default`` over the same path still glides flat."""
+    import yaml
+
+    from vslam.cli.main import build_parser
+    from vslam.io.sequences import open_sequence
+
+    preset = yaml.safe_load((Path(__file__).resolve().parent.parent / "datasets" / "presets"
+                             / "rough-site.yaml").read_text())
+    demo = build_parser().parse_args(["demo"])
+    assert demo.sequence == DemoParams().sequence  # the CLI and the library agree
+    with open_sequence(demo.sequence) as seq:
+        errs = seq.calib_errors
+        gt = seq.ground_truth
+    assert (errs.baseline_scale, errs.rot_deg, errs.fx_scale, errs.cx_px) == (
+        preset["calib_baseline_scale"], preset["calib_rot_deg"], preset["calib_fx_scale"],
+        preset["calib_cx_px"])
+    assert seq.camera.baseline == pytest.approx(0.32 * preset["calib_baseline_scale"])
+    roll = gt.rotations.as_euler("xyz", degrees=True)[:, 0]
+    assert gt.positions[:, 2].std() > 0.005 and roll.std() > 0.1  # heave (m), roll (deg)
+    flat_uri = demo.sequence.replace("preset=rough-site", "preset=default")
+    with open_sequence(flat_uri) as flat:
+        assert flat.ground_truth.positions[:, 2].std() < 1e-9
+        assert flat.camera.baseline == 0.32
+        assert len(flat) == len(seq)
+
+
 @pytest.mark.slow
 def test_demo_pipeline_writes_every_stage_and_its_table_equals_vslam_eval(
         tmp_path: Path) -> None:
