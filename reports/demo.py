@@ -1,6 +1,7 @@
 """The workbench's main job end to end on the built-in synthetic world (``vslam demo``).
 
-Reduced sweep (the paper's 12 cells, one repetition, a short lemniscate segment) → the best
+Reduced sweep (the paper's 12 cells, one repetition, a short lemniscate segment of the rough
+work site, ``preset=rough-site``; the old flat world is ``preset=default``) → the best
 cell's settings drive the SLAM inside the closed loop (both terrains, the paper's three
 configurations) → the actuation comparison → the HTML report. No download needed. Each stage
 writes under ``DemoParams.out`` what the matching ``vslam`` subcommand writes."""

@@ -1,6 +1,7 @@
 """``vslam demo``: the workbench's main job end to end on the built-in synthetic world.
 
-Reduced sweep (the paper's 12 cells, one repetition, a short lemniscate segment) → the best
+Reduced sweep (the paper's 12 cells, one repetition, a short lemniscate segment of the rough
+work site, ``preset=rough-site``; the old flat world is ``preset=default``) → the best
 cell's settings drive the SLAM inside the closed loop (both terrains, the paper's three
 configurations) → the actuation comparison → the HTML report. No download needed. The
 pipeline is :func:`reports.demo.run_demo`; this command parses, runs it and prints.
@@ -26,7 +27,10 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p = sub.add_parser(
         "demo",
         help="run the main job on built-in synthetic data: sweep → closed loop → report",
-        description="Sweep the paper's 12 SLAM cells on a short synthetic lemniscate, run the "
+        description="Sweep the paper's 12 SLAM cells on a short lemniscate segment of the rough "
+        "work site (preset=rough-site: rough ground, vibration, calibration errors, changing "
+        "light; --sequence 'synthetic:lemniscate?preset=default&laps=0.06' for the old flat "
+        "world), run the "
         "closed-loop scenarios (asphalt and soft soil; no-nmpc, sdnn, full) with the best "
         "cell's SLAM in the loop, compare the actuation controllers, and write an HTML report.",
     )
