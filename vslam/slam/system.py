@@ -99,6 +99,15 @@ def _make_loop_closer(
         ) from err
 
 
+def _attach_map_merger(closer: LoopCloser | None, tracker: Tracker, seed: int | None) -> Any:
+    """Atlas map merging, with loop closing (it shares its place index); None without."""
+    if closer is None:
+        return None
+    from vslam.slam.places.map_merge import attach_map_merger
+
+    return attach_map_merger(closer, tracker, seed)
+
+
 def seed_global_rngs(seed: int) -> int:
     """Seed OpenCV's and numpy's global generators from ``seed`` folded into 32 bits (numpy's
     unsigned seed; OpenCV takes the same bits as a signed C int). Returns the folded seed."""
@@ -204,6 +213,7 @@ class Slam:
         self.tracker = Tracker(
             settings, cam, self.pyramid, None, topt, mapper=self.mapper, map_corrected=map_corrected
         )
+        self.map_merger = _attach_map_merger(self.loop_closer, self.tracker, self.seed)
         # an unclosed Slam must not leave the mapper thread or its BA worker process behind
         weakref.finalize(self, self.mapper.shutdown)
         self._stamps: list[float] = []
@@ -432,8 +442,18 @@ class Slam:
 
     @property
     def n_maps(self) -> int:
-        """Maps started (1 + resets after failed relocalisation)."""
+        """Maps kept at this point (maps started minus maps merged into another)."""
         return len(self.tracker.maps)
+
+    @property
+    def maps_created(self) -> int:
+        """Maps started (the first + one per reset after failed relocalisation)."""
+        return 1 + self.tracker.new_maps
+
+    @property
+    def maps_merged(self) -> int:
+        """Maps merged into another (Atlas map merging)."""
+        return self.tracker.maps_merged
 
 
 def _check_map_settings(

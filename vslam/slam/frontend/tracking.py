@@ -110,6 +110,7 @@ class Tracker:
         self.lost_frames = 0
         self.relocalizations = 0
         self.new_maps = 0
+        self.maps_merged = 0  # inactive maps merged into the active one (map merging)
         self.new_map_frames: list[int] = []
         self.n_inliers = 0
         self.n_matched_inliers = 0
@@ -330,6 +331,17 @@ class Tracker:
         self.ref_kf = None
         self.velocity = None
         self.lost_in_row = 0
+
+    def map_merged(self, old: Map, S: F64) -> None:
+        """Map merging (under the map lock): the active map absorbed ``old`` and moved into its
+        frame (``p_old = S p``); the last poses follow, the last frame's points refresh."""
+        self.maps.remove(old)
+        self.maps_merged += 1
+        S_inv = invert(S)
+        self.last_good_T_cw = orthonormalize(self.last_good_T_cw @ S_inv)
+        if self.last_frame is not None and self.last_frame.T_cw is not None:
+            self.last_frame.T_cw = orthonormalize(self.last_frame.T_cw @ S_inv)
+        self._map_corrected.set()
 
     # ================================================================ per-frame tracking
     def _last_frame_pose(self) -> F64:

@@ -53,13 +53,14 @@ from vslam.slam.backend.global_ba import (
     apply_keyframe_correction,
 )
 from vslam.slam.backend.map import KeyFrame, Map
-from vslam.slam.geometry import invert, orthonormalize, so3_log, transform
+from vslam.slam.geometry import invert, orthonormalize, so3_log
 from vslam.slam.places.loop_correction import EssentialGraph, essential_graph, fuse_loop_points
 from vslam.slam.places.loop_verify import (
     LoopConsistency,
     LoopKeyframe,
     LoopVerification,
     LoopVerifyParams,
+    loop_keyframe,
     verify_loop,
 )
 from vslam.slam.places.place_index import PlaceIndex
@@ -392,19 +393,8 @@ class LoopCloser:
 
     # ----------------------------------------------------------------- verification
     def _loop_keyframe(self, mp: Map, kf: KeyFrame) -> LoopKeyframe:
-        """Keypoints of ``kf`` with 3-D points in its camera: map point, else stereo depth."""
-        pts = np.full((len(kf.xy), 3), np.nan)
-        has_d = np.isfinite(kf.depth) & (kf.depth > 0)
-        if has_d.any():
-            pts[has_d] = self.camera.backproject(kf.xy[has_d], kf.depth[has_d])
-        pid = kf.point_ids
-        m = pid >= 0
-        m[m] = mp.alive[pid[m]]
-        if m.any():
-            pts[m] = transform(kf.T_cw, mp.pos[pid[m]])
-        return LoopKeyframe(
-            kf.xy.astype(np.float64), kf.octave.astype(np.int64), kf.descriptors, pts
-        )
+        """Keypoints of ``kf`` with 3-D points in its camera (:func:`loop_keyframe`)."""
+        return loop_keyframe(self.camera, mp, kf)
 
     def _travelled(self, mp: Map, a: int, b: int) -> float:
         """Path length of the keyframe centres from keyframe id ``a`` to ``b`` (by id)."""
@@ -542,10 +532,20 @@ class LoopCloser:
             d_r,
         )
         with self._locked(guard, "loop_start_gba"):
-            if self.gba.start(mp, kf.id):
-                self._gba_map = mp
-                if self.params.global_ba.mode == "inline":
-                    self._merge_global_ba(mp)
+            self.start_global_ba(mp, kf.id)
+
+    def start_global_ba(self, mp: Map, kf_id: int, *, merged: bool = False) -> None:
+        """Start the global BA a loop (or a map merge, ``merged``: no loop detection for a
+        while, as after a loop) calls for; under the map lock."""
+        if merged:
+            self.gba.abort()
+            self._last_loop_kf = kf_id
+            self._reassoc_armed = False
+            self.consistency.reset()
+        if self.gba.start(mp, kf_id):
+            self._gba_map = mp
+            if self.params.global_ba.mode == "inline":
+                self._merge_global_ba(mp)
 
     @staticmethod
     def _alive(mp: Map, kf_id: int, loop_id: int) -> bool:

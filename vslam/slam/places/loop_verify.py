@@ -21,7 +21,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from vslam.camera import StereoCamera
+from vslam.slam.backend.map import KeyFrame, Map
 from vslam.slam.constants import CHI2_MONO_95, CHI2_MONO_99
+from vslam.slam.geometry import transform
 from vslam.slam.places.descriptor_search import best_within_radius, match_descriptors
 from vslam.slam.places.se3_ransac import (
     LoopVerifyError,
@@ -39,6 +41,7 @@ __all__ = [
     "SE3Result",
     "estimate_se3_ransac",
     "guided_matches",
+    "loop_keyframe",
     "match_descriptors",
     "umeyama_se3",
     "verify_loop",
@@ -113,6 +116,23 @@ class LoopVerification:
     found_ratio: float
     coverage: float
     matches: NDArray[np.int64] = field(repr=False)
+
+
+def loop_keyframe(camera: StereoCamera, mp: Map, kf: KeyFrame) -> LoopKeyframe:
+    """What verification needs of ``kf`` (copies, taken under the map lock): each keypoint's
+    3-D point in its camera from its map point, else from its stereo depth."""
+    pts = np.full((len(kf.xy), 3), np.nan)
+    has_d = np.isfinite(kf.depth) & (kf.depth > 0)
+    if has_d.any():
+        pts[has_d] = camera.backproject(kf.xy[has_d], kf.depth[has_d])
+    pid = kf.point_ids
+    m = pid >= 0
+    m[m] = mp.alive[pid[m]]
+    if m.any():
+        pts[m] = transform(kf.T_cw, mp.pos[pid[m]])
+    return LoopKeyframe(
+        kf.xy.astype(np.float64), kf.octave.astype(np.int64), kf.descriptors, pts
+    )
 
 
 #: Candidate points nearer than this (m) are not counted as in view of the other keyframe.
