@@ -397,6 +397,8 @@ def _count_figures(slam: Slam, n_tracked: int, skipped: list[SkippedFrame]) -> d
         "lost_frames": slam.lost_frames,
         "relocalizations": slam.relocalizations,
         "maps": slam.n_maps,
+        "maps_created": slam.maps_created,
+        "maps_merged": slam.maps_merged,
         "new_map_frames": list(slam.tracker.new_map_frames),
         "skipped_frames": len(skipped),
         "skipped": [r.as_dict() for r in skipped],
