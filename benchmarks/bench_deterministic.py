@@ -9,8 +9,9 @@ the order concurrent, deterministic, concurrent, deterministic, … (interleaved
 machine load hits both modes alike). Per run: frames/s over ``track`` alone and over
 ``track`` + ``close`` (the concurrent mapper's and global BA's queued work finished), this
 process's CPU seconds (the concurrent mode's BA worker process not counted), the 1-min load
-average before the run, keyframes, and the online trajectory's digest (the deterministic
-runs' must agree; the concurrent runs' may not). Asserts nothing.
+average before the run, keyframes, and the digest of the ``frames.tum`` bytes the run writes
+(``run_slam``'s writer; the deterministic runs' must agree, the concurrent runs' may not).
+Asserts nothing.
 """
 
 from __future__ import annotations
@@ -20,12 +21,14 @@ import dataclasses
 import hashlib
 import logging
 import os
+import tempfile
 import time
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from vslam.io import open_sequence
+from vslam.io import open_sequence, write_trajectory
 from vslam.slam.settings import Settings
 from vslam.slam.system import Slam
 
@@ -49,8 +52,11 @@ def _one_run(frames: list[Any], camera: Any, deterministic: bool, seed: int) -> 
     t_track = time.perf_counter() - t0
     slam.close(global_ba_wait=300.0)
     t_all = time.perf_counter() - t0
-    online = slam.online_trajectory()
-    digest = hashlib.sha1(np.ascontiguousarray(online.positions).tobytes()).hexdigest()[:12]
+    online = slam.online_trajectory("frames")
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "frames.tum"
+        write_trajectory(online, path, "tum")
+        digest = hashlib.sha1(path.read_bytes()).hexdigest()[:12]
     return {
         "mode": slam.mode,
         "fps_track": len(frames) / t_track,
@@ -81,7 +87,8 @@ def main() -> None:
             runs.append(r)
             print(f"  {r['mode']:13s} track {r['fps_track']:6.2f} fps, with close "
                   f"{r['fps_with_close']:6.2f} fps, CPU {r['cpu_s']:6.1f} s, load {r['load1']:5.2f}"
-                  f", {r['keyframes']} keyframes, {r['tracked']} tracked, poses {r['digest']}")
+                  f", {r['keyframes']} keyframes, {r['tracked']} tracked, frames.tum "
+                  f"{r['digest']}")
     by = {m: [r for r in runs if r["mode"] == m] for m in ("concurrent", "deterministic")}
     for key in ("fps_track", "fps_with_close", "cpu_s"):
         c = float(np.median([r[key] for r in by["concurrent"]]))
@@ -89,7 +96,8 @@ def main() -> None:
         print(f"median {key}: concurrent {c:.2f}, deterministic {d:.2f} "
               f"(deterministic / concurrent = {d / c:.2f})")
     digests = {r["digest"] for r in by["deterministic"]}
-    print(f"deterministic runs' poses identical: {len(digests) == 1}")
+    print(f"deterministic runs' frames.tum byte-identical: {len(digests) == 1} "
+          f"({len(by['deterministic'])} runs)")
 
 
 if __name__ == "__main__":
