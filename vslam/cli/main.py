@@ -21,13 +21,23 @@ from typing import Any
 
 from vslam.errors import VslamError
 
-__all__ = ["VslamArgumentParser", "build_parser", "main", "subcommand_modules"]
+__all__ = [
+    "VslamArgumentParser",
+    "build_parser",
+    "main",
+    "requested_command",
+    "subcommand_modules",
+]
 
 log = logging.getLogger(__name__)
 
 #: Exit code after the reader of stdout went away (128 + SIGPIPE, what a shell reports for
 #: ``cat`` killed by the broken pipe).
 EXIT_BROKEN_PIPE = 141
+
+#: Subcommands that track frames in this process: their compiled kernels start loading on a
+#: background thread as soon as the arguments are parsed (start-up to the first pose).
+WARM_START_COMMANDS = frozenset({"run"})
 
 
 def subcommand_modules() -> list[str]:
@@ -125,8 +135,22 @@ def _add_log_flags(parser: argparse.ArgumentParser) -> None:
                             "errors only, no progress; also before the subcommand")
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The full argument parser with every registered subcommand."""
+def requested_command(argv: Sequence[str]) -> str | None:
+    """The subcommand word of ``argv``: its first token that is no option (the top-level
+    options take no value), None when there is none (``vslam --help``, ``vslam --version``)."""
+    for token in argv:
+        if token == "--":
+            return None
+        if not token.startswith("-"):
+            return token
+    return None
+
+
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The argument parser with every registered subcommand, or with ``only`` that one when
+    a module of that name registers it (start-up: ``vslam run`` does not import the other
+    subcommands' modules); an unknown ``only`` gets the full parser, so errors and help list
+    every subcommand."""
     parser = VslamArgumentParser(
         prog="vslam",
         description="vslam-workbench: tune stereo ORB SLAM and drive a skid-steer robot with it.",
@@ -139,13 +163,25 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND",
                                 parser_class=VslamArgumentParser)
     sub.required = True
-    for name in subcommand_modules():
-        module = importlib.import_module(f"vslam.cli.{name}")
-        if hasattr(module, "register"):
-            module.register(sub)
+    names = subcommand_modules()
+    module_name = only.replace("-", "_") if only is not None else None
+    if module_name in names:
+        _register(sub, [module_name])
+        if only not in sub.choices:  # the module registers another name: all of them
+            return build_parser()
+    else:
+        _register(sub, names)
     for child in _walk(parser):
         _add_log_flags(child)
     return parser
+
+
+def _register(sub: argparse._SubParsersAction, names: list[str]) -> None:  # type: ignore[type-arg]
+    """Add the subcommands of the ``vslam.cli`` modules ``names`` (those with ``register``)."""
+    for name in names:
+        module = importlib.import_module(f"vslam.cli.{name}")
+        if hasattr(module, "register"):
+            module.register(sub)
 
 
 def _log_level(args: argparse.Namespace) -> int:
@@ -208,8 +244,11 @@ def _os_error_line(err: OSError) -> str:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the CLI; user errors print one line on stderr and return 2, never a traceback."""
-    parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser(only=requested_command(argv))
     args = parser.parse_args(argv)
+    if getattr(args, "command", None) in WARM_START_COMMANDS:
+        _start_kernel_warmup()
     handler, old_level = _setup_output(_log_level(args))
     try:
         code = int(args.func(args) or 0)
@@ -233,6 +272,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         root = logging.getLogger()
         root.removeHandler(handler)
         root.setLevel(old_level)
+
+
+def _start_kernel_warmup() -> None:
+    """Start loading the front-end's compiled kernels (numba's disk cache) in the background,
+    overlapping the imports and the opening of the sequence that come before the first frame."""
+    from vslam.slam.frontend.features import start_kernel_warmup
+
+    start_kernel_warmup()
 
 
 def _flush_quietly() -> None:

@@ -29,6 +29,7 @@ from vslam.sequence import StereoSequence
 from vslam.slam.resources import ResourceMonitor
 from vslam.slam.run_map import MapPlacement, MapRunOptions, start_from_map
 from vslam.slam.settings import Settings, settings_hash
+from vslam.slam.startup import first_pose_age_s
 from vslam.slam.system import Pose, Slam, seed_global_rngs
 from vslam.trajectory import Trajectory
 
@@ -197,7 +198,7 @@ def run_slam(
         "completed": error is None,
         "error": error,
         **_count_figures(slam, len(online), skipped),
-        **_timing_figures(slam, run.monitor),
+        **_timing_figures(slam, run),
         "reference": ("ins" if use_ins else "truth") if scored is not None else None,
         **figures,
         **_run_config(slam, settings, camera, local_ba, strict, seed),
@@ -276,12 +277,13 @@ class _RunControl:
 @dataclass(frozen=True, eq=False)
 class _Tracked:
     """What the tracking loop leaves: the skipped frame it stopped at (strict), the last frame
-    index tracked, the real-time replay (if any) and the resource figures."""
+    index tracked, the real-time replay (if any), the resource figures, the first pose's time."""
 
     stopped: SkippedFrame | None
     last_index: int | None
     replay: RealtimeReplay[Any] | None
     monitor: ResourceMonitor
+    first_pose_s: float | None = None
 
 
 def _track_frames(
@@ -299,6 +301,7 @@ def _track_frames(
     n_run = n_total if max_frames is None else min(n_total, int(max_frames))
     bar = _progress(ctl.progress)
     last_index: int | None = None
+    first_pose_s: float | None = None
     feed: ReadAhead[Any] | None = None
     replay: RealtimeReplay[Any] | None = None
     frames: Any = seq
@@ -322,6 +325,8 @@ def _track_frames(
             if strict and (stopped := skips.first_new()) is not None:
                 break
             pose = slam.track(frame)
+            if first_pose_s is None and pose is not None:
+                first_pose_s = first_pose_age_s()
             if replay is not None and pose is not None:
                 replay.pose_ready()
             last_index = int(frame.index)
@@ -338,7 +343,7 @@ def _track_frames(
             skips.exhausted = feed is None or feed.exhausted
             if strict and stopped is None:
                 stopped = skips.first_new()
-    return _Tracked(stopped, last_index, replay, mon)
+    return _Tracked(stopped, last_index, replay, mon, first_pose_s)
 
 
 def _write_trajectories(slam: Slam, out: Path) -> tuple[Trajectory, Trajectory, Trajectory]:
@@ -414,10 +419,13 @@ def _count_figures(slam: Slam, n_tracked: int, skipped: list[SkippedFrame]) -> d
     }
 
 
-def _timing_figures(slam: Slam, mon: ResourceMonitor) -> dict[str, Any]:
-    """run.json's speed: fps, per-stage ms percentiles, lock waits, CPU and memory."""
+def _timing_figures(slam: Slam, run: _Tracked) -> dict[str, Any]:
+    """run.json's speed: start-up to the first pose, fps, per-stage ms percentiles, lock
+    waits, CPU and memory."""
     tm = slam.timings
+    mon = run.monitor
     return {
+        "first_pose_s": round(run.first_pose_s, 3) if run.first_pose_s is not None else None,
         "fps": round(slam.frames_seen / max(mon.wall, 1e-9), 2),
         "track_ms_p50": _percentile(tm["total"], 50),
         "track_ms_p95": _percentile(tm["total"], 95),

@@ -268,12 +268,16 @@ def intensity_centroid_angles(
 
 
 def _warm_kernels() -> None:
-    """Run every compiled kernel once on a tiny image (loads them from numba's disk cache)."""
+    """Run every compiled kernel once on tiny inputs (loads them from numba's disk cache):
+    the extractor's first (the first frame needs them), then tracking's (the second does)."""
     img = np.zeros((2 * EDGE_THRESHOLD + 40, 2 * EDGE_THRESHOLD + 40), dtype=np.uint8)
     c = np.array([EDGE_THRESHOLD + 5], dtype=np.int64)
     intensity_centroid_angles(img, c, c, circular_patch_umax(HALF_PATCH_SIZE))
     rbrief_descriptors(img, c, c, np.zeros(1, dtype=np.float32))
     distribute_quadtree_levels(c, c, np.ones(1), np.zeros(1, np.int64), c, c, c)
+    from vslam.slam.frontend import track_kernels  # a leaf module: safe to import off-thread
+
+    track_kernels.warm()
 
 
 _WARMUP_LOCK = threading.Lock()
@@ -284,9 +288,11 @@ def start_kernel_warmup() -> threading.Thread:
     """Load the compiled kernels on a background thread, once per process.
 
     The first use of each numba kernel loads its machine code and initialises LLVM (about a
-    second on a loaded machine); started when an extractor is built, this overlaps with the
-    rest of start-up (sequence, vocabulary) instead of delaying the first frame. A kernel
-    called meanwhile waits for its own load (numba's dispatcher lock), so nothing races.
+    second on a loaded machine); started when an extractor is built (``vslam run`` starts it
+    as soon as its arguments are parsed), this overlaps with the rest of start-up (imports,
+    sequence, vocabulary) instead of delaying the first frame, and the tracking kernels load
+    while the first frame is extracted. A kernel called meanwhile waits for its own load
+    (numba's dispatcher lock), so nothing races.
     """
     with _WARMUP_LOCK:
         if not _WARMUP:

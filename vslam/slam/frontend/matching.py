@@ -7,13 +7,17 @@ uint64 words, ``np.bitwise_count``). Thresholds are ORB-SLAM's: ``TH_HIGH = 100`
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Any
+
 import cv2
 import numpy as np
-from numpy.typing import NDArray
-from scipy.spatial import cKDTree
+from numpy.typing import ArrayLike, NDArray
 
 from vslam.slam.constants import HISTO_LENGTH, TH_HIGH, TH_LOW
 from vslam.slam.frontend.descriptors import hamming_pairs
+
+if TYPE_CHECKING:
+    from scipy.spatial import cKDTree
 
 __all__ = [
     "HISTO_LENGTH",
@@ -63,6 +67,9 @@ def orientation_consistent(
 
 
 def _tree(xy: NDArray[np.float64]) -> cKDTree:
+    """The k-d tree over feature positions (scipy imported here: start-up does not need it)."""
+    from scipy.spatial import cKDTree
+
     return cKDTree(xy) if xy.shape[0] else cKDTree(np.zeros((1, 2)) + 1e9)
 
 
@@ -89,6 +96,12 @@ class _RankCache:
 
 
 _RANKS = _RankCache()
+
+
+def _per_point(value: ArrayLike, m: int, dtype: type[np.generic]) -> NDArray[Any]:
+    """``value`` broadcast to ``m`` entries as a writable C array: a read-only one (a
+    broadcast view) is another numba signature, compiled or loaded a second time."""
+    return np.require(np.broadcast_to(value, (m,)), dtype, ["C", "W"])
 
 
 def search_by_projection(
@@ -136,10 +149,10 @@ def search_by_projection(
         np.ascontiguousarray(feat_u_right if use_right else np.zeros(n), dtype=np.float64),
         _RANKS.rank(xy, tree),
         np.ascontiguousarray(uv, dtype=np.float64),
-        np.ascontiguousarray(np.broadcast_to(radius, (m,)), dtype=np.float64),
+        _per_point(radius, m, np.float64),
         np.ascontiguousarray(desc, dtype=np.uint8).view(np.uint64),
-        np.ascontiguousarray(np.broadcast_to(min_level, (m,)), dtype=np.int64),
-        np.ascontiguousarray(np.broadcast_to(max_level, (m,)), dtype=np.int64),
+        _per_point(min_level, m, np.int64),
+        _per_point(max_level, m, np.int64),
         np.ascontiguousarray(u_right if use_right else np.zeros(m), dtype=np.float64),
         use_right,
         int(th),

@@ -317,3 +317,25 @@ def projection_best_matches(
             pi[k], fi[k], dd[k] = best_p[f], f, best_d[f]
             k += 1
     return pi, fi, dd
+
+
+def warm() -> None:
+    """Call each tracking kernel once on a tiny problem with the argument types of
+    ``pose_opt.optimize_pose`` and ``matching.search_by_projection``, so numba loads them from
+    its disk cache (on the start-up warm-up thread) before the second frame needs them.
+
+    Only this module is imported: a background thread importing the front-end's other
+    modules could meet the main thread importing them (circular-import races)."""
+    pw = np.array([[0.0, 0.0, 5.0], [1.0, 0.0, 5.0], [0.0, 1.0, 6.0], [1.0, 1.0, 7.0]])
+    obs = np.column_stack([pw[:, :2] / pw[:, 2:] * 500.0 + 300.0, np.full(4, -1.0)])
+    stereo = obs[:, 2] >= 0
+    cam = np.array([500.0, 500.0, 300.0, 300.0, 50.0])
+    pose_levenberg_marquardt(np.eye(4), pw, obs, np.ones(4), stereo, np.full(4, 5.991), cam, 4,
+                             10)
+    xy = np.array([[10.0, 10.0], [20.0, 10.0]])
+    ur = np.array([8.0, 18.0])
+    words = np.zeros((2, 4), dtype=np.uint64)
+    lv = np.zeros(2, dtype=np.int64)
+    projection_best_matches(xy, np.zeros(2, np.int32), words, np.ones(2, np.bool_), ur,
+                            np.arange(2, dtype=np.int64), xy + 0.5, np.full(2, 3.0), words, lv,
+                            lv, ur, True, 100, 0.8, False)
