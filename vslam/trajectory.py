@@ -12,14 +12,13 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation
 
+from vslam.arrays import F64
 from vslam.errors import TrajectoryError
 
 __all__ = ["UNIT_QUAT_TOL", "Trajectory", "first_non_unit", "matrices_to_pq", "pq_to_matrices"]
 
 #: |‖q‖ − 1| above this is rejected as a non-unit quaternion; below it q is renormalised.
 UNIT_QUAT_TOL = 1e-3
-
-F64 = NDArray[np.float64]
 
 
 def first_non_unit(quaternions: F64) -> tuple[F64, int | None]:

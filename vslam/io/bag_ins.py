@@ -18,8 +18,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
+from vslam.arrays import F64
 from vslam.errors import FormatError, SequenceError, VslamError
 from vslam.io.bag_poses import POSE_MSGTYPES, _read_fix, _tf_rows, open_reader
 from vslam.trajectory import Trajectory, pq_to_matrices
@@ -31,8 +31,6 @@ log = logging.getLogger(__name__)
 
 FIX_MSGTYPE = "sensor_msgs/msg/NavSatFix"
 IMU_MSGTYPE = "sensor_msgs/msg/Imu"
-
-F64 = NDArray[np.float64]
 
 
 def _namespace(topic: str) -> str:

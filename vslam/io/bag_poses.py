@@ -25,6 +25,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation, Slerp
 
+from vslam.arrays import F64
 from vslam.errors import FormatError, InputFileError, VslamError
 from vslam.trajectory import Trajectory, first_non_unit
 
@@ -55,8 +56,6 @@ POSE_MSGTYPES: dict[str, tuple[str, ...]] = {
 _TF = "tf2_msgs/msg/TFMessage"
 _FIX = "sensor_msgs/msg/NavSatFix"
 _IMU = "sensor_msgs/msg/Imu"
-
-F64 = NDArray[np.float64]
 
 
 def is_bag_path(path: str | os.PathLike[str]) -> bool:

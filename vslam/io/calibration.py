@@ -21,6 +21,7 @@ from typing import Any, Literal
 import numpy as np
 from numpy.typing import NDArray
 
+from vslam.arrays import F64
 from vslam.camera import StereoCamera
 from vslam.errors import CalibrationError, FormatError, InputFileError
 from vslam.io.opencv_yaml import open_opencv_yaml, read_matrix, read_real, read_string
@@ -42,7 +43,6 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-F64 = NDArray[np.float64]
 DistortionModel = Literal["radtan", "equidistant"]
 
 #: ‖RᵀR − I‖∞ above this means "not a rotation".

@@ -16,15 +16,13 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
+from vslam.arrays import F64
 from vslam.errors import FormatError, InputFileError
 
 __all__ = ["open_opencv_yaml", "read_matrix", "read_real", "read_string"]
 
 log = logging.getLogger(__name__)
-
-F64 = NDArray[np.float64]
 
 
 def read_real(fs: Any, key: str, path: Path, required: bool = True) -> float | None:

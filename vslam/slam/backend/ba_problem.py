@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from vslam.arrays import F64, I64
 from vslam.errors import VslamError
 from vslam.slam.backend.map import Map
 from vslam.slam.constants import CHI2_MONO_95, CHI2_STEREO_95
@@ -38,9 +39,6 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
-
-F64 = NDArray[np.float64]
-I64 = NDArray[np.int64]
 
 
 class BundleAdjustmentError(VslamError, ValueError):

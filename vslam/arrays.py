@@ -1,0 +1,12 @@
+"""The numpy array aliases the library annotates with, defined once (not per module)."""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = ["F64", "I64", "U8"]
+
+F64 = NDArray[np.float64]
+I64 = NDArray[np.int64]
+U8 = NDArray[np.uint8]
