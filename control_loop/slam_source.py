@@ -404,7 +404,9 @@ class SlamPoseSource:
                 self._pending.append((ready, k))
 
     def _map_pose(self, rec: CaptureRecord, T_slam_cam: F64) -> CaptureRecord:
-        """SLAM camera pose → world camera pose → robot base (x, y, yaw) (continuous yaw)."""
+        """SLAM camera pose → world camera pose → robot base (x, y, yaw) (continuous yaw). A
+        newer map's poses are unanchored until it is merged into the anchored one (``n_maps``
+        back to the anchored count: map merging), then in its frame and usable again."""
         slam = self.slam
         if self._T_W_cam0 is None:
             if rec.index != 0:

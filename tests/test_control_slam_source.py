@@ -184,6 +184,40 @@ def test_perfect_slam_gives_the_true_pose_late_by_track_time(worker: str) -> Non
     assert (st.captures, st.delivered, st.lost, st.dropped_busy) == (21, 21, 0, 0)
 
 
+class MergingSlam(PerfectSlam):
+    """A perfect SLAM that loses its map at frame 10, tracks frames 10-19 in a second map (its
+    own frame: 1 m and 30° off), and merges that map into the first at frame 20 (issue 16 item
+    5): from then on the poses are in the first map's frame again and one map is kept."""
+
+    OFFSET = np.array([[math.cos(0.5), -math.sin(0.5), 0, 1.0], [math.sin(0.5), math.cos(0.5),
+                       0, 0], [0, 0, 1, 0], [0, 0, 0, 1]])
+
+    def track(self, frame: object) -> Pose | None:
+        k = self.n
+        pose = super().track(frame)
+        assert pose is not None
+        self.n_maps = 2 if 10 <= k < 20 else 1
+        return Pose(0.0, self.OFFSET @ pose.T_wc) if self.n_maps == 2 else pose
+
+
+@WORKERS
+def test_poses_of_a_map_merged_into_the_anchored_one_are_delivered_again(worker: str) -> None:
+    """Frames of the second map are not delivered (their frame is unknown in the world); from
+    the merge on the poses are in the anchored map's frame and delivered, at the true pose."""
+    world = FakeWorld()
+    slam = MergingSlam(world, lambda k: 0.002)
+    src = SlamPoseSource(slam, world, lemniscate_pose(0.0),  # type: ignore[arg-type]
+                         SlamSourceParams(queue="independent", latency_s=0.004, worker=worker))
+    got = drive(src, 1.54)  # captures 0..30
+    frame_of = {r.stamp: r.index for r in src.records}
+    delivered = sorted(frame_of[s] for _, _, s in got)
+    assert delivered == [*range(10), *range(20, 31)]
+    for _, pose, stamp in got:
+        np.testing.assert_allclose(pose, lemniscate_pose(stamp), atol=1e-9)
+    st = src.stats()
+    assert st.unanchored == 10 and st.maps == 1
+
+
 @WORKERS
 def test_latest_queue_drops_frames_while_busy(worker: str) -> None:
     # 70 ms of work per frame > the 50 ms period: a frame captured while busy waits for the
