@@ -137,34 +137,27 @@ def run_slam(
 ) -> RunResult:
     """Track a whole sequence (or its first ``max_frames``) and write the run's outputs.
 
-    ``reference`` picks what the APE/RPE figures are scored against: ``"ins"`` (the sequence's
-    INS channel, as the paper scored ORB-SLAM3 against its INS-RTK), ``"truth"`` (exact ground
-    truth) or ``"auto"`` (INS when the sequence has one, else ground truth). With an INS the
-    exact-truth figures are also reported under ``*_truth`` keys.
+    ``reference`` picks what the APE/RPE figures are scored against: ``"ins"`` (the sequence's INS
+    channel, as the paper scored ORB-SLAM3 against its INS-RTK), ``"truth"`` (exact ground truth)
+    or ``"auto"`` (INS when the sequence has one, else ground truth). With an INS the exact-truth
+    figures are also reported under ``*_truth`` keys.
 
-    Frames the sequence drops (missing, empty, truncated or undecodable images) and frames the
-    SLAM refuses are counted in ``run.json`` (``skipped_frames``, ``skipped``: index, file,
-    reason). ``strict=True`` makes the first such frame an error: the outputs up to it are
-    written (``completed: false``), then :class:`SequenceError` names the file.
+    Frames the sequence drops (missing, empty, truncated or undecodable images) or the SLAM refuses
+    are counted in ``run.json`` (``skipped_frames``, ``skipped``: index, file, reason); ``strict``
+    stops at the first, writes the outputs up to it (``completed: false``), raises SequenceError.
 
-    ``realtime_speed`` (None: every frame, as fast as tracking goes) replays the sequence in
-    real time at that multiple of the camera's rate (:class:`~vslam.io.realtime.RealtimeReplay`):
-    the tracker gets the newest released frame, older ones are dropped (no pose in
-    frames.tum), and ``run.json``'s ``realtime`` records dropped frames and pose latency.
-    Frames are then read ahead, so ``strict`` stops at the first frame tracked after the
-    reader met the skipped one.
+    ``realtime_speed`` (None: every frame, as fast as tracking goes) replays the sequence in real
+    time at that multiple of the camera's rate (:class:`~vslam.io.realtime.RealtimeReplay`): the
+    tracker gets the newest released frame, older ones are dropped (no pose in frames.tum), and
+    ``run.json``'s ``realtime`` records dropped frames and pose latency. Frames are then read
+    ahead, so ``strict`` stops at the first frame tracked after the reader met the skipped one.
 
     ``settings.deterministic`` runs the back-end inline at each keyframe, seeded from
     ``seed`` (None: 0): the same call writes the same bytes (``run.json``'s ``mode``).
-
-    ``maps`` loads a map file before the first frame (tracking relocalises into it; its
-    ``localization_only`` adds no keyframes) and saves the Atlas at the end (after the other
-    outputs: an error saving loses none of them); ground truth and INS are then written and
-    scored in the active map's frame (:mod:`vslam.slam.run_map`).
+    ``maps`` loads and/or saves a map file; truth is then in the map's frame (:mod:`.run_map`).
     """
     out = _output_folder(Path(out_dir))
     speed = _replay_speed(realtime_speed, settings)
-    maps = maps or MapRunOptions()
     _seed_rngs(seed)
     with _open(uri_or_sequence) as seq:
         camera = seq.camera
@@ -186,10 +179,7 @@ def run_slam(
             rr_log.close()
         gt = seq.ground_truth
     online, kfs, final = _write_trajectories(slam, out)
-    place = MapPlacement.of(slam, maps, loaded, gt, ins)
-    if place is not None:  # truth and INS in the active map's frame
-        gt, ins = place.in_map(gt, "truth"), place.in_map(ins, "ins")
-        place.save(slam, uri)
+    place, gt, ins = MapPlacement.place(slam, maps, loaded, gt, ins, uri)  # and saves the map
     use_ins, scored, figures = _score(reference, uri, gt, ins, online, kfs, out)
     error = _strict_error(run.stopped, out)
     skipped = skips.records(slam, run.last_index)
@@ -208,11 +198,16 @@ def run_slam(
         **(place.summary(slam, scored, gt, online, kfs, use_ins) if place is not None else {}),
     }
     write_json_atomic(out / "run.json", summary)
+    _raise_after_outputs(error, place)
+    return RunResult(out, summary, online, kfs, final)
+
+
+def _raise_after_outputs(error: str | None, place: MapPlacement | None) -> None:
+    """The run's error once every output is written: --strict's stop, else the map save's."""
     if error is not None:
         raise SequenceError(error)
     if place is not None and place.save_error is not None:
         raise place.save_error
-    return RunResult(out, summary, online, kfs, final)
 
 
 def _warn_camera_mismatch(settings: Settings, camera: StereoCamera) -> None:

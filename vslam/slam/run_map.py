@@ -64,9 +64,9 @@ class MapRunOptions:
         return self.load is not None or self.save is not None
 
 
-def start_from_map(slam: Slam, opts: MapRunOptions) -> MapMeta | None:
+def start_from_map(slam: Slam, opts: MapRunOptions | None) -> MapMeta | None:
     """Load ``opts.load`` into ``slam`` and set its mode (before the first frame)."""
-    if opts.load is None:
+    if opts is None or opts.load is None:
         return None
     try:
         meta = slam.load_map(opts.load)
@@ -144,6 +144,25 @@ class MapPlacement:
             return None
         origins = _origins(slam, {"truth": gt, "ins": ins}, loaded)
         return cls(opts, loaded, origins, slam.map.map_id)
+
+    @classmethod
+    def place(
+        cls,
+        slam: Slam,
+        opts: MapRunOptions | None,
+        loaded: MapMeta | None,
+        gt: Trajectory | None,
+        ins: Trajectory | None,
+        uri: str,
+    ) -> tuple[MapPlacement | None, Trajectory | None, Trajectory | None]:
+        """(placement, truth, INS) after a run: with a map file, truth and INS in the active
+        map's frame and the map saved (an error kept for later); else (None, gt, ins)."""
+        place = None if opts is None else cls.of(slam, opts, loaded, gt, ins)
+        if place is None:
+            return None, gt, ins
+        gt_map, ins_map = place.in_map(gt, "truth"), place.in_map(ins, "ins")
+        place.save(slam, uri)
+        return place, gt_map, ins_map
 
     def in_map(self, traj: Trajectory | None, name: str) -> Trajectory | None:
         """``traj`` (reference ``name``) in the active map's frame; as is, with a warning,

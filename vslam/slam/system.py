@@ -108,6 +108,12 @@ def _attach_map_merger(closer: LoopCloser | None, tracker: Tracker, seed: int | 
     return attach_map_merger(closer, tracker, seed)
 
 
+def _place_database(loop_closer: LoopCloser | None) -> KeyframeDatabase | None:
+    """The relocalisation place index over loop closing's vocabulary (else the default one)."""
+    vocab = None if loop_closer is None else loop_closer.vocab
+    return KeyframeDatabase(vocab) if vocab is not None else KeyframeDatabase.default()
+
+
 def seed_global_rngs(seed: int) -> int:
     """Seed OpenCV's and numpy's global generators from ``seed`` folded into 32 bits (numpy's
     unsigned seed; OpenCV takes the same bits as a signed C int). Returns the folded seed."""
@@ -196,10 +202,7 @@ class Slam:
                 self._blas_limit.restore_original_limits()  # no system: no BLAS limit left
                 raise
         locking: list[LockingKeyframeHook] = [] if self.loop_closer is None else [self.loop_closer]
-        db: KeyframeDatabase | None = None
-        if mopt.place_index:
-            vocab = None if self.loop_closer is None else self.loop_closer.vocab
-            db = KeyframeDatabase(vocab) if vocab is not None else KeyframeDatabase.default()
+        db = _place_database(self.loop_closer) if mopt.place_index else None
         self.mapper = LocalMapper(
             cam,
             self.pyramid,
@@ -227,12 +230,9 @@ class Slam:
         self.frames_seen = 0
         self._last_stamp = -np.inf
         self.last_frame: Frame | None = None
-        #: ``frame.index`` of the first frame with a published pose (None: none yet).
-        self.first_pose_index: int | None = None
-        #: Live keyframes read by :meth:`load_map` (0: the run started from nothing).
-        self.keyframes_loaded = 0
-        #: Ids of the maps read by :meth:`load_map`.
-        self.loaded_map_ids: tuple[int, ...] = ()
+        self.first_pose_index: int | None = None  # frame.index of the first published pose
+        self.keyframes_loaded = 0  # live keyframes read by load_map
+        self.loaded_map_ids: tuple[int, ...] = ()  # maps read by load_map
 
     # ----------------------------------------------------------------- tracking
     def track(self, frame: StereoFrame) -> Pose | None:
