@@ -340,3 +340,35 @@ def test_matches_equal_literal_reference() -> None:
     ok = d_ref > 0
     np.testing.assert_allclose(m.u_right[ok], u_ref[ok], atol=1e-3)
     np.testing.assert_allclose(m.depth[ok], d_ref[ok], rtol=1e-4)
+
+
+def test_sad_curves_equal_their_definition_on_every_level() -> None:
+    """The compiled SAD search equals Σ |(L − L_centre) − (R_s − R_s,centre)| over the window,
+    summed directly on the 2-D level images, for matches on every level and every shift."""
+    from vslam.slam.frontend.features import build_pyramid
+    from vslam.slam.frontend.stereo import _sad_curves
+
+    rng = np.random.default_rng(7)
+    left_img = rng.integers(0, 256, (240, 320), dtype=np.uint8)
+    right_img = rng.integers(0, 256, (240, 320), dtype=np.uint8)
+    pyr_l = build_pyramid(left_img, 1.2, 4)
+    pyr_r = build_pyramid(right_img, 1.2, 4)
+    w, big_l = 5, 5
+    lev = rng.integers(0, 4, 200).astype(np.int64)
+    rows = np.array([p.shape[0] for p in pyr_l])[lev]
+    cols = np.array([p.shape[1] for p in pyr_l])[lev]
+    m = w + big_l
+    sv = (rng.random(200) * (rows - 2 * m) + m).astype(np.int64)
+    su = (rng.random(200) * (cols - 2 * m) + m).astype(np.int64)
+    su_r = np.clip(su - rng.integers(0, 20, 200), m, cols - m - 1).astype(np.int64)
+    got = _sad_curves(pyr_l, pyr_r, lev, su, sv, su_r, w, big_l)
+    assert got.shape == (200, 2 * big_l + 1)
+    for i in range(200):
+        li = pyr_l[lev[i]].astype(np.int64)
+        ri = pyr_r[lev[i]].astype(np.int64)
+        v, u = sv[i], su[i]
+        wl = li[v - w : v + w + 1, u - w : u + w + 1] - li[v, u]
+        for s in range(-big_l, big_l + 1):
+            ur = su_r[i] + s
+            wr = ri[v - w : v + w + 1, ur - w : ur + w + 1] - ri[v, ur]
+            assert got[i, s + big_l] == np.abs(wl - wr).sum(), (i, s)

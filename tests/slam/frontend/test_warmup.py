@@ -21,6 +21,7 @@ _CHILD = textwrap.dedent('''
         "quadtree_levels": orb_kernels.quadtree_levels,
         "pose_levenberg_marquardt": track_kernels.pose_levenberg_marquardt,
         "projection_best_matches": track_kernels.projection_best_matches,
+        "sad_curves": track_kernels.sad_curves,
     }
     def sigs():
         return {k: sorted(map(str, f.signatures)) for k, f in KERNELS.items()}

@@ -243,36 +243,22 @@ def _sad_curves(
 ) -> NDArray[np.int64]:
     """SAD of the (2w+1)² windows (each minus its centre pixel) at every shift −L..L: (k, 2L+1).
 
-    One gather per image over all matches and levels (the pyramids as flat buffers), then one
-    shift at a time over all matches (cache-sized passes, not a loop over features).
+    The pyramids as flat buffers; one compiled loop over the matches
+    (:func:`.track_kernels.sad_curves`, GIL released): the numpy form's gathers and
+    (k, 2w+1, 2w+1) temporaries per shift cost ~half of the whole stereo match.
     """
+    from vslam.slam.frontend import track_kernels  # numba loads on first use
+
     flat_l, start_l, _, cols_l = flat_pyramid(pyr_l)
     flat_r, start_r, _, cols_r = flat_pyramid(pyr_r)
-    k = lev.shape[0]
-    side = 2 * w + 1
-    n_shift = 2 * big_l + 1
-    c_l = cols_l[lev][:, None]
-    c_r = cols_r[lev][:, None]
-    dy, dx = (a.ravel() for a in np.mgrid[-w : w + 1, -w : w + 1])
-    # left windows minus their centre pixel: (k, side, side)
-    at_l = start_l[lev] + sv_l * c_l[:, 0] + su_l
-    win_l = flat_l[at_l[:, None] + dy * c_l + dx].astype(np.int16).reshape(k, side, side)
-    win_l -= win_l[:, w : w + 1, w : w + 1]
-    # right strips (k, side, side + 2L); the window of shift s starts at strip column s
-    sx = np.arange(-(big_l + w), big_l + w + 1)
-    at_r = start_r[lev] + sv_l * c_r[:, 0] + su_r0
-    ry = np.arange(-w, w + 1)
-    strip = flat_r[
-        at_r[:, None, None] + (ry[None, :] * c_r)[:, :, None] + sx[None, None, :]
-    ].astype(np.int16)
-    sad = np.empty((k, n_shift), dtype=np.int64)
-    tmp = np.empty((k, side, side), dtype=np.int16)
-    for sh in range(n_shift):  # 2L+1 shifts, not a loop over features
-        np.subtract(win_l, strip[:, :, sh : sh + side], out=tmp)
-        tmp += strip[:, w : w + 1, sh + w : sh + w + 1]  # + the right window's centre
-        np.abs(tmp, out=tmp)
-        sad[:, sh] = tmp.reshape(k, side * side).sum(axis=-1, dtype=np.int32)
-    return sad
+    c_l = np.ascontiguousarray(cols_l[lev])
+    c_r = np.ascontiguousarray(cols_r[lev])
+    at_l = np.ascontiguousarray(start_l[lev] + sv_l * c_l + su_l, dtype=np.int64)
+    at_r = np.ascontiguousarray(start_r[lev] + sv_l * c_r + su_r0, dtype=np.int64)
+    return track_kernels.sad_curves(
+        np.ascontiguousarray(flat_l), np.ascontiguousarray(flat_r), at_l, at_r, c_l, c_r,
+        int(w), int(big_l),
+    )
 
 
 def _parabola_fit(

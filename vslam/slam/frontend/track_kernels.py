@@ -1,4 +1,5 @@
-"""Compiled (numba) kernels of tracking: motion-only BA and the search by projection.
+"""Compiled (numba) kernels of tracking: motion-only BA, the search by projection and the SAD
+refinement of stereo matching.
 
 Each is a loop over a few hundred to a few thousand small items (observations, projected
 points) that numpy spreads over hundreds of tiny array operations and Python lists per call;
@@ -21,6 +22,8 @@ __all__ = [
     "pose_normal_equations",
     "pose_residuals",
     "projection_best_matches",
+    "sad_curves",
+    "warm",
 ]
 
 
@@ -319,6 +322,45 @@ def projection_best_matches(
     return pi, fi, dd
 
 
+# --- stereo matching's SAD refinement ---------------------------------------------------------
+
+
+@numba.njit(cache=True, nogil=True)
+def sad_curves(
+    flat_l: NDArray[np.uint8], flat_r: NDArray[np.uint8], at_l: NDArray[np.int64],
+    at_r: NDArray[np.int64], cols_l: NDArray[np.int64], cols_r: NDArray[np.int64], w: int,
+    big_l: int,
+) -> NDArray[np.int64]:
+    """SAD of the (2w+1)² windows, each minus its centre pixel, at the shifts −L..L: (k, 2L+1).
+
+    Match ``i``'s left window is centred on ``flat_l[at_l[i]]`` (rows ``cols_l[i]`` apart), its
+    right window of shift ``s`` on ``flat_r[at_r[i] + s]``: integer sums, the values of the
+    numpy gather-and-shift form they replaced, without its (k, 2w+1, 2w+2L+1) temporaries.
+    """
+    k = at_l.shape[0]
+    n_shift = 2 * big_l + 1
+    side = 2 * w + 1
+    sad = np.zeros((k, n_shift), dtype=np.int64)
+    win = np.empty((side, side), dtype=np.int32)  # left window minus its centre
+    for i in range(k):
+        cl, cr = cols_l[i], cols_r[i]
+        lc = np.int32(flat_l[at_l[i]])
+        for dy in range(side):
+            lrow = at_l[i] + (dy - w) * cl - w
+            for dx in range(side):
+                win[dy, dx] = np.int32(flat_l[lrow + dx]) - lc
+        for sh in range(n_shift):
+            rpos = at_r[i] + sh - big_l
+            rc = np.int32(flat_r[rpos])
+            acc = np.int64(0)
+            for dy in range(side):
+                rrow = rpos + (dy - w) * cr - w
+                for dx in range(side):
+                    acc += abs(win[dy, dx] - (np.int32(flat_r[rrow + dx]) - rc))
+            sad[i, sh] = acc
+    return sad
+
+
 def warm() -> None:
     """Call each tracking kernel once on a tiny problem with the argument types of
     ``pose_opt.optimize_pose`` and ``matching.search_by_projection``, so numba loads them from
@@ -339,3 +381,7 @@ def warm() -> None:
     projection_best_matches(xy, np.zeros(2, np.int32), words, np.ones(2, np.bool_), ur,
                             np.arange(2, dtype=np.int64), xy + 0.5, np.full(2, 3.0), words, lv,
                             lv, ur, True, 100, 0.8, False)
+    img = np.zeros(64 * 64, dtype=np.uint8)
+    at = np.array([32 * 64 + 32], dtype=np.int64)
+    cols = np.array([64], dtype=np.int64)
+    sad_curves(img, img, at, at, cols, cols, 5, 5)
