@@ -181,13 +181,15 @@ def kitti(out: Path, runs: int) -> None:
         print(f"kitti: {KITTI} absent, skipped")
         return
     uri = f"kitti:{KITTI}#90"
-    apes = []
+    apes: dict[str, list[float]] = {"frames": [], "keyframes": []}
     for k in range(runs):
-        _run(uri, out / f"kitti{k}", True, True)
-        apes.append(_eval("ape", out / f"kitti{k}" / "ground_truth.tum",
-                          out / f"kitti{k}" / "frames.tum", "--align", "se3"))
-    print(f"kitti clip APE (frames, SE(3)) over {runs} runs: {min(apes):.4f}-{max(apes):.4f} m "
-          f"(mean {np.mean(apes):.4f})")
+        d = out / f"kitti{k}"
+        _run(uri, d, True, True)
+        for name, got in apes.items():
+            got.append(_eval("ape", d / "ground_truth.tum", d / f"{name}.tum", "--align", "se3"))
+    for name, got in apes.items():
+        print(f"kitti clip APE ({name}, SE(3)) over {runs} runs: {min(got):.4f}-{max(got):.4f} m"
+              f" (mean {np.mean(got):.4f})")
 
 
 def sweep(summary: Path, metric: str) -> None:
