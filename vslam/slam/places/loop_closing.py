@@ -534,15 +534,16 @@ class LoopCloser:
         with self._locked(guard, "loop_start_gba"):
             self.start_global_ba(mp, kf.id)
 
-    def start_global_ba(self, mp: Map, kf_id: int, *, merged: bool = False) -> None:
+    def start_global_ba(self, mp: Map, kf_id: int, *, merged: bool = False, run: bool = True
+                        ) -> None:
         """Start the global BA a loop (or a map merge, ``merged``: no loop detection for a
-        while, as after a loop) calls for; under the map lock."""
+        while, as after a loop) calls for (``run``); under the map lock."""
         if merged:
             self.gba.abort()
             self._last_loop_kf = kf_id
             self._reassoc_armed = False
             self.consistency.reset()
-        if self.gba.start(mp, kf_id):
+        if run and self.gba.start(mp, kf_id):
             self._gba_map = mp
             if self.params.global_ba.mode == "inline":
                 self._merge_global_ba(mp)

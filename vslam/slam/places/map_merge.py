@@ -27,6 +27,7 @@ structural merge, the BA snapshot and its write-back; verification and the BA ru
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import logging
 import time
 from collections.abc import Callable
@@ -99,8 +100,10 @@ class MapMergeParams:
     ``max_candidates`` as loop closing's; ``welding_neighbours``: covisible keyframes on each
     side of the welding window; ``fuse_radius``: projection-search radius (x scale, px) of
     the window's duplicate fusion; ``ba_window``/``ba_iterations``: the welding BA (the
-    current keyframe's best covisible keyframes after the fusion, both sides); ``seed``: of
-    the verification RANSAC (a deterministic run sets it from ``--seed``)."""
+    current keyframe's best covisible keyframes after the fusion, both sides; the inactive
+    map's held fixed with ``fix_old_side``, as ORB-SLAM3); ``global_ba``: start the loop
+    closer's global BA after the merge (ORB-SLAM3 restarts one only if one was running);
+    ``seed``: of the verification RANSAC (a deterministic run sets it from ``--seed``)."""
 
     min_keyframes: int = 12
     min_consecutive: int = 3
@@ -111,6 +114,8 @@ class MapMergeParams:
     fuse_radius: float = 3.0
     ba_window: int = 20
     ba_iterations: int = 10
+    fix_old_side: bool = True
+    global_ba: bool = True
     verify: LoopVerifyParams = field(default_factory=LoopVerifyParams)
     seed: int = 0
 
@@ -319,7 +324,7 @@ class MapMerger:
             S = merge_transform(kf.T_wc, ck.T_wc, res.T_cur_cand)
             win_cur = [kf.id, *mp.covisible(kf.id, p.welding_neighbours)]
             win_old = [c, *other.covisible(c, p.welding_neighbours)]
-            active_id, n_moved = mp.map_id, other.n_keyframes
+            active_id, n_moved, old_ids = mp.map_id, other.n_keyframes, set(other.keyframes)
             self.closer.gba.abort()
             transform_map(mp, S)
             absorb_map(mp, other)
@@ -328,9 +333,9 @@ class MapMerger:
             self.atlas.map_merged(other, S)
             n_fused = fuse_loop_points(mp, kf, ck, res.matches)
             n_fused += self._weld(mp, win_cur, win_old)
-        self._welding_ba(mp, kf.id, guard)
+        self._welding_ba(mp, kf.id, old_ids if p.fix_old_side else set(), guard)
         with guard:
-            self.closer.start_global_ba(mp, kf.id, merged=True)
+            self.closer.start_global_ba(mp, kf.id, merged=True, run=p.global_ba)
             if self.closer.on_correction is not None:
                 self.closer.on_correction()
         self.consistency.reset()
@@ -370,8 +375,11 @@ class MapMerger:
                 mp.update_connections(k)
         return n
 
-    def _welding_ba(self, mp: Map, kf_id: int, guard: AbstractContextManager[Any]) -> None:
-        """Bundle-adjust the welding window: snapshot locked, solve unlocked, write back."""
+    def _welding_ba(
+        self, mp: Map, kf_id: int, fixed: set[int], guard: AbstractContextManager[Any]
+    ) -> None:
+        """Bundle-adjust the welding window (keyframes ``fixed`` held): snapshot locked, solve
+        unlocked, write back."""
         if self.bundle_adjust is None:
             return
         with guard:
@@ -381,6 +389,9 @@ class MapMerger:
                     mp, kf_id, self.params.ba_window,
                     inv_level_sigma2=self.inv_level_sigma2, iterations=self.params.ba_iterations,
                 )
+        if problem is not None and fixed:
+            held = problem.kf_fixed | np.isin(problem.kf_ids, np.fromiter(fixed, np.int64))
+            problem = None if held.all() else dataclasses.replace(problem, kf_fixed=held)
         if problem is None or problem.n_obs < 10:
             return
         try:
