@@ -6,7 +6,9 @@ an import hook stamps the moments inside it without changing what is imported wh
 repeat may pay numba's compilation (``--cold`` points numba at an empty cache to measure that);
 the later ones are the warm-cache figure. ``first_pose_s`` is also read back from the run's
 ``run.json``. The load average is printed beside the figures (the machine is shared).
-Run: ``.venv/bin/python benchmarks/bench_startup.py [--uri URI] [--repeats N] [--cold]``.
+Run: ``.venv/bin/python benchmarks/bench_startup.py [--uri URI] [--repeats N] [--cold]
+[--root TREE]`` (``--root``: another source tree, e.g. a ``git worktree`` of an older commit,
+for a before/after in the same session).
 """
 
 from __future__ import annotations
@@ -90,14 +92,14 @@ ORDER = ["interpreter", "cli_imported", "parser_built", "slam_import_start", "sl
          "exit"]
 
 
-def run_once(uri: str, frames: int, env: dict[str, str]) -> dict[str, float]:
+def run_once(uri: str, frames: int, env: dict[str, str], root: Path) -> dict[str, float]:
     """One fresh ``vslam run`` process; its marks, ``first_pose_s`` from run.json, wall and CPU."""
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "run"
         cmd = [sys.executable, "-c", _DRIVER, "run", uri, "--out", str(out),
                "--max-frames", str(frames), "--quiet"]
         t0 = time.perf_counter()
-        proc = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=ROOT, check=False)
+        proc = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=root, check=False)
         wall = time.perf_counter() - t0
         if proc.returncode != 0:
             raise SystemExit(f"bench_startup: the run failed:\n{proc.stderr}")
@@ -117,16 +119,18 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--repeats", type=int, default=4, help="processes (the first may be cold)")
     ap.add_argument("--cold", action="store_true",
                     help="first repeat with an empty numba cache (compiles every kernel)")
+    ap.add_argument("--root", type=Path, default=ROOT, help="source tree to run")
     args = ap.parse_args(argv)
     env = dict(os.environ)
-    env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
+    env["PYTHONPATH"] = str(args.root.resolve()) + os.pathsep + env.get("PYTHONPATH", "")
     cache = tempfile.mkdtemp(prefix="numba-cache-") if args.cold else None
     if cache is not None:
         env["NUMBA_CACHE_DIR"] = cache
     runs = []
-    print(f"load average before: {os.getloadavg()[0]:.2f}  cpus: {os.cpu_count()}")
+    print(f"tree: {args.root.resolve()}  load average before: {os.getloadavg()[0]:.2f}  "
+          f"cpus: {os.cpu_count()}")
     for i in range(args.repeats):
-        marks = run_once(args.uri, args.frames, env)
+        marks = run_once(args.uri, args.frames, env, args.root)
         runs.append(marks)
         shown = "  ".join(f"{k}={marks[k]:.2f}" for k in ORDER if k in marks)
         print(f"run {i} ({'cold' if cache and i == 0 else 'warm'}): {shown}  "
