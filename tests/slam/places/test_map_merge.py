@@ -10,14 +10,13 @@ ground truth); a run with a repeated texture must not merge.
 
 from __future__ import annotations
 
-import json
-from pathlib import Path
-
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 from slam_keyframes import CAM, observing_keyframe
 
+from vslam.io import open_sequence
+from vslam.metrics import ape
 from vslam.slam.backend.global_ba import GlobalBAParams
 from vslam.slam.backend.map import KeyFrame, Map
 from vslam.slam.frontend.frame import Pyramid
@@ -27,6 +26,8 @@ from vslam.slam.places.loop_closing import LoopCloser, LoopClosingParams
 from vslam.slam.places.loop_verify import loop_keyframe, verify_loop
 from vslam.slam.places.map_merge import MapMergeParams, MapMerger, merge_transform
 from vslam.slam.settings import Settings
+from vslam.slam.system import Slam
+from vslam.trajectory import Trajectory
 
 F64 = np.ndarray
 
@@ -159,3 +160,84 @@ def test_merger_brings_the_active_map_into_the_old_frame_with_its_points_fused()
     moved = invert(tracker.last_good_T_cw)
     np.testing.assert_allclose(moved, ev.S @ invert(S_TRUE) @ last_T_wc, atol=1e-9)
     np.testing.assert_allclose(moved, last_T_wc, atol=0.01)
+
+
+#: A 6 m rounded square driven 1.3 times at 1 m/s, 10 Hz, small images (loop closing's test
+#: sequence); the blackout (3 s to 6.5 s) outlasts 30 lost frames: a second map starts.
+SQUARE = "synthetic:square-loop?side=6&laps=1.3&speed=1.0&rate=10&width=376&height=240"
+BLACKOUT = (3.0, 6.5)
+
+
+def _track(uri: str) -> tuple[Slam, Trajectory]:
+    """A deterministic run over ``uri``: the closed system and the sequence's exact truth."""
+    with open_sequence(uri) as seq:
+        slam = Slam(Settings(deterministic=True), seq.camera, seed=0)
+        for f in seq:
+            slam.track(f)
+        gt = seq.ground_truth
+    slam.close()
+    assert gt is not None
+    return slam, gt
+
+
+def _first_revisit(gt: Trajectory, before: float, after: float) -> float:
+    """Truth only: the first time after ``after`` the camera is back within 0.5 m and 15° of
+    where it was before ``before`` (the first map's places)."""
+    t = gt.timestamps
+    old, new = t < before, t > after
+    d = np.linalg.norm(gt.positions[new][:, None] - gt.positions[old][None], axis=2)
+    fwd_new = gt.rotations[new].apply([0.0, 0.0, 1.0])
+    fwd_old = gt.rotations[old].apply([0.0, 0.0, 1.0])
+    same_way = fwd_new @ fwd_old.T > np.cos(np.radians(15.0))
+    hit = ((d < 0.5) & same_way).any(axis=1)
+    assert hit.any()
+    return float(t[new][np.argmax(hit)])
+
+
+@pytest.mark.slow
+def test_blackout_run_merges_its_second_map_at_the_revisit_as_accurate_as_without() -> None:
+    """Black frames for 3.5 s: a second map starts after them; when the square's start comes
+    back into view the second map recognises the first's place and merges into it within 2 s
+    of the first revisit (truth), the run ends with one map in the first map's frame, and the
+    keyframe APE (SE(3) alignment, exact truth) is at most 2x the run without the blackout
+    (measured: 0.070 against 0.039 m). Every tracked frame is in that one frame: the final
+    trajectory of all of them, with one alignment, within 3x the clean run's (0.088 against
+    0.039 m)."""
+    t0, t1 = BLACKOUT
+    slam, gt = _track(f"{SQUARE}&blackout={t0}:{t1}")
+    clean, gt_clean = _track(SQUARE)
+    assert slam.maps_created == 2 and slam.maps_merged == 1 and slam.n_maps == 1
+    (ev,) = slam.map_merger.events
+    revisit = _first_revisit(gt, t0, t1)
+    assert abs(ev.timestamp - revisit) <= 2.0, (revisit, ev.timestamp)
+    assert ev.into_map == 0 and slam.map.map_id == 0
+    ape_clean = ape(gt_clean, clean.keyframe_trajectory(), align="se3").stats.rmse
+    ape_kf = ape(gt, slam.keyframe_trajectory(), align="se3").stats.rmse
+    ape_final = ape(gt, slam.final_trajectory(), align="se3").stats.rmse
+    assert clean.maps_created == 1 and clean.maps_merged == 0
+    assert ape_kf <= 2.0 * ape_clean, (ape_kf, ape_clean)
+    # the frames tracked between the loss and the merge carry the unclosed gap's drift
+    assert ape_final <= 3.0 * ape(gt_clean, clean.final_trajectory(), align="se3").stats.rmse
+
+
+def _true_position(gt: Trajectory, t: float) -> F64:
+    """The true camera position at time ``t`` (a frame's stamp)."""
+    return gt.positions[int(np.argmin(np.abs(gt.timestamps - t)))]
+
+
+@pytest.mark.slow
+def test_repetitive_world_merges_and_closes_only_at_true_revisits() -> None:
+    """The repetitive preset (objects share textures) with the same blackout: whatever merges
+    or loops happen, each joins two keyframes whose true camera positions are within 1.5 m
+    (the same place), never two lookalike places; the run still ends with one map."""
+    t0, t1 = BLACKOUT
+    slam, gt = _track(f"{SQUARE}&preset=repetitive&blackout={t0}:{t1}")
+    assert slam.maps_created == 2
+    kf_time = {k.id: k.timestamp for k in slam.keyframes_all}
+    pairs = [(e.current_kf, e.merge_kf) for e in slam.map_merger.events]
+    assert slam.loop_closer is not None
+    pairs += [(e.current_kf, e.loop_kf) for e in slam.loop_closer.events]
+    for a, b in pairs:
+        d = np.linalg.norm(_true_position(gt, kf_time[a]) - _true_position(gt, kf_time[b]))
+        assert d < 1.5, (a, b, d)
+    assert slam.maps_merged == 1 and slam.n_maps == 1

@@ -15,8 +15,10 @@ transform, the inactive map's keyframes and points are moved into it (keyframe i
 point ids are offset) and it takes the inactive map's id (:func:`absorb_map`); the spanning tree
 is re-rooted so the current keyframe hangs under the recognised one; duplicated points of a
 welding window of keyframes around the two are fused (the verified matches, then a projection
-search both ways) and covisibility reconnected; the welding window is bundle-adjusted; the rest
-follows through the global BA the loop closer starts, as after a loop. The tracker (the
+search both ways) and covisibility reconnected; the welding window is bundle-adjusted with the
+inactive map's keyframes held (ORB-SLAM3); the rest of the active map has moved rigidly with
+it, and the drift it carries is corrected when loop closing later closes a loop or re-observes
+old points in the merged map (a global BA right after the merge is optional). The tracker (the
 ``Atlas``) is told under the map lock, so its last pose and velocity stay consistent and
 tracking goes on in the surviving map's frame.
 
@@ -102,7 +104,9 @@ class MapMergeParams:
     the window's duplicate fusion; ``ba_window``/``ba_iterations``: the welding BA (the
     current keyframe's best covisible keyframes after the fusion, both sides; the inactive
     map's held fixed with ``fix_old_side``, as ORB-SLAM3); ``global_ba``: start the loop
-    closer's global BA after the merge (ORB-SLAM3 restarts one only if one was running);
+    closer's global BA right after the merge (ORB-SLAM3 restarts one only if one was running;
+    measured on the square-loop blackout test, deterministic: keyframe APE 0.139 m with it,
+    0.070 m without, 0.039 m without the blackout);
     ``seed``: of the verification RANSAC (a deterministic run sets it from ``--seed``)."""
 
     min_keyframes: int = 12
@@ -115,7 +119,7 @@ class MapMergeParams:
     ba_window: int = 20
     ba_iterations: int = 10
     fix_old_side: bool = True
-    global_ba: bool = True
+    global_ba: bool = False
     verify: LoopVerifyParams = field(default_factory=LoopVerifyParams)
     seed: int = 0
 
