@@ -9,8 +9,9 @@
   ``--uri 'synthetic:lemniscate?preset=repetitive&laps=2'`` checks false loops there.
 * ``kitti`` — three runs of the shared KITTI clip (concurrent, the default mode): the APE
   range (held-out real data).
-* ``sweep SUMMARY.json`` — does a finished ``vslam sweep --repeat 3`` separate its best and
-  worst cells (APE odometry against truth) beyond their spread? Welch's t-test, as the table.
+* ``sweep SUMMARY.json|results.sqlite`` — does a ``vslam sweep --repeat 3`` separate its
+  best and worst cells (APE odometry against truth) beyond their spread? Welch's t-test, as
+  the table does (the store also reads a sweep still running).
 
 Runs are ``--deterministic`` (seed 0) unless ``--concurrent``, so their figures repeat. The
 metrics are what ``vslam eval`` prints on the run's files (the commands are printed)::
@@ -192,17 +193,47 @@ def kitti(out: Path, runs: int) -> None:
               f" (mean {np.mean(got):.4f})")
 
 
+def _label(settings: dict[str, Any]) -> str:
+    return ", ".join(f"{k.split('.')[-1]}={v}" for k, v in sorted(settings.items()))
+
+
+def _store_rows(db: Path, metric: str) -> list[Any]:
+    """Cells of a sweep's SQLite store from its finished runs (a sweep still running, or
+    stopped: ``summary.json`` is written at the end); ``metric`` a run.json key in m → mm."""
+    import sqlite3
+
+    from tuning.ranking import CellStat
+
+    con = sqlite3.connect(f"file:{db}?mode=ro", uri=True)
+    runs: dict[tuple[str, str], list[float]] = {}
+    for seq, sj, mj in con.execute(
+            "SELECT sequence, settings_json, metrics_json FROM runs WHERE status = 'ok'"):
+        value = json.loads(mj or "{}").get(metric)
+        if value is not None:
+            runs.setdefault((seq, sj), []).append(float(value) * 1000)
+    con.close()
+    return [CellStat(_label(json.loads(sj)) + (f" [{seq}]" if len({q for q, _ in runs}) > 1
+                                              else ""), float(np.mean(v)),
+                     float(np.std(v, ddof=1)) if len(v) > 1 else float("nan"), len(v), None)
+            for (seq, sj), v in runs.items()]
+
+
 def sweep(summary: Path, metric: str) -> None:
-    """Best and worst cells of a sweep's ``summary.json`` and whether Welch separates them."""
+    """Best and worst cells of a sweep's ``summary.json`` (or its SQLite store, ``metric``
+    then a run.json key such as ``ape_odom_rmse_truth``) and whether Welch separates them."""
     from tuning.ranking import CellStat, welch_p
 
-    cells = [c for c in json.loads(summary.read_text())["cells"] if c.get(metric) is not None]
-    if not cells:
+    if summary.suffix == ".sqlite":
+        rows = _store_rows(summary, metric)
+    else:
+        cells = [c for c in json.loads(summary.read_text())["cells"]
+                 if c.get(metric) is not None]
+        rows = [CellStat(_label(c["settings"]), float(c[metric]),
+                         float(c["std"].get(metric, float("nan"))),
+                         int(c["runs"]) - int(c["failed"]), c) for c in cells]
+    if not rows:
         print(f"sweep: no cell has {metric}")
         return
-    rows = [CellStat(", ".join(f"{k.split('.')[-1]}={v}" for k, v in c["settings"].items()),
-                     float(c[metric]), float(c["std"].get(metric, float("nan"))),
-                     int(c["runs"]) - int(c["failed"]), c) for c in cells]
     rows.sort(key=lambda r: r.mean)
     print(f"sweep {summary}: {len(rows)} cells, {metric} (mean ± std over repetitions):")
     for r in rows:
@@ -227,7 +258,8 @@ def main() -> None:
     p.add_argument("--false-m", type=float, default=3.0,
                    help="a loop between keyframes truly farther apart is false (m)")
     p.add_argument("--kitti-runs", type=int, default=3)
-    p.add_argument("--metric", default="ape_odom_truth_mm", help="sweep column")
+    p.add_argument("--metric", default=None, help="sweep column (default: ape_odom_truth_mm "
+                   "in summary.json, ape_odom_rmse_truth in a store)")
     a = p.parse_args()
     logging.basicConfig(level=logging.WARNING)
     wanted = set(a.targets)
@@ -238,11 +270,12 @@ def main() -> None:
     if "kitti" in wanted:
         kitti(a.out, a.kitti_runs)
     if "sweep" in wanted:
-        paths = [Path(t) for t in a.targets if t.endswith(".json")]
+        paths = [Path(t) for t in a.targets if t.endswith((".json", ".sqlite"))]
         if not paths:
-            p.error("sweep: give the sweep's summary.json")
+            p.error("sweep: give the sweep's summary.json or results.sqlite")
         for path in paths:
-            sweep(path, a.metric)
+            sweep(path, a.metric or ("ape_odom_rmse_truth" if path.suffix == ".sqlite"
+                                     else "ape_odom_truth_mm"))
 
 
 if __name__ == "__main__":
