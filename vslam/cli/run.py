@@ -99,6 +99,9 @@ def run_command(args: argparse.Namespace) -> int:
         keys = ("frames", "lost_frames", "relocalizations", "keyframes", "map_points", "fps",
                 "ape_odom_rmse", "ape_kf_rmse")
         line = {k: s.get(k) for k in keys}
+        if s.get("loaded_map") or s.get("saved_map"):  # where the map run stands
+            line.update({k: s.get(k) for k in ("first_pose_frame", "keyframes_created",
+                                                "ape_odom_rmse_noalign", "map_save_error")})
         if s.get("realtime"):
             rt = s["realtime"]
             line.update({k: rt.get(k) for k in ("dropped_frames", "latency_ms_p50",
