@@ -5,8 +5,10 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["F64", "I64", "U8"]
+__all__ = ["F64", "I64", "U8", "IntArray"]
 
 F64 = NDArray[np.float64]
 I64 = NDArray[np.int64]
 U8 = NDArray[np.uint8]
+#: Index arrays (what ``np.nonzero``/``searchsorted`` give).
+IntArray = NDArray[np.intp]

@@ -23,6 +23,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
+from vslam.arrays import IntArray
 from vslam.errors import AssociationError
 from vslam.io.kitti_poses import is_stampless
 from vslam.metrics.raw import take
@@ -38,7 +39,6 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-IntArray = NDArray[np.intp]
 _CHUNK = 2048
 
 

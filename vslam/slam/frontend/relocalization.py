@@ -13,8 +13,8 @@ from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
-from numpy.typing import NDArray
 
+from vslam.arrays import F64, I64
 from vslam.camera import StereoCamera
 from vslam.slam import constants as orb
 from vslam.slam.backend.keyframe_db import KeyframeDatabase
@@ -30,9 +30,6 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
-
-F64 = NDArray[np.float64]
-I64 = NDArray[np.int64]
 
 
 def brute_force_candidates(mp: Map, frame: Frame) -> list[int]:
