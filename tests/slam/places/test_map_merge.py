@@ -220,16 +220,19 @@ def test_blackout_run_merges_its_second_map_at_the_revisit_as_accurate_as_withou
     assert ape_final <= 3.0 * ape(gt_clean, clean.final_trajectory(), align="se3").stats.rmse
 
 
-def _true_position(gt: Trajectory, t: float) -> F64:
-    """The true camera position at time ``t`` (a frame's stamp)."""
-    return gt.positions[int(np.argmin(np.abs(gt.timestamps - t)))]
+def _true_view(gt: Trajectory, t: float) -> tuple[F64, F64]:
+    """The true camera centre and viewing direction at time ``t`` (a frame's stamp)."""
+    i = int(np.argmin(np.abs(gt.timestamps - t)))
+    return gt.positions[i], gt.rotations[i].apply([0.0, 0.0, 1.0])
 
 
 @pytest.mark.slow
 def test_repetitive_world_merges_and_closes_only_at_true_revisits() -> None:
     """The repetitive preset (objects share textures) with the same blackout: whatever merges
-    or loops happen, each joins two keyframes whose true camera positions are within 1.5 m
-    (the same place), never two lookalike places; the run still ends with one map."""
+    or loops happen, each joins two keyframes that truly see the same place (camera centres
+    within 3 m, viewing directions within 30°), never two lookalike places; the run ends with
+    one map, and its keyframes fit the truth with one SE(3) alignment to 0.25 m RMSE (a merge
+    with a lookalike would put the second map's keyframes metres off)."""
     t0, t1 = BLACKOUT
     slam, gt = _track(f"{SQUARE}&preset=repetitive&blackout={t0}:{t1}")
     assert slam.maps_created == 2
@@ -238,6 +241,7 @@ def test_repetitive_world_merges_and_closes_only_at_true_revisits() -> None:
     assert slam.loop_closer is not None
     pairs += [(e.current_kf, e.loop_kf) for e in slam.loop_closer.events]
     for a, b in pairs:
-        d = np.linalg.norm(_true_position(gt, kf_time[a]) - _true_position(gt, kf_time[b]))
-        assert d < 1.5, (a, b, d)
+        (ca, fa), (cb, fb) = _true_view(gt, kf_time[a]), _true_view(gt, kf_time[b])
+        assert np.linalg.norm(ca - cb) < 3.0 and fa @ fb > np.cos(np.radians(30.0)), (a, b)
     assert slam.maps_merged == 1 and slam.n_maps == 1
+    assert ape(gt, slam.keyframe_trajectory(), align="se3").stats.rmse < 0.25
