@@ -372,3 +372,43 @@ def test_sad_curves_equal_their_definition_on_every_level() -> None:
             ur = su_r[i] + s
             wr = ri[v - w : v + w + 1, ur - w : ur + w + 1] - ri[v, ur]
             assert got[i, s + big_l] == np.abs(wl - wr).sum(), (i, s)
+
+
+def test_best_candidate_is_the_smallest_distance_then_the_smallest_right_index() -> None:
+    """The compiled best-candidate scan equals the rule written out over the listed pairs:
+    per left keypoint the smallest Hamming distance among its band candidates, the smallest
+    right index among equal distances, kept only below min(max_hamming, TH_HIGH). Descriptors
+    from a handful of patterns make equal distances common."""
+    from vslam.slam.frontend.stereo import _band_slices, _best_in_slices
+
+    rng = np.random.default_rng(12)
+    n = 500
+    sf = 1.2 ** np.arange(8)
+    patterns = rng.integers(0, 256, (6, 32), dtype=np.uint8)
+    feats = []
+    for _ in range(2):
+        f = _fake_features(
+            np.column_stack([rng.uniform(0, 752, n), rng.uniform(0, 120, n)]),
+            rng.integers(0, 8, n),
+        )
+        f.descriptors[:] = patterns[rng.integers(0, 6, n)]
+        flip = rng.integers(0, 256, (n, 32), dtype=np.uint8) & (rng.random((n, 32)) < 0.05)
+        f.descriptors[:] ^= flip.astype(np.uint8)
+        feats.append(f)
+    left, right = feats
+    slices = _band_slices(left, right, 120, sf, 2.0, 0.0, CAM.fx)
+    for max_hamming in (75, 200):
+        got_l, got_d, got_r = _best_in_slices(left, right, *slices, max_hamming)
+        pl, pr = _band_candidates(left, right, 120, sf, 2.0, 0.0, CAM.fx)
+        dist = hamming_distance(left.descriptors[pl], right.descriptors[pr])
+        ref = {}
+        for i, j, d in zip(pl.tolist(), pr.tolist(), dist.tolist(), strict=True):
+            if i not in ref or (d, j) < ref[i]:
+                ref[i] = (d, j)
+        ref = {i: dj for i, dj in ref.items() if dj[0] < min(max_hamming, 100)}
+        assert len(ref) > 100
+        pairs = zip(got_d.tolist(), got_r.tolist(), strict=True)
+        got = dict(zip(got_l.tolist(), pairs, strict=True))
+        assert got == ref
+        ties = sum(1 for i, (d, _) in ref.items() if int((dist[pl == i] == d).sum()) > 1)
+        assert ties > 20  # the tie rule was exercised

@@ -22,6 +22,7 @@ _CHILD = textwrap.dedent('''
         "pose_levenberg_marquardt": track_kernels.pose_levenberg_marquardt,
         "projection_best_matches": track_kernels.projection_best_matches,
         "sad_curves": track_kernels.sad_curves,
+        "stereo_best_hamming": track_kernels.stereo_best_hamming,
     }
     def sigs():
         return {k: sorted(map(str, f.signatures)) for k, f in KERNELS.items()}

@@ -158,7 +158,7 @@ def _no_matches(n: int) -> StereoMatches:
     )
 
 
-def _band_candidates(
+def _band_slices(
     left: Features,
     right: Features,
     n_rows: int,
@@ -166,8 +166,9 @@ def _band_candidates(
     band_factor: float,
     min_d: float,
     max_d: float,
-) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
-    """All (left, right) pairs passing ORB-SLAM's row band, octave (±1) and disparity tests.
+) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:
+    """The right keypoints passing ORB-SLAM's row band, octave (±1) and disparity tests for
+    each left keypoint ``i`` and octave offset ``o``: ``entry_right[first[3i+o]:last[3i+o]]``.
 
     Each right keypoint is entered in every row of its band ±band_factor·s^octave; the entries
     are sorted by (octave, row, u) so that, for a left keypoint, the right keypoints of one
@@ -203,32 +204,54 @@ def _band_candidates(
     q_hi = q_bucket + (u_l[:, None] - min_d + max_d + 1.0)
     first = np.searchsorted(key, q_lo.ravel(), side="left")
     last = np.searchsorted(key, q_hi.ravel(), side="right")
-    cnt = np.where(valid.ravel(), last - first, 0)
+    return first, np.where(valid.ravel(), last, first), entry_right
+
+
+def _band_candidates(
+    left: Features,
+    right: Features,
+    n_rows: int,
+    scale_factors: NDArray[np.float64],
+    band_factor: float,
+    min_d: float,
+    max_d: float,
+) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """All (left, right) pairs passing ORB-SLAM's row band, octave (±1) and disparity tests,
+    grouped by left index (ascending): the pairs :func:`_band_slices` delimits, listed."""
+    first, last, entry_right = _band_slices(
+        left, right, n_rows, scale_factors, band_factor, min_d, max_d
+    )
+    cnt = last - first
     pair_slot = np.repeat(np.arange(cnt.shape[0], dtype=np.int64), cnt)
     pstart = np.cumsum(cnt) - cnt
     pos = first[pair_slot] + (np.arange(pair_slot.shape[0]) - pstart[pair_slot])
     return pair_slot // 3, entry_right[pos]
 
 
-def _best_hamming(
+def _best_in_slices(
     left: Features,
     right: Features,
-    pl: NDArray[np.int64],
-    pr: NDArray[np.int64],
+    first: NDArray[np.int64],
+    last: NDArray[np.int64],
+    entry_right: NDArray[np.int64],
     max_hamming: int,
 ) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:
     """(left index, distance, right index) of each left keypoint's best candidate below the
-    threshold: smallest Hamming distance, the smallest right index among equals."""
-    dist = hamming_distance(left.descriptors[pl], right.descriptors[pr]).astype(np.int64)
-    n_r = len(right)
-    key = dist * (n_r + 1) + pr
-    group_start = np.flatnonzero(np.r_[True, pl[1:] != pl[:-1]])
-    best_key = np.minimum.reduceat(key, group_start)
-    cand_left = pl[group_start]
-    best_dist = best_key // (n_r + 1)
-    best_right = best_key % (n_r + 1)
-    good = best_dist < min(max_hamming, TH_HIGH)
-    return cand_left[good], best_dist[good], best_right[good]
+    threshold among the pairs of :func:`_band_slices` (smallest Hamming distance, the smallest
+    right index among equals), without listing the pairs: one compiled loop
+    (:func:`.track_kernels.stereo_best_hamming`, GIL released)."""
+    from vslam.slam.frontend import track_kernels  # numba loads on first use
+
+    dist, best = track_kernels.stereo_best_hamming(
+        np.ascontiguousarray(first, dtype=np.int64),
+        np.ascontiguousarray(last, dtype=np.int64),
+        np.ascontiguousarray(entry_right, dtype=np.int64),
+        np.ascontiguousarray(left.descriptors, dtype=np.uint8).view(np.uint64),
+        np.ascontiguousarray(right.descriptors, dtype=np.uint8).view(np.uint64),
+    )
+    good = (best >= 0) & (dist < min(max_hamming, TH_HIGH))
+    idx = np.flatnonzero(good)
+    return idx.astype(np.int64), dist[good], best[good]
 
 
 def _sad_curves(
@@ -355,12 +378,13 @@ def match_stereo(
     bf = float(camera.bf)
     max_d = bf / float(camera.baseline)  # minZ = baseline: disparities up to fx
     min_d = 0.0
-    # 1. candidates in the row band, octave within ±1, disparity in [min_d, max_d]
-    pl, pr = _band_candidates(left, right, int(pyr_l[0].shape[0]), sf, p.band_factor, min_d, max_d)
-    if pl.shape[0] == 0:
+    # 1. candidates in the row band, octave within ±1, disparity in [min_d, max_d]; 2. the
+    # best Hamming distance per left keypoint (one compiled scan over those slices)
+    slices = _band_slices(left, right, int(pyr_l[0].shape[0]), sf, p.band_factor, min_d, max_d)
+    cand_left, best_dist, best_right = _best_in_slices(left, right, *slices, p.max_hamming)
+    if cand_left.shape[0] == 0:
         return _no_matches(n_l)
-    # 2. best Hamming distance per left keypoint; 3. SAD refinement on its level
-    cand_left, best_dist, best_right = _best_hamming(left, right, pl, pr, p.max_hamming)
+    # 3. SAD refinement on the left keypoint's level
     u_best, sad_best = _refine_sad(
         left, right, pyr_l[:n_lev], pyr_r[:n_lev], cand_left, best_right, sf, p
     )

@@ -23,6 +23,7 @@ __all__ = [
     "pose_residuals",
     "projection_best_matches",
     "sad_curves",
+    "stereo_best_hamming",
     "warm",
 ]
 
@@ -322,6 +323,28 @@ def projection_best_matches(
     return pi, fi, dd
 
 
+@numba.njit(cache=True, nogil=True)
+def stereo_best_hamming(
+    first: NDArray[np.int64], last: NDArray[np.int64], entry_right: NDArray[np.int64],
+    desc_l: NDArray[np.uint64], desc_r: NDArray[np.uint64],
+) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """Per left keypoint ``i``, the smallest Hamming distance to the right keypoints
+    ``entry_right[first[s]:last[s]]`` of its slots ``s = 3i..3i+2`` and, among equal
+    distances, the smallest right index: (distance, right index; -1 without candidates)."""
+    n_l = desc_l.shape[0]
+    dist = np.full(n_l, 1 << 30, dtype=np.int64)
+    best = np.full(n_l, -1, dtype=np.int64)
+    for i in range(n_l):
+        for s in range(3 * i, 3 * i + 3):
+            for pos in range(first[s], last[s]):
+                r = entry_right[pos]
+                d = _hamming_words(desc_l[i], desc_r[r])
+                if d < dist[i] or (d == dist[i] and r < best[i]):
+                    dist[i] = d
+                    best[i] = r
+    return dist, best
+
+
 # --- stereo matching's SAD refinement ---------------------------------------------------------
 
 
@@ -385,3 +408,5 @@ def warm() -> None:
     at = np.array([32 * 64 + 32], dtype=np.int64)
     cols = np.array([64], dtype=np.int64)
     sad_curves(img, img, at, at, cols, cols, 5, 5)
+    slots = np.zeros(6, dtype=np.int64)
+    stereo_best_hamming(slots, slots, np.zeros(1, dtype=np.int64), words, words)
