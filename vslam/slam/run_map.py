@@ -1,12 +1,13 @@
 """Map files in a run (``vslam run --load-map FILE --save-map FILE --localization-only``).
 
 A run that loads or saves a map scores in the map's frame: the map file records, for each
-map, where its origin lies in the sequence's truth (and INS) world (``extra["origins"]``:
-the root keyframe's truth pose times its map pose). ``ground_truth.tum``/``ins.tum`` of such
-a run are written in the active map's frame, so ``--align none`` APE means something for a
-run that relocalised into a loaded map: its poses come out in that map's frame, not in its
-own first camera's. Without an origin for the active map the truth stays in the sequence's
-frame and a warning says unaligned figures mean nothing.
+map, its root keyframe's pose in the sequence's truth (and INS) world (``extra["roots"]``);
+the map's origin there is that pose times the root's map pose (so it follows the root when an
+optimisation moves it). ``ground_truth.tum``/``ins.tum`` of such a run are written in the
+active map's frame, so ``--align none`` APE means something for a run that relocalised into a
+loaded map: its poses come out in that map's frame, not in its own first camera's. Without an
+origin for the active map the truth stays in the sequence's frame and a warning says
+unaligned figures mean nothing.
 """
 
 from __future__ import annotations
@@ -95,15 +96,15 @@ def _root(mp: Map) -> Any:
     return mp.keyframes[min(mp.keyframes)]
 
 
-def _origins(
+def _root_poses(
     slam: Slam, refs: dict[str, Trajectory | None], loaded: MapMeta | None
-) -> dict[str, dict[str, list[list[float]]]]:
-    """Per reference, per map id: T_ref_map of every map with keyframes. Loaded maps keep the
-    file's (their keyframe stamps belong to another run); this run's maps take the root
-    keyframe's reference pose times its map pose."""
-    known = dict(loaded.extra.get("origins", {})) if loaded is not None else {}
+) -> dict[str, dict[str, Any]]:
+    """Per reference, per map id: the root keyframe's id and its reference pose (``root``,
+    ``T_ref_root``). Loaded maps keep the file's (their keyframe stamps belong to another
+    run); this run's maps take the reference sample at their root keyframe's stamp."""
+    known = dict(loaded.extra.get("roots", {})) if loaded is not None else {}
     loaded_ids = {str(k) for k in slam.loaded_map_ids}
-    out: dict[str, dict[str, list[list[float]]]] = {}
+    out: dict[str, dict[str, Any]] = {}
     for name in REFERENCES:
         got = {str(k): v for k, v in dict(known.get(name, {})).items()}
         for mp in slam.tracker.maps:
@@ -113,9 +114,20 @@ def _origins(
             root = _root(mp)
             T = pose_at(refs.get(name), float(root.timestamp))
             if T is not None:
-                got[key] = (T @ root.T_cw).tolist()
+                got[key] = {"root": int(root.id), "T_ref_root": T.tolist()}
         out[name] = got
     return out
+
+
+def _origin(mp: Map | None, entry: Any) -> F64 | None:
+    """T_ref_map of map ``mp`` from its root's reference pose and the root's current map pose
+    (so a later optimisation that moves the root moves the origin with it)."""
+    if mp is None or not isinstance(entry, dict):
+        return None
+    root = mp.keyframes.get(int(entry.get("root", -1)))
+    if root is None:
+        return None
+    return np.asarray(entry["T_ref_root"], np.float64) @ root.T_cw
 
 
 @dataclass
@@ -124,8 +136,8 @@ class MapPlacement:
 
     opts: MapRunOptions
     loaded: MapMeta | None
-    origins: dict[str, dict[str, list[list[float]]]]
-    map_id: int
+    roots: dict[str, dict[str, Any]]
+    active: Map
     #: The error saving the map (raised after run.json is written), None when saved or not asked.
     save_error: VslamError | None = None
     record: dict[str, Any] = field(default_factory=dict)
@@ -142,8 +154,8 @@ class MapPlacement:
         """The placement of a run that loads or saves a map (None: it does neither)."""
         if not opts.used:
             return None
-        origins = _origins(slam, {"truth": gt, "ins": ins}, loaded)
-        return cls(opts, loaded, origins, slam.map.map_id)
+        roots = _root_poses(slam, {"truth": gt, "ins": ins}, loaded)
+        return cls(opts, loaded, roots, slam.map)
 
     @classmethod
     def place(
@@ -169,18 +181,21 @@ class MapPlacement:
         when the map has no recorded origin for that reference."""
         if traj is None:
             return None
-        T = self.origins.get(name, {}).get(str(self.map_id))
+        T = self._origin(name)
         if T is None:
             log.warning("map %d has no %s origin: %s written in the sequence's frame, so APE "
-                        "without alignment means nothing", self.map_id, name, name)
+                        "without alignment means nothing", self.active.map_id, name, name)
             return traj
-        T_map_ref = np.linalg.inv(np.asarray(T, np.float64))
+        T_map_ref = np.linalg.inv(T)
         return traj.transform(T_map_ref[:3, :3], T_map_ref[:3, 3]).with_name(traj.name)
+
+    def _origin(self, name: str) -> F64 | None:
+        """T_ref_map of the active map for reference ``name`` (None: not known)."""
+        return _origin(self.active, self.roots.get(name, {}).get(str(self.active.map_id)))
 
     def frame_name(self, name: str) -> str:
         """``"map N"`` when reference ``name`` is written in map N's frame, else "sequence"."""
-        return f"map {self.map_id}" if str(self.map_id) in self.origins.get(name, {}) \
-            else "sequence"
+        return f"map {self.active.map_id}" if self._origin(name) is not None else "sequence"
 
     def save(self, slam: Slam, uri: str) -> None:
         """Save the Atlas to ``opts.save`` (if asked); an error is kept in :attr:`save_error`
@@ -188,7 +203,7 @@ class MapPlacement:
         path = self.opts.save
         if path is None:
             return
-        extra = {"origins": self.origins, "sequence": uri}
+        extra = {"roots": self.roots, "sequence": uri}
         try:
             size = slam.save_map(path, extra)
         except VslamError as err:
