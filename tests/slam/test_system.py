@@ -117,7 +117,9 @@ def test_loop_closing_is_wired_to_the_mappers_worker_and_tracking() -> None:
     try:
         closer = slam.loop_closer
         assert closer is not None
-        assert slam.mapper.hooks[0] is not closer and slam.mapper.locking_hooks == [closer]
+        assert slam.mapper.hooks[0] is not closer
+        # map merging runs first (ORB-SLAM3 looks for a merge before a loop), then loop closing
+        assert slam.mapper.locking_hooks == [slam.map_merger, closer]
         assert closer.offload is not None and closer.offload(os.getpid) != os.getpid()
         assert slam.mapper.worker.started
         assert closer.on_correction is not None

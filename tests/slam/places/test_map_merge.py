@@ -194,30 +194,45 @@ def _first_revisit(gt: Trajectory, before: float, after: float) -> float:
     return float(t[new][np.argmax(hit)])
 
 
+@pytest.fixture(scope="module")
+def clean_run() -> tuple[float, float]:
+    """(keyframe, final-trajectory) APE of the square run without losing tracking."""
+    clean, gt = _track(SQUARE)
+    assert clean.maps_created == 1 and clean.maps_merged == 0
+    return (ape(gt, clean.keyframe_trajectory(), align="se3").stats.rmse,
+            ape(gt, clean.final_trajectory(), align="se3").stats.rmse)
+
+
 @pytest.mark.slow
-def test_blackout_run_merges_its_second_map_at_the_revisit_as_accurate_as_without() -> None:
-    """Black frames for 3.5 s: a second map starts after them; when the square's start comes
-    back into view the second map recognises the first's place and merges into it within 2 s
-    of the first revisit (truth), the run ends with one map in the first map's frame, and the
-    keyframe APE (SE(3) alignment, exact truth) is at most 2x the run without the blackout
-    (measured: 0.070 against 0.039 m). Every tracked frame is in that one frame: the final
-    trajectory of all of them, with one alignment, within 3x the clean run's (0.088 against
-    0.039 m)."""
-    t0, t1 = BLACKOUT
-    slam, gt = _track(f"{SQUARE}&blackout={t0}:{t1}")
-    clean, gt_clean = _track(SQUARE)
+@pytest.mark.parametrize(("loss", "span", "factor"), [
+    (f"blackout={BLACKOUT[0]}:{BLACKOUT[1]}", BLACKOUT, 2.0),
+    # A quarter lap ahead, then 30 frames lost on ground the first lap never saw: the ~9 m
+    # between the maps are not driven again within 1.3 laps, so the second map's drift is
+    # never closed (measured 0.087 m, 2.19x; on the lemniscate, whose second lap closes it,
+    # benchmarks/bench_atlas.py measured 0.63x).
+    ("kidnap=3", (3.0, 3.0), 2.5),
+])
+def test_lost_run_merges_its_second_map_at_the_revisit_as_accurate_as_without(
+    loss: str, span: tuple[float, float], factor: float, clean_run: tuple[float, float]
+) -> None:
+    """Black frames for 3.5 s, or a kidnap: a second map starts after them; when the square's
+    start comes back into view the second map recognises the first's place and merges into it
+    within 2 s of the first revisit (truth), the run ends with one map in the first map's
+    frame, and the keyframe APE (SE(3) alignment, exact truth) is at most ``factor`` x the run
+    without the loss (measured, blackout: 0.070 against 0.039 m). Every tracked frame is in that one
+    frame: the final trajectory of all of them, with one alignment, within 3x the clean run's
+    (blackout: 0.088 against 0.039 m)."""
+    slam, gt = _track(f"{SQUARE}&{loss}")
     assert slam.maps_created == 2 and slam.maps_merged == 1 and slam.n_maps == 1
     (ev,) = slam.map_merger.events
-    revisit = _first_revisit(gt, t0, t1)
+    revisit = _first_revisit(gt, *span)
     assert abs(ev.timestamp - revisit) <= 2.0, (revisit, ev.timestamp)
     assert ev.into_map == 0 and slam.map.map_id == 0
-    ape_clean = ape(gt_clean, clean.keyframe_trajectory(), align="se3").stats.rmse
     ape_kf = ape(gt, slam.keyframe_trajectory(), align="se3").stats.rmse
     ape_final = ape(gt, slam.final_trajectory(), align="se3").stats.rmse
-    assert clean.maps_created == 1 and clean.maps_merged == 0
-    assert ape_kf <= 2.0 * ape_clean, (ape_kf, ape_clean)
+    assert ape_kf <= factor * clean_run[0], (ape_kf, clean_run)
     # the frames tracked between the loss and the merge carry the unclosed gap's drift
-    assert ape_final <= 3.0 * ape(gt_clean, clean.final_trajectory(), align="se3").stats.rmse
+    assert ape_final <= 3.0 * clean_run[1], (ape_final, clean_run)
 
 
 def _true_view(gt: Trajectory, t: float) -> tuple[F64, F64]:
