@@ -269,7 +269,8 @@ def intensity_centroid_angles(
 
 def _warm_kernels() -> None:
     """Run every compiled kernel once on tiny inputs (loads them from numba's disk cache):
-    the extractor's first (the first frame needs them), then tracking's (the second does)."""
+    the extractor's first, then stereo matching's (the first frame needs both), then
+    tracking's (the second frame does)."""
     img = np.zeros((2 * EDGE_THRESHOLD + 40, 2 * EDGE_THRESHOLD + 40), dtype=np.uint8)
     c = np.array([EDGE_THRESHOLD + 5], dtype=np.int64)
     intensity_centroid_angles(img, c, c, circular_patch_umax(HALF_PATCH_SIZE))

@@ -385,12 +385,20 @@ def sad_curves(
 
 
 def warm() -> None:
-    """Call each tracking kernel once on a tiny problem with the argument types of
-    ``pose_opt.optimize_pose`` and ``matching.search_by_projection``, so numba loads them from
-    its disk cache (on the start-up warm-up thread) before the second frame needs them.
+    """Call each kernel here once on a tiny problem with the argument types of
+    ``stereo.match_stereo`` (first frame), ``pose_opt.optimize_pose`` and
+    ``matching.search_by_projection`` (second frame on), so numba loads them from its disk
+    cache (on the start-up warm-up thread) in the order the frames need them.
 
     Only this module is imported: a background thread importing the front-end's other
     modules could meet the main thread importing them (circular-import races)."""
+    words = np.zeros((2, 4), dtype=np.uint64)
+    slots = np.zeros(6, dtype=np.int64)
+    stereo_best_hamming(slots, slots, np.zeros(1, dtype=np.int64), words, words)
+    img = np.zeros(64 * 64, dtype=np.uint8)
+    at = np.array([32 * 64 + 32], dtype=np.int64)
+    cols = np.array([64], dtype=np.int64)
+    sad_curves(img, img, at, at, cols, cols, 5, 5)
     pw = np.array([[0.0, 0.0, 5.0], [1.0, 0.0, 5.0], [0.0, 1.0, 6.0], [1.0, 1.0, 7.0]])
     obs = np.column_stack([pw[:, :2] / pw[:, 2:] * 500.0 + 300.0, np.full(4, -1.0)])
     stereo = obs[:, 2] >= 0
@@ -399,14 +407,7 @@ def warm() -> None:
                              10)
     xy = np.array([[10.0, 10.0], [20.0, 10.0]])
     ur = np.array([8.0, 18.0])
-    words = np.zeros((2, 4), dtype=np.uint64)
     lv = np.zeros(2, dtype=np.int64)
     projection_best_matches(xy, np.zeros(2, np.int32), words, np.ones(2, np.bool_), ur,
                             np.arange(2, dtype=np.int64), xy + 0.5, np.full(2, 3.0), words, lv,
                             lv, ur, True, 100, 0.8, False)
-    img = np.zeros(64 * 64, dtype=np.uint8)
-    at = np.array([32 * 64 + 32], dtype=np.int64)
-    cols = np.array([64], dtype=np.int64)
-    sad_curves(img, img, at, at, cols, cols, 5, 5)
-    slots = np.zeros(6, dtype=np.int64)
-    stereo_best_hamming(slots, slots, np.zeros(1, dtype=np.int64), words, words)
