@@ -16,9 +16,10 @@ point ids are offset) and it takes the inactive map's id (:func:`absorb_map`); t
 is re-rooted so the current keyframe hangs under the recognised one; duplicated points of a
 welding window of keyframes around the two are fused (the verified matches, then a projection
 search both ways) and covisibility reconnected; the welding window is bundle-adjusted with the
-inactive map's keyframes held (ORB-SLAM3); the rest of the active map has moved rigidly with
-it, and the drift it carries is corrected when loop closing later closes a loop or re-observes
-old points in the merged map (a global BA right after the merge is optional). The tracker (the
+inactive map's keyframes held (ORB-SLAM3); the rest of the active map, moved rigidly with it,
+follows the window's correction through the spanning tree, and the drift it carries is
+corrected when loop closing later closes a loop or re-observes old points in the merged map
+(a global BA right after the merge is optional). The tracker (the
 ``Atlas``) is told under the map lock, so its last pose and velocity stay consistent and
 tracking goes on in the surviving map's frame.
 
@@ -103,7 +104,10 @@ class MapMergeParams:
     side of the welding window; ``fuse_radius``: projection-search radius (x scale, px) of
     the window's duplicate fusion; ``ba_window``/``ba_iterations``: the welding BA (the
     current keyframe's best covisible keyframes after the fusion, both sides; the inactive
-    map's held fixed with ``fix_old_side``, as ORB-SLAM3); ``global_ba``: start the loop
+    map's held fixed with ``fix_old_side``, as ORB-SLAM3); ``propagate``: the rest of the
+    active map follows the welded keyframes' correction through the spanning tree (points with
+    their reference keyframe; measured on the square-loop blackout and kidnap tests: the same
+    APE to 1e-12 m, the welding BA moves the window little); ``global_ba``: start the loop
     closer's global BA right after the merge (ORB-SLAM3 restarts one only if one was running;
     measured on the square-loop blackout test, deterministic: keyframe APE 0.139 m with it,
     0.070 m without, 0.039 m without the blackout);
@@ -119,6 +123,7 @@ class MapMergeParams:
     ba_window: int = 20
     ba_iterations: int = 10
     fix_old_side: bool = True
+    propagate: bool = True
     global_ba: bool = False
     verify: LoopVerifyParams = field(default_factory=LoopVerifyParams)
     seed: int = 0
@@ -337,7 +342,7 @@ class MapMerger:
             self.atlas.map_merged(other, S)
             n_fused = fuse_loop_points(mp, kf, ck, res.matches)
             n_fused += self._weld(mp, win_cur, win_old)
-        self._welding_ba(mp, kf.id, old_ids if p.fix_old_side else set(), guard)
+        self._welding_ba(mp, kf.id, old_ids if p.fix_old_side else set(), guard, p.propagate)
         with guard:
             self.closer.start_global_ba(mp, kf.id, merged=True, run=p.global_ba)
             if self.closer.on_correction is not None:
@@ -380,7 +385,12 @@ class MapMerger:
         return n
 
     def _welding_ba(
-        self, mp: Map, kf_id: int, fixed: set[int], guard: AbstractContextManager[Any]
+        self,
+        mp: Map,
+        kf_id: int,
+        fixed: set[int],
+        guard: AbstractContextManager[Any],
+        propagate: bool = False,
     ) -> None:
         """Bundle-adjust the welding window (keyframes ``fixed`` held): snapshot locked, solve
         unlocked, write back."""
@@ -404,7 +414,7 @@ class MapMerger:
             log.warning("welding BA at keyframe %d failed: %s", kf_id, err)
             return
         with guard:
-            write_back(mp, problem, result)
+            write_back(mp, problem, result, propagate=propagate)
 
 
 def attach_map_merger(closer: LoopCloser, tracker: Any, seed: int | None = None) -> MapMerger:
