@@ -98,24 +98,25 @@ class Atlas(Protocol):
 class MapMergeParams:
     """Thresholds of merge detection (ORB-SLAM3's where it has one).
 
-    ``min_keyframes``: the active map needs this many keyframes before it may merge
-    (ORB-SLAM3: 12); ``min_consecutive``, ``min_common_ratio``, ``group_neighbours`` and
-    ``max_candidates`` as loop closing's; ``welding_neighbours``: covisible keyframes on each
-    side of the welding window; ``fuse_radius``: projection-search radius (x scale, px) of
-    the window's duplicate fusion; ``ba_window``/``ba_iterations``: the welding BA (the
-    current keyframe's best covisible keyframes after the fusion, both sides; the inactive
-    map's held fixed with ``fix_old_side``, as ORB-SLAM3); ``propagate``: the rest of the
-    active map follows the welded keyframes' correction through the spanning tree (points with
-    their reference keyframe; measured on the square-loop blackout and kidnap tests: the same
-    APE to 1e-12 m, the welding BA moves the window little); ``global_ba``: start the loop
-    closer's global BA right after the merge (ORB-SLAM3 restarts one only if one was running;
-    measured on the square-loop blackout test, deterministic: keyframe APE 0.139 m with it,
-    0.070 m without, 0.039 m without the blackout);
-    ``seed``: of the verification RANSAC (a deterministic run sets it from ``--seed``)."""
+    ``min_keyframes``: the active map needs this many keyframes before it may merge (ORB-SLAM3:
+    12); ``min_consecutive``, ``min_common_ratio``, ``group_score_ratio``, ``group_neighbours``
+    and ``max_candidates`` as loop closing's; ``welding_neighbours``: covisible keyframes on
+    each side of the welding window; ``fuse_radius``: projection-search radius (x scale, px) of
+    the window's duplicate fusion; ``ba_window``/``ba_iterations``: the welding BA (the current
+    keyframe's best covisible keyframes after the fusion, both sides; the inactive map's held
+    fixed with ``fix_old_side``, as ORB-SLAM3); ``propagate``: the rest of the active map
+    follows the welded keyframes' correction through the spanning tree (points with their
+    reference keyframe; measured on the square-loop blackout and kidnap tests: the same APE to
+    1e-12 m, the welding BA moves the window little); ``global_ba``: start the loop closer's
+    global BA right after the merge (ORB-SLAM3 restarts one only if one was running; measured on
+    the square-loop blackout test, deterministic: keyframe APE 0.139 m with it, 0.070 m without,
+    0.039 m without the blackout); ``seed``: of the verification RANSAC (a deterministic run
+    sets it from ``--seed``)."""
 
     min_keyframes: int = 12
     min_consecutive: int = 3
     min_common_ratio: float = 0.8
+    group_score_ratio: float = 0.75
     group_neighbours: int = 10
     max_candidates: int = 3
     welding_neighbours: int = 10
@@ -292,7 +293,7 @@ class MapMerger:
         acc_of: dict[int, float] = {}
         best_acc = max((g[0] for g in groups), default=0.0)
         for acc, best, members in sorted(groups, key=lambda g: -g[0]):
-            if acc >= 0.75 * best_acc and best not in chosen:
+            if acc >= p.group_score_ratio * best_acc and best not in chosen:
                 chosen[best], acc_of[best] = members, acc
         ready = self.consistency.update(list(chosen.items()))
         ready.sort(key=lambda k: -acc_of.get(k, 0.0))
