@@ -403,6 +403,7 @@ def _count_figures(slam: Slam, n_tracked: int, skipped: list[SkippedFrame]) -> d
         "skipped_frames": len(skipped),
         "skipped": [r.as_dict() for r in skipped],
         "frozen_frames": slam.tracker.frozen_frames,  # held: repeated stereo pairs, not tracked
+        "retracked_after_hold": slam.tracker.freeze_retracks,  # after frozen or blank frames
         "keyframes": slam.n_keyframes,
         "keyframes_created": slam.n_keyframes_created,
         "map_points": slam.n_map_points,

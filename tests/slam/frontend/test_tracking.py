@@ -129,8 +129,11 @@ def test_relocalises_after_blank_frames(corridor: tuple[PlanarCorridor, list[Ste
         pose = slam.track(f)
         if pose is not None:
             published[f.index] = pose
-    assert slam.relocalizations >= 1
-    assert slam.lost_frames >= 5
+    # blank frames are held like a frozen camera (not counted as frozen), then re-tracked
+    assert slam.tracker.freeze_retracks + slam.relocalizations >= 1
+    assert slam.tracker.frozen_frames == 0
+    assert slam.lost_frames >= 5 and slam.n_maps == 1
+    assert 25 in published  # the first pair with features again has a pose
     assert not any(20 <= i < 25 for i in published)
     assert max(published) == len(frames) - 1  # tracking resumed to the end
     r = ape(seq.ground_truth, slam.online_trajectory(), align="se3")

@@ -16,8 +16,8 @@ import threading
 import time
 
 import numpy as np
-from numpy.typing import NDArray
 
+from vslam.arrays import F64, I64
 from vslam.camera import StereoCamera
 from vslam.slam import constants as orb
 from vslam.slam.backend.keyframe_db import KeyframeDatabase
@@ -49,9 +49,6 @@ from vslam.slam.settings import Settings
 __all__ = ["TrackResult", "TrackState", "Tracker", "TrackerOptions"]
 
 log = logging.getLogger(__name__)
-
-F64 = NDArray[np.float64]
-I64 = NDArray[np.int64]
 
 
 #: Local mapping run inside tracking: triangulation and the hooks, no BA, no culling.
@@ -176,21 +173,25 @@ class Tracker:
         fid = self.n_frames
         if frame.frozen:
             return self._hold(frame)
+        if self.state is TrackState.OK and frame.n < MIN_TRACK_FEATURES:
+            return self._hold_blank(frame)
         self._freeze.live(frame.index)
         if self.state is TrackState.NOT_INITIALIZED:
             return self._initialize(frame, fid)
         if self.state is TrackState.OK and self._freeze.take_retrack():
             if frame.n >= MIN_TRACK_FEATURES and self._retrack(frame, fid):
                 self.freeze_retracks += 1
-                log.info("frame %d: re-tracked after the freeze", frame.index)
+                log.info("frame %d: re-tracked after the hold", frame.index)
                 return self._after_success(frame, fid, relocalized=True)
+            if self._freeze.blank and not self.options.localization_only:
+                # a new map on this frame (merged back at a known place), not 30 lost ones
+                self._start_new_map("not re-tracked after the blank frames")
+                return self._initialize(frame, fid)
             # the same candidates just failed: lost, relocalisation retried from the next frame
             log.warning("frame %d: not re-tracked after the freeze: lost", frame.index)
             self.state = TrackState.LOST
             self.velocity = None
-            self.lost_frames += 1
-            self.lost_in_row += 1
-            return TrackResult(None, TrackState.LOST)
+            return self._lost("not re-tracked after the freeze")
         if self.state is TrackState.OK:
             ok = frame.n >= MIN_TRACK_FEATURES and self._track_frame(frame, fid)
             if ok:
@@ -205,20 +206,30 @@ class Tracker:
             self.state = TrackState.OK
             log.info("frame %d: relocalised", frame.index)
             return self._after_success(frame, fid, relocalized=True)
+        return self._lost("relocalisation failed")
+
+    def _lost(self, why: str) -> TrackResult:
+        """One more frame without a pose; a new map after ``max_lost_frames`` in a row."""
         self.lost_frames += 1
         self.lost_in_row += 1
         if self.lost_in_row >= self.settings.max_lost_frames and not self.options.localization_only:
-            self._start_new_map()
+            self._start_new_map(f"{why} on {self.lost_in_row} frames")
         return TrackResult(None, TrackState.LOST)
+
+    def _hold_blank(self, frame: Frame) -> TrackResult:
+        """A pair with too few features while tracking (darkness, a lens cap): no pose, held
+        like a frozen camera so the next pair with features is re-tracked (:meth:`_retrack`),
+        not only relocalised; a blackout longer than ``max_lost_frames`` starts a new map."""
+        self._freeze.hold(frame.index, True, self.velocity, blank=True)
+        self.velocity = None
+        frame.T_cw = None
+        return self._lost("no features")
 
     # ================================================================ frozen camera
     def _hold(self, frame: Frame) -> TrackResult:
-        """A frozen-camera frame: publish nothing and keep the state as it was.
-
-        The camera may be moving while its images repeat, so the last pose is not this frame's
-        pose; the velocity is dropped (the held time breaks the constant-velocity assumption)
-        and the next fresh frame is re-tracked without a prediction.
-        """
+        """A frozen-camera frame: publish nothing and keep the state as it was. The camera may
+        move while its images repeat: the velocity is dropped (the held time breaks the
+        constant-velocity assumption) and the next fresh frame is re-tracked."""
         tracking = self.state is TrackState.OK
         self._freeze.hold(frame.index, tracking, self.velocity)
         if tracking:
@@ -227,13 +238,9 @@ class Tracker:
         return TrackResult(None, self.state, held=True)
 
     def _retrack(self, frame: Frame, fid: int) -> bool:
-        """Re-tracking after a freeze, held to relocalisation's bar (>= 50 inliers).
-
-        First prediction-free: EPnP RANSAC against the reference keyframe, then the place-index
-        candidates, refined on the local map. Then, as a hypothesis to verify and not a
-        prediction to trust, the pre-freeze velocity extrapolated over the held time (the
-        vehicle may have kept moving, or stopped) with the wide projection search.
-        """
+        """Re-tracking after a hold, at relocalisation's bar (>= 50 inliers): EPnP RANSAC on
+        the reference keyframe, then the place-index candidates, refined on the local map; then,
+        as a hypothesis to verify, the pre-hold velocity extrapolated over the held time."""
         if self._retrack_prior_free(frame, fid):
             return True
         return self._retrack_extrapolated(frame, fid)
@@ -253,13 +260,8 @@ class Tracker:
         self.velocity, steps = ext
         self.last_reloc_frame = fid  # wide local-map window, >= 50 inliers to accept
         ok = self._track_motion_model(frame, last) and self._track_local_map(frame, fid)
-        log.debug(
-            "frame %d: extrapolated over %.1f frames: %s (%d inliers)",
-            frame.index,
-            steps,
-            "accepted" if ok else "rejected",
-            self.n_matched_inliers,
-        )
+        log.debug("frame %d: extrapolated over %.1f frames: %s (%d inliers)", frame.index,
+                  steps, "accepted" if ok else "rejected", self.n_matched_inliers)
         self.velocity = None
         if not ok:
             frame.clear_matches()
@@ -318,12 +320,13 @@ class Tracker:
         self.next_kf_id += 1
         return kid
 
-    def _start_new_map(self) -> None:
-        """Abandon the active map and start a new one from the last good pose."""
+    def _start_new_map(self, why: str = "relocalisation failed") -> None:
+        """Keep the active map in the Atlas and start a new one from the last good pose."""
         self.new_maps += 1
         self.new_map_frames.append(self.n_frames)
         new_id = max(m.map_id for m in self.maps) + 1  # unique after a loaded Atlas too
-        log.warning("relocalisation failed %d times: starting map %d", self.lost_in_row, new_id)
+        log.warning("%s: starting map %d", why, new_id)
+        self._freeze.cancel()
         self.map = Map(self.pyramid, map_id=new_id, lock=self.lock)
         self.maps.append(self.map)
         self.state = TrackState.NOT_INITIALIZED
