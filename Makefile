@@ -25,9 +25,9 @@ test: $(STAMP)
 test-fast: $(STAMP)
 	$(BIN)/python -m pytest -n auto --dist loadgroup -m "not slow"
 
-# The reader fuzz suite with 20x the cases `make test` runs (tests/fuzz_support.py: BUDGET).
+# The reader fuzz suite with 20x the cases `make test` runs (tests/support/fuzz.py: BUDGET).
 fuzz: $(STAMP)
-	HYPOTHESIS_PROFILE=fuzz $(BIN)/python -m pytest tests/test_fuzz_*.py -q
+	HYPOTHESIS_PROFILE=fuzz $(BIN)/python -m pytest tests/fuzz/test_*.py -q
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

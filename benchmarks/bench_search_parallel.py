@@ -4,7 +4,7 @@
     .venv/bin/python benchmarks/bench_search_parallel.py [--trials 12] [--parallel 2]
         [--run-s 1.0] [--real --max-frames 60]
 
-By default every trial is the tuning tests' fake run (``tests/tuning_fake_run.py``) sleeping
+By default every trial is the tuning tests' fake run (``tests/support/tuning_fake_run.py``) sleeping
 ``--run-s`` seconds, so the figure measures the search's scheduling (ask/tell, store, optuna
 storage), not the machine's spare cores. ``--real`` runs the SLAM itself on a synthetic
 sequence: then the ratio also depends on free CPUs (a run uses about two), so the load average
@@ -40,7 +40,7 @@ def _search(tmp: Path, parallel: int, args: argparse.Namespace) -> tuple[float, 
     if args.real:
         cmd += ["--max-frames", str(args.max_frames)]
     else:
-        cmd += ["--launcher", f"{sys.executable} {ROOT / 'tests' / 'tuning_fake_run.py'}"]
+        cmd += ["--launcher", f"{sys.executable} {ROOT / 'tests/support/tuning_fake_run.py'}"]
         env["TUNING_FAKE_SLEEP"] = str(args.run_s)
     t0 = time.perf_counter()
     done = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=ROOT, check=False)

@@ -35,8 +35,8 @@ ROOT = Path(__file__).resolve().parents[1]
 def _stream(source: str, n: int) -> tuple[Iterator[Any], Any, Any, Any]:
     """(frames, camera, ground truth, closer) of a source; ``n`` = 0 means all frames."""
     if source == "planar":
-        sys.path.insert(0, str(ROOT / "tests"))
-        from slam_planar_world import PlanarCorridor
+        sys.path.insert(0, str(ROOT))
+        from tests.support.slam_planar_world import PlanarCorridor
 
         n = n or 150
         seq = PlanarCorridor(n=n, step=0.15, seed=0, length=max(40.0, 0.15 * n + 30))

@@ -4,9 +4,9 @@ task on a two-node Ray cluster started on this machine (scheduling + file return
     python benchmarks/bench_sweep_executors.py local [--cells 12] [--sleep 1.0] [--real]
     python benchmarks/bench_sweep_executors.py ray [--tasks 12] [--sleep 0] [--real]
 
-Without ``--real`` each run is ``tests/tuning_fake_run.py`` (a Python start-up plus ``--sleep``
-seconds, no CPU), which measures the executors' own cost; ``--real`` runs ``vslam run`` on a
-short synthetic sequence (the CPU-bound truth, meaningful only on an otherwise idle machine).
+Without ``--real`` each run is ``tests/support/tuning_fake_run.py`` (a Python start-up plus
+``--sleep`` seconds, no CPU), which measures the executors' own cost; ``--real`` runs ``vslam run``
+on a short synthetic sequence (the CPU-bound truth, meaningful only on an otherwise idle machine).
 Prints the load average next to every figure: the machine may be shared.
 """
 
@@ -34,7 +34,7 @@ from tuning.runner import (
 from tuning.store import ResultsStore
 
 ROOT = Path(__file__).resolve().parents[1]
-FAKE = str(ROOT / "tests" / "tuning_fake_run.py")
+FAKE = str(ROOT / "tests" / "support" / "tuning_fake_run.py")
 SEQ = "synthetic:lemniscate?laps=0.05&speed=1&rate=10&width=480&height=320"
 
 

@@ -1,6 +1,6 @@
 # `ray up` config for an on-premise cluster of machines you already have (Ray's "local"
 # provider): one head, the listed workers, every node with vslam-workbench[cluster] installed.
-# Validated against the installed Ray's autoscaler schema by tests/test_tuning_ray_cluster.py.
+# Validated against the installed Ray's autoscaler schema by tests/tuning/test_ray_cluster.py.
 #
 #   ray up examples/ray-cluster-onprem.yaml            # start (ssh to every node)
 #   vslam sweep synthetic:lemniscate --executor ray --ray-address HEAD_IP:6379 --out sweep_out

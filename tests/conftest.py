@@ -10,7 +10,7 @@ from hypothesis import HealthCheck, settings
 
 # Hypothesis profiles, chosen by HYPOTHESIS_PROFILE: "default" (make test) is derandomised so CI
 # is reproducible; "fuzz" (make fuzz) explores fresh inputs with 20x the reader fuzz budgets
-# (tests/fuzz_support.py) and 2000 examples where a test sets none.
+# (tests/support/fuzz.py) and 2000 examples where a test sets none.
 _SLOW_OK = [HealthCheck.too_slow, HealthCheck.data_too_large]
 settings.register_profile("default", derandomize=True, deadline=None,
                           suppress_health_check=_SLOW_OK)

@@ -1,7 +1,7 @@
 """vslam.cluster.start_ray: who starts Ray shuts it down, errors keep each caller's words.
 
 Ray itself is replaced by a recording stand-in here (the real start-up is exercised by the
-sweep's Ray tests in ``test_tuning_runner.py`` and ``test_tuning_ray_cluster.py``).
+sweep's Ray tests in ``tests/tuning/test_runner.py`` and ``tests/tuning/test_ray_cluster.py``).
 """
 
 from __future__ import annotations

@@ -2,8 +2,8 @@
 (commit 7c4da78, store schema 3, SLAM settings hash) writes it, for the resume test.
 
 Run from the repository root: ``.venv/bin/python tests/data/make_sweep_schema3.py``. It sweeps
-a 2 × 2 grid once over ``synthetic:a`` with the fake run (``tests/tuning_fake_run.py``, so no
-SLAM runs) and dumps the database as SQL text (``PRAGMA user_version`` appended).
+a 2 × 2 grid once over ``synthetic:a`` with the fake run (``tests/support/tuning_fake_run.py``, so
+no SLAM runs) and dumps the database as SQL text (``PRAGMA user_version`` appended).
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         db = Path(tmp) / "results.sqlite"
         cfg = SweepConfig(("synthetic:a",), GRID, db=db, out=Path(tmp) / "out")
-        fake = RunCommand((sys.executable, str(HERE.parent / "tuning_fake_run.py")))
+        fake = RunCommand((sys.executable, str(HERE.parent / "support" / "tuning_fake_run.py")))
         run_sweep(cfg, LocalExecutor(2, fake), validate=None, check_sequence=lambda uri: 30)
         con = sqlite3.connect(db)
         version = int(con.execute("PRAGMA user_version").fetchone()[0])

@@ -10,9 +10,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-from slam_planar_world import PlanarCorridor
 from threadpoolctl import threadpool_limits
 
+from tests.support.slam_planar_world import PlanarCorridor
 from vslam.errors import SettingsError
 from vslam.slam.backend.local_mapping import LocalMappingOptions
 from vslam.slam.run import RunResult, run_slam

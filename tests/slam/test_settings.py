@@ -191,7 +191,7 @@ def test_legacy_stereo_inertial_euroc_loads_without_its_broken_imu_matrix(
         tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
     """ORB-SLAM3's legacy Stereo-Inertial EuRoC.yaml has a Tbc row without a comma, which
     OpenCV refuses: the stereo keys load, Tbc is named as malformed and left out."""
-    from tests.test_bad_input_run import STEREO_INERTIAL_LEGACY
+    from tests.bad_input.test_run import STEREO_INERTIAL_LEGACY
 
     path = _write(tmp_path, STEREO_INERTIAL_LEGACY)
     with caplog.at_level(logging.WARNING, logger="vslam.slam.settings"):

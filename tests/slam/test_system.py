@@ -7,8 +7,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from slam_planar_world import PlanarCorridor
 
+from tests.support.slam_planar_world import PlanarCorridor
 from vslam.errors import SettingsError
 from vslam.metrics import ape
 from vslam.slam.backend.local_mapping import LocalMappingOptions

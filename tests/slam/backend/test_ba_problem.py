@@ -9,8 +9,8 @@ import sys
 
 import numpy as np
 import pytest
-from slam_keyframes import CAM, observing_keyframe
 
+from tests.support.slam_keyframes import CAM, observing_keyframe
 from vslam.errors import VslamError
 from vslam.slam.backend.ba_problem import (
     BackendUnavailableError,

@@ -33,8 +33,7 @@ def test_enabled_worker_runs_in_a_spawned_process_until_shut_down() -> None:
 
 def test_local_ba_in_the_worker_equals_the_in_process_one() -> None:
     """A two-keyframe window with one fixed pose: the worker's result is the same solve."""
-    from slam_keyframes import CAM
-
+    from tests.support.slam_keyframes import CAM
     from vslam.slam.backend.ba_problem import BAProblem
     from vslam.slam.backend.local_ba import bundle_adjust
 

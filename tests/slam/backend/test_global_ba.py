@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
-from slam_keyframes import CAM, observing_keyframe
 
+from tests.support.slam_keyframes import CAM, observing_keyframe
 from vslam.slam.backend.ba_problem import map_problem
 from vslam.slam.backend.global_ba import (
     GlobalBAError,

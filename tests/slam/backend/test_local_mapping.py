@@ -6,8 +6,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from slam_planar_world import PlanarCorridor
 
+from tests.support.slam_planar_world import PlanarCorridor
 from vslam.camera import StereoCamera, StereoFrame
 from vslam.metrics import ape
 from vslam.slam.backend.local_mapping import LocalMapper, LocalMappingOptions, fuse_points

@@ -4,8 +4,8 @@ observation rows, and the live rows of a set of points, checked against a hand-b
 from __future__ import annotations
 
 import numpy as np
-from slam_keyframes import CAM, observing_keyframe
 
+from tests.support.slam_keyframes import CAM, observing_keyframe
 from vslam.slam.backend.map import Map
 from vslam.slam.frontend.frame import Pyramid
 from vslam.slam.settings import Settings

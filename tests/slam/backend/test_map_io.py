@@ -18,8 +18,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from slam_keyframes import CAM, observing_keyframe
 
+from tests.support.slam_keyframes import CAM, observing_keyframe
 from vslam.errors import InputFileError, VslamError
 from vslam.slam.backend.keyframe_db import KeyframeDatabase
 from vslam.slam.backend.local_mapping import LocalMappingOptions

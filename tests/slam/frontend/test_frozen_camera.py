@@ -16,8 +16,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-from slam_planar_world import PlanarCorridor
 
+from tests.support.slam_planar_world import PlanarCorridor
 from vslam.camera import StereoFrame
 from vslam.metrics import ape
 from vslam.slam.backend.local_mapping import LocalMappingOptions

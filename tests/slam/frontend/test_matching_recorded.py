@@ -89,13 +89,12 @@ def test_recorded_references_cover_every_call_kind() -> None:
 
 def _record_run() -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
     """Run SLAM on the corridor with the hot functions wrapped; keep some calls of each kind."""
-    sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
-    from slam_planar_world import PlanarCorridor
-
+    sys.path.insert(0, str(Path(__file__).resolve().parents[3]))
     import vslam.slam.backend.local_mapping as lm
     import vslam.slam.frontend.local_map as lmap
     import vslam.slam.frontend.motion_model as mm
     import vslam.slam.frontend.pose_opt as po
+    from tests.support.slam_planar_world import PlanarCorridor
     from vslam.slam.backend.local_mapping import LocalMappingOptions
     from vslam.slam.settings import Settings, apply_overrides
     from vslam.slam.system import Slam

@@ -11,9 +11,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from slam_keyframes import CAM, observing_keyframe
-from slam_planar_world import PlanarCorridor
 
+from tests.support.slam_keyframes import CAM, observing_keyframe
+from tests.support.slam_planar_world import PlanarCorridor
 from vslam.metrics import ape
 from vslam.slam.backend.global_ba import GlobalBAParams
 from vslam.slam.backend.map import KeyFrame, Map

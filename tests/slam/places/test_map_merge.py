@@ -13,8 +13,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
-from slam_keyframes import CAM, observing_keyframe
 
+from tests.support.slam_keyframes import CAM, observing_keyframe
 from vslam.io import open_sequence
 from vslam.metrics import ape
 from vslam.slam.backend.global_ba import GlobalBAParams
