@@ -48,7 +48,7 @@ def test_demo_sweeps_the_rough_site_and_the_old_world_stays_reachable() -> None:
     from vslam.cli.main import build_parser
     from vslam.io.sequences import open_sequence
 
-    preset = yaml.safe_load((Path(__file__).resolve().parent.parent / "datasets" / "presets"
+    preset = yaml.safe_load((Path(__file__).resolve().parents[2] / "datasets" / "presets"
                              / "rough-site.yaml").read_text())
     demo = build_parser().parse_args(["demo"])
     assert demo.sequence == DemoParams().sequence  # the CLI and the library agree

@@ -352,10 +352,15 @@ def _cli_sweep(tmp_path: Path, db: Path, out: Path, count: Path, sleep: float,
 CLI_SEQ = "synthetic:lemniscate?laps=0.05&speed=1&rate=10&width=480&height=320"
 
 
-def _wait_in_flight(count: Path, deadline: float) -> None:
-    """Block until some fake run has written its start file and not its end file."""
+def _wait_in_flight(count: Path, deadline: float, total: int = 12, unstarted: int = 2) -> None:
+    """Block until some fake run has written its start file and not its end file while at
+    least ``unstarted`` of the ``total`` runs have not started: a signal sent then cannot
+    arrive after the sweep's last run (on a loaded machine the last run could be the one seen
+    in flight, and the sweep end before the signal is handled)."""
     while time.time() < deadline:
         starts = {f.stem for f in count.glob("*.start")}
+        if len(starts) > total - unstarted:
+            pytest.fail(f"the sweep ran ahead of the test: {len(starts)} of {total} started")
         if starts - {f.stem for f in count.glob("*.end")}:
             return
         time.sleep(0.05)

@@ -140,8 +140,12 @@ def test_killed_search_resumes_without_losing_or_repeating_a_run(tmp_path: Path)
         if (out / "results.sqlite").exists():
             with ResultsStore(out / "results.sqlite") as s:
                 ok = len(s.rows("ok"))
+    # until a run is in flight (a fixed sleep fails on a loaded machine) while two of the 8
+    # trials have not started, so the search cannot end before the signal is handled
     while time.time() < deadline and not any(end is None for _, end, _ in _executions(count)):
-        time.sleep(0.05)  # until a run is in flight (a fixed sleep fails on a loaded machine)
+        assert len(_executions(count)) <= 6, "the search ran ahead of the test"
+        time.sleep(0.05)
+    assert len(_executions(count)) <= 6, "the search ran ahead of the test"
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=30)
     assert proc.returncode == 130 and "Traceback" not in err, err
