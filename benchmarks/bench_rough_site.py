@@ -17,7 +17,7 @@ Runs are ``--deterministic`` (seed 0) unless ``--concurrent``, so their figures 
 metrics are what ``vslam eval`` prints on the run's files (the commands are printed)::
 
     .venv/bin/python benchmarks/bench_rough_site.py drift loops [--laps 2] [--out DIR]
-    .venv/bin/python benchmarks/bench_rough_site.py loops \
+    .venv/bin/python benchmarks/bench_rough_site.py loops --no-baseline \
         --uri 'synthetic:lemniscate?preset=repetitive&laps=2'
     .venv/bin/python benchmarks/bench_rough_site.py kitti
     .venv/bin/python benchmarks/bench_rough_site.py sweep demo_out/sweep/summary.json
@@ -117,8 +117,9 @@ def _run(uri: str, out: Path, loops: bool, concurrent: bool) -> tuple[dict[str, 
 
 
 def drift_and_loops(uri: str, out: Path, targets: set[str], concurrent: bool,
-                    false_m: float) -> None:
-    """The no-loop drift target, then (if asked) the loop targets against that run."""
+                    false_m: float, baseline: bool = True) -> None:
+    """The no-loop drift target, then (if asked) the loop targets against that run
+    (``baseline=False``: the loop run alone, e.g. to count false loops)."""
     from vslam.io.sequences import open_sequence
 
     with open_sequence(uri) as seq:
@@ -131,7 +132,8 @@ def drift_and_loops(uri: str, out: Path, targets: set[str], concurrent: bool,
     kf_ape: dict[str, float] = {}
     for loops in (False, True):
         name = "loop" if loops else "noloop"
-        if (name == "noloop" and not targets & {"drift", "loops"}) or (
+        if (name == "noloop" and (not targets & {"drift", "loops"} or (
+                "drift" not in targets and not baseline))) or (
                 name == "loop" and "loops" not in targets):
             continue
         d = out / name
@@ -257,6 +259,8 @@ def main() -> None:
     p.add_argument("--concurrent", action="store_true", help="not --deterministic")
     p.add_argument("--false-m", type=float, default=3.0,
                    help="a loop between keyframes truly farther apart is false (m)")
+    p.add_argument("--no-baseline", action="store_true",
+                   help="loops: skip the no-loop run (no APE ratio; false loops only)")
     p.add_argument("--kitti-runs", type=int, default=3)
     p.add_argument("--metric", default=None, help="sweep column (default: ape_odom_truth_mm "
                    "in summary.json, ape_odom_rmse_truth in a store)")
@@ -266,7 +270,7 @@ def main() -> None:
     uri = a.uri or f"synthetic:lemniscate?preset=rough-site&laps={a.laps:g}"
     print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")
     if wanted & {"drift", "loops"}:
-        drift_and_loops(uri, a.out, wanted, a.concurrent, a.false_m)
+        drift_and_loops(uri, a.out, wanted, a.concurrent, a.false_m, not a.no_baseline)
     if "kitti" in wanted:
         kitti(a.out, a.kitti_runs)
     if "sweep" in wanted:
