@@ -140,6 +140,11 @@ def drift_and_loops(uri: str, out: Path, targets: set[str], concurrent: bool,
         s, log_ = _run(uri, d, loops, concurrent)
         gt_tum = d / "ground_truth.tum"
         kf_ape[name] = _eval("ape", gt_tum, d / "keyframes.tum", "--align", "se3")
+        # Sim(3) alignment takes out a consistent scale error (the calibration's depth bias,
+        # which no loop can remove): what is left is the drift a loop could correct
+        kf_ape[name + "_sim3"] = _eval("ape", gt_tum, d / "keyframes.tum", "--align", "sim3")
+        print(f"    returns closed by re-observing old points (global BA): "
+              f"{s.get('reassociation_global_ba') or 0}")
         if not loops:
             rpe = _eval("rpe", gt_tum, d / "frames.tum", "--delta", "10", "--unit", "m")
             ok = 0.03 <= rpe <= 0.2 and s["lost_frames"] == 0
@@ -174,7 +179,9 @@ def drift_and_loops(uri: str, out: Path, targets: set[str], concurrent: bool,
             ratio = kf_ape["loop"] / kf_ape["noloop"]
             print(f"  keyframe APE vs truth: {kf_ape['loop']:.3f} m with loops, "
                   f"{kf_ape['noloop']:.3f} m without = x{ratio:.2f} -> target (<= 0.5) "
-                  f"{'met' if ratio <= 0.5 else 'NOT met'}")
+                  f"{'met' if ratio <= 0.5 else 'NOT met'}; Sim(3)-aligned "
+                  f"{kf_ape['loop_sim3']:.3f} vs {kf_ape['noloop_sim3']:.3f} m = "
+                  f"x{kf_ape['loop_sim3'] / kf_ape['noloop_sim3']:.2f}")
 
 
 def kitti(out: Path, runs: int) -> None:
