@@ -2,10 +2,10 @@
 
 The state machine, holding the map lock for one frame: constant-velocity prediction (else
 descriptor matches to the last frame / reference keyframe), pose optimisation, the local map
-(:mod:`.motion_model`, :mod:`.local_map`), keyframes by ORB-SLAM's stereo rules
-(:mod:`.keyframe_decision`; the rest of local mapping runs in the back-end's ``LocalMapper``),
-relocalisation when lost (:mod:`.relocalization`; a new map from the last good pose when it
-keeps failing), and a frozen camera held then re-tracked without a prediction (:mod:`.freeze`).
+(:mod:`.motion_model`, :mod:`.local_map`), ORB-SLAM's stereo keyframe rules
+(:mod:`.keyframe_decision`; the rest of local mapping is the back-end's ``LocalMapper``),
+relocalisation when lost (:mod:`.relocalization`; a new map when it keeps failing), and a
+frozen camera or blank frames held, then re-tracked without a prediction (:mod:`.freeze`).
 """
 
 from __future__ import annotations
@@ -182,7 +182,7 @@ class Tracker:
             if frame.n >= MIN_TRACK_FEATURES and self._retrack(frame, fid):
                 self.freeze_retracks += 1
                 log.info("frame %d: re-tracked after the hold", frame.index)
-                return self._after_success(frame, fid, relocalized=True)
+                return self._after_success(frame, fid, relocalized=True, gap=self._freeze.blank)
             if self._freeze.blank and not self.options.localization_only:
                 # a new map on this frame (merged back at a known place), not 30 lost ones
                 self._start_new_map("not re-tracked after the blank frames")
@@ -305,15 +305,8 @@ class Tracker:
         self.velocity = None
         self.mapper.insert(self.map, kf)
         log.info("map %d initialised with %d points", self.map.map_id, ids.size)
-        return TrackResult(
-            frame.T_cw.copy(),
-            TrackState.OK,
-            keyframe=True,
-            n_inliers=ids.size,
-            ref_kf=kf,
-            new_map=self.map.map_id > 0,
-            T_c_ref=np.eye(4),
-        )
+        return TrackResult(frame.T_cw.copy(), TrackState.OK, keyframe=True, n_inliers=ids.size,
+                           ref_kf=kf, new_map=self.map.map_id > 0, T_c_ref=np.eye(4))
 
     def _new_kf_id(self) -> int:
         kid = self.next_kf_id
@@ -455,7 +448,9 @@ class Tracker:
         search_local_points(self.map, self.camera, self.pyramid, frame, cand, wide)
 
     # ---------------------------------------------------------------- after success
-    def _after_success(self, frame: Frame, fid: int, *, relocalized: bool) -> TrackResult:
+    def _after_success(
+        self, frame: Frame, fid: int, *, relocalized: bool, gap: bool = False
+    ) -> TrackResult:
         assert frame.T_cw is not None
         if self.last_frame is not None and self.last_frame.T_cw is not None and not relocalized:
             self.velocity = orthonormalize(frame.T_cw @ invert(self.last_frame.T_cw))
@@ -465,7 +460,7 @@ class Tracker:
         self.lost_in_row = 0
         is_kf = False
         map_ms = 0.0
-        if not self.options.localization_only and self._need_keyframe(frame, fid):
+        if not self.options.localization_only and self._need_keyframe(frame, fid, gap):
             t0 = time.perf_counter()
             self._create_keyframe(frame, fid)
             map_ms = (time.perf_counter() - t0) * 1e3
@@ -491,11 +486,11 @@ class Tracker:
             T_c_ref=self.last_T_ref.copy(),
         )
 
-    def _need_keyframe(self, frame: Frame, fid: int) -> bool:
-        """ORB-SLAM's stereo keyframe rule with an idle local mapper."""
-        n_kfs = self.map.n_keyframes
-        lockout = self.options.reloc_keyframe_lockout
-        if fid < self.last_reloc_frame + lockout and n_kfs > self.max_frames:
+    def _need_keyframe(self, frame: Frame, fid: int, gap: bool = False) -> bool:
+        """ORB-SLAM's stereo keyframe rule with an idle local mapper; no relocalisation lockout
+        after blank frames (``gap``: the camera moved unseen; anchor what follows here)."""
+        lockout = 0 if gap else self.options.reloc_keyframe_lockout
+        if fid < self.last_reloc_frame + lockout and self.map.n_keyframes > self.max_frames:
             return False
         assert self.ref_kf is not None
         idle = self.mapper.idle
