@@ -260,3 +260,40 @@ def test_repetitive_world_merges_and_closes_only_at_true_revisits() -> None:
         assert np.linalg.norm(ca - cb) < 3.0 and fa @ fb > np.cos(np.radians(30.0)), (a, b)
     assert slam.maps_merged == 1 and slam.n_maps == 1
     assert ape(gt, slam.keyframe_trajectory(), align="se3").stats.rmse < 0.25
+
+
+def _chain_graph(window: list[int]) -> tuple[object, np.ndarray]:
+    """A 5-keyframe chain 1 m apart along x (spanning-tree edges only) as the merge's rest
+    graph, with ``window`` the welded keyframes held; their ``T_wc`` and the graph."""
+    from vslam.slam.backend.pose_graph import EDGE_TREE
+    from vslam.slam.places.map_merge import _RestGraph
+
+    wc = np.tile(np.eye(4), (5, 1, 1))
+    wc[:, 0, 3] = np.arange(5.0)
+    ids = np.arange(5, dtype=np.int64)
+    graph = _RestGraph(ids, wc, ids[:-1], ids[1:], np.full(4, EDGE_TREE, np.int64),
+                       5 - len(window))
+    return graph, wc
+
+
+def test_rest_of_the_active_map_spreads_the_welded_correction_between_held_keyframes() -> None:
+    """Held at both ends (the window's BA moved keyframe 4 by 0.4 m sideways, keyframe 0 not
+    at all), the essential graph spreads the correction along the chain, about 0.1 m a
+    keyframe (not exactly: each edge's residual is in its first keyframe's frame and the poses
+    may turn slightly); held at one end only, the rest follows rigidly (what the spanning tree
+    alone gives). Following keyframe 0 or 4 rigidly would move the rest by 0 or 0.4 m."""
+    graph, wc = _chain_graph([0, 4])
+    moved = wc[[0, 4]].copy()
+    moved[1, 1, 3] += 0.4
+    rest = graph.solve(np.array([0, 4]), invert(moved))
+    y = {k: invert(T)[1, 3] for k, T in rest.items()}
+    assert sorted(rest) == [1, 2, 3]
+    assert 0.0 < y[1] < y[2] < y[3] < 0.4
+    for k in (1, 2, 3):
+        assert y[k] == pytest.approx(0.1 * k, abs=0.02), y
+    graph, wc = _chain_graph([4])
+    moved = wc[[4]].copy()
+    moved[0, 1, 3] += 0.4
+    rest = graph.solve(np.array([4]), invert(moved))
+    for k, T in rest.items():
+        np.testing.assert_allclose(invert(T)[:3, 3], [k, 0.4, 0.0], atol=1e-6)

@@ -76,7 +76,7 @@ def _validate(
     ej: NDArray[np.int64],
     rel: NDArray[np.float64],
     kind: NDArray[np.int64],
-    fixed_kf: int,
+    fixed: NDArray[np.int64],
 ) -> None:
     """Raise :class:`PoseGraphError` naming the first inconsistent input."""
     k, e = len(poses), len(ei)
@@ -90,7 +90,8 @@ def _validate(
         ),
         (bool(np.all(ei != ej)), "edges_i and edges_j must differ (no self-edges)"),
         (e == 0 or (kind.min() >= 0 and kind.max() <= EDGE_LOOP), "edge_kind must be 0, 1 or 2"),
-        (0 <= fixed_kf < k, f"fixed_kf must index keyframes 0..{k - 1}"),
+        (fixed.size > 0 and fixed.min() >= 0 and fixed.max() < k,
+         f"fixed_kf must index keyframes 0..{k - 1}"),
         (bool(np.all(np.isfinite(poses))), "kf_poses_wc has non-finite values"),
         (bool(np.all(np.isfinite(rel))), "rel_ij has non-finite values"),
     ]
@@ -120,7 +121,7 @@ def optimize_essential_graph(
     edges_j: NDArray[np.int64],
     rel_ij: NDArray[np.float64],
     edge_kind: NDArray[np.int64],
-    fixed_kf: int = 0,
+    fixed_kf: int | NDArray[np.int64] = 0,
     robust: bool = True,
     params: PoseGraphParams | None = None,
 ) -> NDArray[np.float64]:
@@ -128,7 +129,8 @@ def optimize_essential_graph(
 
     Edge e measures ``rel_ij[e] = T_w,i^-1 T_w,j`` between keyframes ``edges_i[e]`` and
     ``edges_j[e]`` (use :func:`relative_poses` on the uncorrected poses for tree/covisibility
-    edges and the verified loop transform for loop edges). Keyframe ``fixed_kf`` is held.
+    edges and the verified loop transform for loop edges). Keyframe ``fixed_kf`` is held (an
+    array: each of them, e.g. a map merge's welded window).
     Keyframes without any edge keep their pose.
     """
     params = params or PoseGraphParams()
@@ -137,12 +139,14 @@ def optimize_essential_graph(
     ej = np.asarray(edges_j, dtype=np.int64).reshape(-1)
     rel = np.asarray(rel_ij, dtype=np.float64).reshape(-1, 4, 4)
     kind = np.asarray(edge_kind, dtype=np.int64).reshape(-1)
-    _validate(poses, ei, ej, rel, kind, fixed_kf)
+    fixed = np.atleast_1d(np.asarray(fixed_kf, dtype=np.int64)).reshape(-1)
+    _validate(poses, ei, ej, rel, kind, fixed)
 
-    # 1. Graph with a tight prior on the held keyframe.
+    # 1. Graph with a tight prior on each held keyframe.
     graph = gtsam.NonlinearFactorGraph()
     prior = gtsam.noiseModel.Isotropic.Sigma(6, params.fixed_prior_sigma)
-    graph.add(gtsam.PriorFactorPose3(X(fixed_kf), gtsam.Pose3(poses[fixed_kf]), prior))
+    for f in fixed.tolist():
+        graph.add(gtsam.PriorFactorPose3(X(f), gtsam.Pose3(poses[f]), prior))
 
     # 2. One between factor per essential-graph edge, robust noise by edge kind.
     noise = _edge_noise(params, robust)
@@ -153,7 +157,7 @@ def optimize_essential_graph(
     used = np.zeros(len(poses), dtype=bool)
     used[ei] = True
     used[ej] = True
-    used[fixed_kf] = True
+    used[fixed] = True
     values = gtsam.Values()
     for i in np.flatnonzero(used).tolist():
         values.insert(X(i), gtsam.Pose3(poses[i]))
@@ -178,7 +182,7 @@ def optimize_essential_graph(
     out = poses.copy()
     for i in np.flatnonzero(used).tolist():
         out[i] = result.atPose3(X(i)).matrix()
-    out[fixed_kf] = poses[fixed_kf]
+    out[fixed] = poses[fixed]
     return out
 
 

@@ -17,9 +17,11 @@ is re-rooted so the current keyframe hangs under the recognised one; duplicated 
 welding window of keyframes around the two are fused (the verified matches, then a projection
 search both ways) and covisibility reconnected; the welding window is bundle-adjusted with the
 inactive map's keyframes held (ORB-SLAM3); the rest of the active map, moved rigidly with it,
-follows the window's correction through the spanning tree, and the drift it carries is
-corrected when loop closing later closes a loop or re-observes old points in the merged map
-(a global BA right after the merge is optional). The tracker (the
+is then corrected through its essential graph (spanning tree and strong covisibility, from the
+poses before the welding BA) with the whole welded window held, as ORB-SLAM3's merge does; its
+points follow their reference keyframe. The drift it carries is corrected when loop closing
+later closes a loop or re-observes old points in the merged map (a global BA right after the
+merge is optional). The tracker (the
 ``Atlas``) is told under the map lock, so its last pose and velocity stay consistent and
 tracking goes on in the surviving map's frame.
 
@@ -42,9 +44,15 @@ import numpy as np
 from numpy.typing import NDArray
 
 from vslam.camera import StereoCamera
-from vslam.slam.backend.ba_problem import window_problem, write_back
+from vslam.slam.backend.ba_problem import apply_keyframe_correction, window_problem, write_back
 from vslam.slam.backend.local_mapping import fuse_points
 from vslam.slam.backend.map import KeyFrame, Map
+from vslam.slam.backend.pose_graph import (
+    EDGE_COVIS,
+    EDGE_TREE,
+    optimize_essential_graph,
+    relative_poses,
+)
 from vslam.slam.geometry import invert, orthonormalize
 from vslam.slam.places.loop_closing import LoopCloser
 from vslam.slam.places.loop_correction import fuse_loop_points
@@ -104,10 +112,11 @@ class MapMergeParams:
     each side of the welding window; ``fuse_radius``: projection-search radius (x scale, px) of
     the window's duplicate fusion; ``ba_window``/``ba_iterations``: the welding BA (the current
     keyframe's best covisible keyframes after the fusion, both sides; the inactive map's held
-    fixed with ``fix_old_side``, as ORB-SLAM3); ``propagate``: the rest of the active map
-    follows the welded keyframes' correction through the spanning tree (points with their
-    reference keyframe; measured on the square-loop blackout and kidnap tests: the same APE to
-    1e-12 m, the welding BA moves the window little); ``global_ba``: start the loop closer's
+    fixed with ``fix_old_side``, as ORB-SLAM3); ``essential_graph``: the rest of the active
+    map is corrected by a pose graph over it with the welded window held (ORB-SLAM3; gtsam, in
+    the loop closer's worker process from ``pose_graph_worker_keyframes``); else, with
+    ``propagate``, it follows the welded keyframes' correction through the spanning tree
+    (points with their reference keyframe in both); ``global_ba``: start the loop closer's
     global BA right after the merge (ORB-SLAM3 restarts one only if one was running; measured on
     the square-loop blackout test, deterministic: keyframe APE 0.139 m with it, 0.070 m without,
     0.039 m without the blackout); ``seed``: of the verification RANSAC (a deterministic run
@@ -125,6 +134,7 @@ class MapMergeParams:
     ba_iterations: int = 10
     fix_old_side: bool = True
     propagate: bool = True
+    essential_graph: bool = True
     global_ba: bool = False
     verify: LoopVerifyParams = field(default_factory=LoopVerifyParams)
     seed: int = 0
@@ -343,7 +353,7 @@ class MapMerger:
             self.atlas.map_merged(other, S)
             n_fused = fuse_loop_points(mp, kf, ck, res.matches)
             n_fused += self._weld(mp, win_cur, win_old)
-        self._welding_ba(mp, kf.id, old_ids if p.fix_old_side else set(), guard, p.propagate)
+        self._welding_ba(mp, kf.id, old_ids if p.fix_old_side else set(), guard, old_ids)
         with guard:
             self.closer.start_global_ba(mp, kf.id, merged=True, run=p.global_ba)
             if self.closer.on_correction is not None:
@@ -391,19 +401,25 @@ class MapMerger:
         kf_id: int,
         fixed: set[int],
         guard: AbstractContextManager[Any],
-        propagate: bool = False,
+        old_ids: set[int],
     ) -> None:
-        """Bundle-adjust the welding window (keyframes ``fixed`` held): snapshot locked, solve
-        unlocked, write back."""
+        """Bundle-adjust the welding window (keyframes ``fixed`` held), then correct the rest
+        of the active map (not ``old_ids``): snapshots locked, solves unlocked, write-backs
+        locked."""
         if self.bundle_adjust is None:
             return
+        p = self.params
+        graph = None
         with guard:
             problem = None
             if kf_id in mp.keyframes:
                 problem = window_problem(
-                    mp, kf_id, self.params.ba_window,
-                    inv_level_sigma2=self.inv_level_sigma2, iterations=self.params.ba_iterations,
+                    mp, kf_id, p.ba_window,
+                    inv_level_sigma2=self.inv_level_sigma2, iterations=p.ba_iterations,
                 )
+            if problem is not None and p.essential_graph:
+                graph = _RestGraph.snapshot(mp, problem.kf_ids, old_ids,
+                                            self.closer.params.strong_covis)
         if problem is not None and fixed:
             held = problem.kf_fixed | np.isin(problem.kf_ids, np.fromiter(fixed, np.int64))
             problem = None if held.all() else dataclasses.replace(problem, kf_fixed=held)
@@ -414,8 +430,74 @@ class MapMerger:
         except Exception as err:  # a failed BA must not stop mapping; the global BA follows
             log.warning("welding BA at keyframe %d failed: %s", kf_id, err)
             return
+        rest_cw: dict[int, F64] = {}
+        if graph is not None and graph.n_rest:
+            t0 = time.perf_counter()
+            big = len(graph.ids) >= self.closer.params.pose_graph_worker_keyframes
+            rest_cw = graph.solve(problem.kf_ids, result.kf_poses_cw,
+                                  self.closer.offload if big else None)
+            log.info("merge: %d keyframes outside the welding window corrected through their "
+                     "essential graph (%.0f ms)", len(rest_cw), (time.perf_counter() - t0) * 1e3)
         with guard:
-            write_back(mp, problem, result, propagate=propagate)
+            if graph is None:
+                write_back(mp, problem, result, propagate=p.propagate)
+                return
+            write_back(mp, problem, result, propagate=False)
+            kept = np.zeros(len(mp.alive), dtype=bool)
+            kept[problem.point_ids] = True
+            # the window and the old map as they are now; the rest corrected; keyframes made
+            # meanwhile follow their spanning-tree parent
+            new_cw = {k: mp.keyframes[k].T_cw for k in graph.ids.tolist()
+                      if k in mp.keyframes and k not in rest_cw}
+            new_cw |= {k: mp.keyframes[k].T_cw for k in old_ids if k in mp.keyframes}
+            new_cw |= {k: T for k, T in rest_cw.items() if k in mp.keyframes}
+            apply_keyframe_correction(mp, new_cw, kept)
+
+
+@dataclass(frozen=True, eq=False)
+class _RestGraph:
+    """The essential graph of the active map's keyframes outside the welding window, with the
+    window's keyframes as held anchors: copied under the lock before the welding BA."""
+
+    ids: I64
+    old_wc: F64
+    ei: I64
+    ej: I64
+    kind: I64
+    n_rest: int
+
+    @staticmethod
+    def snapshot(mp: Map, window: I64, old_ids: set[int], strong: int) -> _RestGraph:
+        """Tree and covisibility (>= ``strong``) edges among the active map's keyframes."""
+        active = [k for k in mp.keyframes if k not in old_ids]
+        ids = np.array(sorted({*active, *window.tolist()} & set(mp.keyframes)), np.int64)
+        pos = {int(k): i for i, k in enumerate(ids)}
+        edges = [(pos[p], pos[c], EDGE_TREE) for c, p in mp.spanning_tree()
+                 if c in pos and p in pos]
+        tree = {(min(a, b), max(a, b)) for a, b, _ in edges}
+        edges += [(pos[a], pos[b], EDGE_COVIS) for a, b, _ in mp.covisibility_edges(strong)
+                  if a in pos and b in pos and (min(pos[a], pos[b]), max(pos[a], pos[b]))
+                  not in tree]
+        e = np.array(edges, np.int64).reshape(-1, 3)
+        old_wc = invert(np.stack([mp.keyframes[int(k)].T_cw for k in ids]))
+        n_rest = int((~np.isin(ids, window)).sum())
+        return _RestGraph(ids, old_wc, e[:, 0], e[:, 1], e[:, 2], n_rest)
+
+    def solve(self, window: I64, window_cw: F64,
+              run: Callable[..., Any] | None = None) -> dict[int, F64]:
+        """``T_cw`` of the rest after the pose graph, the window held at its BA poses."""
+        rel = relative_poses(self.old_wc, self.ei, self.ej)
+        init = self.old_wc.copy()
+        at = np.searchsorted(self.ids, window)
+        ok = (at < len(self.ids)) & (self.ids[np.minimum(at, len(self.ids) - 1)] == window)
+        init[at[ok]] = invert(window_cw[ok])
+        held = at[ok]
+        args = (init, self.ei, self.ej, rel, self.kind, held)
+        new_wc = (optimize_essential_graph(*args) if run is None
+                  else np.asarray(run(optimize_essential_graph, *args), dtype=np.float64))
+        rest = ~np.isin(self.ids, window)
+        return {int(k): orthonormalize(invert(T))
+                for k, T in zip(self.ids[rest], new_wc[rest], strict=True)}
 
 
 def attach_map_merger(closer: LoopCloser, tracker: Any, seed: int | None = None) -> MapMerger:
