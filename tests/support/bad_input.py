@@ -66,3 +66,15 @@ def check_case(case: Case, tmp_path: Path, shared: Path | None,
     for sub in case.expect:
         assert sub in line, f"{case.name}: {sub!r} not in {line!r}"
     return line
+
+
+def interruptible() -> None:
+    """``preexec_fn`` for a CLI child a test will Ctrl-C: SIGINT at its default and unblocked,
+    as at a terminal, whatever the test worker has. A child started with SIGINT ignored never
+    raises KeyboardInterrupt: the interrupt tests failed so twice in the full suite under xdist
+    (the sweep ran to the end, exit 0), and the same failure follows from running pytest with
+    SIGINT ignored; which earlier test leaves a worker so is not found yet."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})

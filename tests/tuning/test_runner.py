@@ -23,6 +23,7 @@ from pathlib import Path
 
 import pytest
 
+from tests.support.bad_input import interruptible
 from tests.support.tuning_fake_run import figures
 from tuning.grid import Grid, settings_hash
 from tuning.runner import (
@@ -346,7 +347,8 @@ def _cli_sweep(tmp_path: Path, db: Path, out: Path, count: Path, sleep: float,
          "--repeat", "3", "--workers", str(workers), "--db", str(db), "--out", str(out),
          "--launcher", launcher, "--no-plot"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-        env={**os.environ, "TUNING_FAKE_SLEEP": str(sleep)})
+        env={**os.environ, "TUNING_FAKE_SLEEP": str(sleep)},
+        preexec_fn=interruptible)
 
 
 CLI_SEQ = "synthetic:lemniscate?laps=0.05&speed=1&rate=10&width=480&height=320"

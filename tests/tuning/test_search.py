@@ -20,6 +20,7 @@ from pathlib import Path
 
 import pytest
 
+from tests.support.bad_input import interruptible
 from tuning.grid import SearchSpace
 from tuning.runner import LocalExecutor, RunCommand
 from tuning.search import SearchResult, parse_objectives, run_search
@@ -80,7 +81,8 @@ def _cli(tmp: Path, out: Path, count: Path, trials: int, parallel: int, sleep: f
          "--search", "optuna", "--trials", str(trials), "--parallel", str(parallel),
          "--out", str(out), "--launcher", launcher, "--no-plot", *extra],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-        env={**os.environ, "TUNING_FAKE_SLEEP": str(sleep)})
+        env={**os.environ, "TUNING_FAKE_SLEEP": str(sleep)},
+        preexec_fn=interruptible)
 
 
 def _executions(count: Path) -> list[tuple[int, int | None, str]]:
