@@ -27,6 +27,7 @@ from numpy.typing import NDArray
 
 from control_loop.reference import LemniscateParams
 from control_loop.slam_worker import FrameOutcome, track_frame, tracked_s
+from vslam.arrays import F64
 from vslam.errors import ControlError
 from vslam.io.synthetic import WorldParams
 from vslam.slam.settings import Settings
@@ -35,8 +36,6 @@ from vslam.trajectory import Trajectory
 __all__ = ["SlamProcess", "SlamSpec"]
 
 log = logging.getLogger(__name__)
-
-F64 = NDArray[np.float64]
 
 
 @dataclass(frozen=True)

@@ -35,12 +35,12 @@ from dataclasses import asdict, dataclass, replace
 from typing import Any, Literal
 
 import numpy as np
-from numpy.typing import NDArray
 
 from control_loop.reference import LemniscateParams, lemniscate_path
 from control_loop.slam_process import SlamProcess, SlamSpec
 from control_loop.slam_results import explain_stale_stop, received_pose_metrics
 from control_loop.slam_worker import FrameOutcome, SlamWorker, track_frame
+from vslam.arrays import F64
 from vslam.camera import StereoCamera
 from vslam.errors import ControlError
 from vslam.io.synthetic import CameraMount, SyntheticWorld, WorldParams, camera_pose_from_robot
@@ -65,7 +65,6 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-F64 = NDArray[np.float64]
 QueuePolicy = Literal["latest", "all", "independent"]
 WorkerKind = Literal["auto", "process", "thread", "inline"]
 _QUEUES = ("latest", "all", "independent")

@@ -22,15 +22,13 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
+from vslam.arrays import F64
 from vslam.camera import StereoFrame
 
 __all__ = ["FrameOutcome", "SlamWorker", "track_frame", "tracked_s"]
 
 log = logging.getLogger(__name__)
-
-F64 = NDArray[np.float64]
 
 
 @dataclass(frozen=True, slots=True)

@@ -12,9 +12,9 @@ from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
-from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
+from vslam.arrays import F64
 from vslam.errors import AlignmentError
 from vslam.metrics.raw import raw_rotations, with_raw
 from vslam.trajectory import Trajectory, pq_to_matrices
@@ -31,7 +31,6 @@ __all__ = [
 
 AlignMethod = Literal["none", "se3", "sim3", "scale", "origin", "posyaw"]
 ALIGN_METHODS: tuple[str, ...] = ("none", "se3", "sim3", "scale", "origin", "posyaw")
-F64 = NDArray[np.float64]
 
 
 @dataclass(frozen=True, eq=False)

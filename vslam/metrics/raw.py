@@ -10,12 +10,11 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
+from vslam.arrays import F64
 from vslam.io.kitti_poses import MatrixTrajectory
 from vslam.trajectory import Trajectory
 
 __all__ = ["raw_rotations", "relative_translations", "rotation_matrices", "take", "with_raw"]
-
-F64 = NDArray[np.float64]
 
 
 def raw_rotations(traj: Trajectory) -> F64 | None:

@@ -17,6 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
+from vslam.arrays import F64
 from vslam.errors import AssociationError, SettingsError
 from vslam.metrics.align import align_trajectory
 from vslam.metrics.ape import RELATIONS, pose_error_values
@@ -38,7 +39,6 @@ __all__ = [
 
 DELTA_UNITS = ("frames", "m", "deg", "rad")
 IntPairs = NDArray[np.intp]
-F64 = NDArray[np.float64]
 _CHUNK = 512
 
 

@@ -7,7 +7,8 @@ Tangent vectors are ``(rho, phi)`` (translation first), perturbations are applie
 from __future__ import annotations
 
 import numpy as np
-from numpy.typing import NDArray
+
+from vslam.arrays import F64
 
 __all__ = [
     "F64",
@@ -20,8 +21,6 @@ __all__ = [
     "so3_log",
     "transform",
 ]
-
-F64 = NDArray[np.float64]
 
 
 def skew(v: F64) -> F64:

@@ -18,8 +18,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from numpy.typing import NDArray
 
+from vslam.arrays import F64
 from vslam.errors import SettingsError, VslamError
 from vslam.fileio import OutputPathError
 from vslam.trajectory import Trajectory
@@ -33,7 +33,6 @@ __all__ = ["MapPlacement", "MapRunOptions", "pose_at", "start_from_map"]
 
 log = logging.getLogger(__name__)
 
-F64 = NDArray[np.float64]
 
 #: Largest gap (s) between a keyframe's stamp and the reference sample taken as its pose.
 ORIGIN_MAX_DT = 0.01

@@ -25,8 +25,8 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from numpy.typing import NDArray
 
+from vslam.arrays import F64
 from vslam.camera import StereoCamera, StereoFrame
 from vslam.errors import SettingsError, VslamError
 from vslam.slam.backend import BackendUnavailableError
@@ -56,8 +56,6 @@ if TYPE_CHECKING:
 __all__ = ["Pose", "Slam", "deterministic_seed"]
 
 log = logging.getLogger(__name__)
-
-F64 = NDArray[np.float64]
 
 
 @dataclass(frozen=True, slots=True)

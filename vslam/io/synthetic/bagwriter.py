@@ -27,9 +27,9 @@ from pathlib import Path
 from typing import Literal
 
 import numpy as np
-from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
+from vslam.arrays import F64
 from vslam.camera import StereoCamera
 from vslam.errors import SequenceError
 from vslam.io.sequences import seconds_to_ns
@@ -51,8 +51,6 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
-
-F64 = NDArray[np.float64]
 
 
 @dataclass(frozen=True)

@@ -14,14 +14,12 @@ import math
 from dataclasses import dataclass, replace
 
 import numpy as np
-from numpy.typing import NDArray
 
+from vslam.arrays import F64
 from vslam.camera import StereoCamera
 from vslam.errors import SequenceError
 
 __all__ = ["CalibErrors"]
-
-F64 = NDArray[np.float64]
 
 
 @dataclass(frozen=True)

@@ -14,15 +14,13 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
+from vslam.arrays import F64
 from vslam.errors import SequenceError
 from vslam.trajectory import Trajectory
 
 __all__ = ["InsNoise", "gauss_markov", "ins_base_errors", "ins_camera_trajectory"]
-
-F64 = NDArray[np.float64]
 
 
 @dataclass(frozen=True)

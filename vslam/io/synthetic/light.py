@@ -22,13 +22,12 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from vslam.arrays import F32, F64
 from vslam.camera import StereoCamera
 from vslam.errors import SequenceError
 
 __all__ = ["LightParams", "Lighting", "first_order_lag"]
 
-F64 = NDArray[np.float64]
-F32 = NDArray[np.float32]
 
 #: Distance (m) used for sky pixels by haze and the shadow lookup.
 SKY_DISTANCE = 250.0

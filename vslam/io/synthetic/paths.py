@@ -12,8 +12,9 @@ from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
+from vslam.arrays import F64
 from vslam.errors import SequenceError
 from vslam.io.synthetic.rig import CameraMount, camera_poses_from_robot, robot_poses
 from vslam.trajectory import Trajectory
@@ -32,7 +33,6 @@ __all__ = [
     "straight",
 ]
 
-F64 = NDArray[np.float64]
 
 #: Names accepted by :func:`make_path` (and as ``synthetic:NAME`` URIs).
 PATH_NAMES = ("lemniscate", "square-loop", "straight")

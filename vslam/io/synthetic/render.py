@@ -13,8 +13,8 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
-from numpy.typing import NDArray
 
+from vslam.arrays import F32, F64, U8
 from vslam.camera import StereoCamera
 from vslam.errors import SequenceError
 from vslam.io.synthetic.light import Lighting
@@ -29,10 +29,6 @@ __all__ = [
     "ViewRenderer",
     "default_camera",
 ]
-
-F64 = NDArray[np.float64]
-F32 = NDArray[np.float32]
-U8 = NDArray[np.uint8]
 
 
 def default_camera(width: int = 752, height: int = 480, hfov_deg: float = 90.0,

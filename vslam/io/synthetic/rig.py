@@ -11,13 +11,12 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
+from vslam.arrays import F64
 from vslam.errors import CalibrationError
 
 __all__ = ["CameraMount", "camera_pose_from_robot", "camera_poses_from_robot", "robot_poses"]
-
-F64 = NDArray[np.float64]
 
 
 @dataclass(frozen=True, slots=True)

@@ -13,13 +13,12 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from vslam.arrays import F64, U8
+
 if TYPE_CHECKING:
     from vslam.io.synthetic.world import WorldParams
 
 __all__ = ["GroundLevel", "Scene", "SceneObject", "SkyPlane", "pyramid"]
-
-F64 = NDArray[np.float64]
-U8 = NDArray[np.uint8]
 
 
 @dataclass(frozen=True, eq=False)

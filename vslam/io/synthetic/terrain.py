@@ -22,12 +22,12 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation
 
+from vslam.arrays import F64
 from vslam.errors import SequenceError
 
 __all__ = ["HeightField", "TerrainParams", "VibrationParams", "body_poses", "contact_points",
            "vibration"]
 
-F64 = NDArray[np.float64]
 
 #: Wheel geometry of the paper's robot (control_loop.robot.RobotParams defaults), metres.
 WHEELBASE = 1.8

@@ -13,6 +13,8 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from vslam.arrays import F32, U8
+
 __all__ = [
     "GroundStyle",
     "backdrop_panorama",
@@ -30,8 +32,6 @@ __all__ = [
     "to_u8",
 ]
 
-F32 = NDArray[np.float32]
-U8 = NDArray[np.uint8]
 
 _C1 = np.uint64(0x9E3779B97F4A7C15)
 _C2 = np.uint64(0xC2B2AE3D27D4EB4F)

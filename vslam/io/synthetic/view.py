@@ -17,15 +17,13 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from vslam.arrays import F32, F64, U8
 from vslam.camera import StereoCamera
 from vslam.errors import SequenceError
 from vslam.io.synthetic.scene import GroundLevel, Scene
 
 __all__ = ["GROUND_FAR", "NEAR", "ViewRenderer"]
 
-F64 = NDArray[np.float64]
-F32 = NDArray[np.float32]
-U8 = NDArray[np.uint8]
 IDS = NDArray[np.uint8] | NDArray[np.uint16]
 
 _WARP = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP

@@ -15,8 +15,8 @@ from dataclasses import dataclass, fields
 
 import cv2
 import numpy as np
-from numpy.typing import NDArray
 
+from vslam.arrays import F64, U8
 from vslam.errors import SequenceError
 from vslam.io.synthetic import texture as tx
 from vslam.io.synthetic.scene import GroundLevel, Scene, SceneObject, SkyPlane, pyramid
@@ -33,8 +33,6 @@ __all__ = [
     "preset",
 ]
 
-F64 = NDArray[np.float64]
-U8 = NDArray[np.uint8]
 #: Soft ground shadow ellipse (cx, cy, a, b, angle), metres and radians.
 Shadow = tuple[float, float, float, float, float]
 

@@ -27,8 +27,8 @@ from dataclasses import dataclass
 from typing import Any, Protocol
 
 import numpy as np
-from numpy.typing import NDArray
 
+from vslam.arrays import I64
 from vslam.camera import StereoCamera
 from vslam.slam.backend.ba_problem import BackendUnavailableError, window_problem, write_back
 from vslam.slam.backend.ba_worker import BAWorker
@@ -55,8 +55,6 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-F64 = NDArray[np.float64]
-I64 = NDArray[np.int64]
 
 class KeyframeHook(Protocol):
     """A back-end step local mapping calls after each processed keyframe, under the map

@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from vslam.arrays import F64, I64
 from vslam.slam.frontend.frame import Frame, Pyramid
 from vslam.slam.geometry import invert
 
@@ -32,9 +33,6 @@ _OBS_COLUMNS = ("obs_kf", "obs_pt", "obs_feat", "obs_alive", "obs_w", "obs_oct")
 #: Per-point arrays, indexed by point id.
 _POINT_COLUMNS = ("pos", "desc", "normal_sum", "max_dist", "min_dist", "n_obs", "visible",
                   "found", "first_kf", "ref_kf", "alive")
-
-F64 = NDArray[np.float64]
-I64 = NDArray[np.int64]
 
 
 @dataclass(eq=False)

@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
+from vslam.arrays import F64, I64
 from vslam.camera import StereoCamera
 from vslam.slam.backend.map import KeyFrame, Map
 from vslam.slam.constants import CHI2_1DOF_95, CHI2_MONO_95, CHI2_STEREO_95_FUSE
@@ -21,8 +22,6 @@ from vslam.slam.frontend.matching import TH_LOW, orientation_consistent
 
 __all__ = ["commit_pair", "triangulate_new_points", "triangulate_pair"]
 
-F64 = NDArray[np.float64]
-I64 = NDArray[np.int64]
 
 #: Rays of a new point must be less parallel than this cosine (ORB-SLAM: 0.9998, ~1.1°).
 _MAX_PARALLAX_COS = 0.9998

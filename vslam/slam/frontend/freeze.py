@@ -17,15 +17,13 @@ import logging
 from dataclasses import dataclass, field
 
 import numpy as np
-from numpy.typing import NDArray
 
+from vslam.arrays import F64
 from vslam.slam.geometry import orthonormalize, se3_exp, se3_log
 
 __all__ = ["FreezeState"]
 
 log = logging.getLogger(__name__)
-
-F64 = NDArray[np.float64]
 
 
 @dataclass

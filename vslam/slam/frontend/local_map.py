@@ -10,8 +10,8 @@ a relocalisation.
 from __future__ import annotations
 
 import numpy as np
-from numpy.typing import NDArray
 
+from vslam.arrays import I64
 from vslam.camera import StereoCamera
 from vslam.slam import constants as orb
 from vslam.slam.backend.map import KeyFrame, Map
@@ -20,8 +20,6 @@ from vslam.slam.frontend.matching import search_by_projection
 from vslam.slam.geometry import transform
 
 __all__ = ["keyframe_points", "local_keyframes", "search_local_points"]
-
-I64 = NDArray[np.int64]
 
 
 def local_keyframes(mp: Map, frame: Frame) -> tuple[list[int], KeyFrame | None]:

@@ -13,6 +13,7 @@ import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from vslam.arrays import I64
 from vslam.slam.constants import HISTO_LENGTH, TH_HIGH, TH_LOW
 from vslam.slam.frontend.descriptors import hamming_pairs
 
@@ -28,8 +29,6 @@ __all__ = [
     "orientation_consistent",
     "search_by_projection",
 ]
-
-I64 = NDArray[np.int64]
 
 
 def hamming(a: NDArray[np.uint8], b: NDArray[np.uint8]) -> NDArray[np.int64]:

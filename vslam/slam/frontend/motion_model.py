@@ -11,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
+from vslam.arrays import F64, I64
 from vslam.camera import StereoCamera
 from vslam.slam import constants as orb
 from vslam.slam.backend.map import KeyFrame, Map
@@ -29,9 +30,6 @@ __all__ = [
     "match_reference_keyframe",
     "search_last_frame",
 ]
-
-F64 = NDArray[np.float64]
-I64 = NDArray[np.int64]
 
 
 def drop_dead_points(mp: Map, frame: Frame) -> NDArray[np.bool_]:

@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from vslam.arrays import F64
 from vslam.camera import StereoCamera
 from vslam.slam.constants import CHI2_MONO_95, CHI2_STEREO_95
 from vslam.slam.frontend.frame import Frame, Pyramid
@@ -33,8 +34,6 @@ __all__ = [
 #: The inlier gates (χ² 0.95, 3 and 2 dof), kept under their old names for importers.
 CHI2_STEREO = CHI2_STEREO_95
 CHI2_MONO = CHI2_MONO_95
-
-F64 = NDArray[np.float64]
 
 
 @dataclass(frozen=True, slots=True)

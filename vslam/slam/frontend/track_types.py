@@ -5,14 +5,10 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from enum import Enum
 
-import numpy as np
-from numpy.typing import NDArray
-
+from vslam.arrays import F64
 from vslam.slam.backend.map import KeyFrame
 
 __all__ = ["TrackResult", "TrackState", "TrackerOptions"]
-
-F64 = NDArray[np.float64]
 
 
 @dataclass(frozen=True, slots=True)

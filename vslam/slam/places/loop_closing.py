@@ -43,8 +43,8 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
+from vslam.arrays import F64
 from vslam.camera import StereoCamera
 from vslam.slam.backend.global_ba import (
     GlobalBAMerge,
@@ -70,8 +70,6 @@ __all__ = ["EssentialGraph", "LoopClosedEvent", "LoopCloser", "LoopClosingParams
 
 log = logging.getLogger(__name__)
 
-F64 = NDArray[np.float64]
-I64 = NDArray[np.int64]
 
 #: Called while the closer does not hold the map lock, with (map, stage, current keyframe id,
 #: loop keyframe id); stage is "verify" (candidates snapshot taken) or "pose_graph" (graph

@@ -15,8 +15,8 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
+from vslam.arrays import F64, I64
 from vslam.slam.backend.map import KeyFrame, Map
 from vslam.slam.backend.pose_graph import (
     EDGE_COVIS,
@@ -28,9 +28,6 @@ from vslam.slam.backend.pose_graph import (
 from vslam.slam.geometry import invert
 
 __all__ = ["EssentialGraph", "essential_graph", "fuse_loop_points"]
-
-F64 = NDArray[np.float64]
-I64 = NDArray[np.int64]
 
 
 @dataclass(frozen=True, eq=False)

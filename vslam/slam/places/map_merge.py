@@ -41,8 +41,8 @@ from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 import numpy as np
-from numpy.typing import NDArray
 
+from vslam.arrays import F64, I64
 from vslam.camera import StereoCamera
 from vslam.slam.backend.ba_problem import apply_keyframe_correction, window_problem, write_back
 from vslam.slam.backend.local_mapping import fuse_points
@@ -78,9 +78,6 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
-
-F64 = NDArray[np.float64]
-I64 = NDArray[np.int64]
 
 
 class Atlas(Protocol):
