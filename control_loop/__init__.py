@@ -8,8 +8,7 @@ Public names are imported lazily from their modules so ``import control_loop`` s
 
 from __future__ import annotations
 
-import importlib
-from typing import Any
+from vslam.exports import lazy_getattr
 
 _EXPORTS: dict[str, str] = {
     "Plant": "plant",
@@ -35,9 +34,4 @@ _EXPORTS: dict[str, str] = {
 
 __all__ = sorted(_EXPORTS)
 
-
-def __getattr__(name: str) -> Any:
-    """Import a public name's module on first use."""
-    if name in _EXPORTS:
-        return getattr(importlib.import_module(f"control_loop.{_EXPORTS[name]}"), name)
-    raise AttributeError(f"module 'control_loop' has no attribute {name!r}")
+__getattr__ = lazy_getattr(__name__, _EXPORTS)

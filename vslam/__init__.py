@@ -8,8 +8,9 @@ start-up) does not pay for scipy, which ``Trajectory`` needs.
 
 from __future__ import annotations
 
-import importlib
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
+
+from vslam.exports import lazy_dir, lazy_getattr
 
 if TYPE_CHECKING:
     from vslam.camera import StereoCamera, StereoFrame
@@ -21,23 +22,13 @@ __all__ = ["StereoCamera", "StereoFrame", "StereoSequence", "Trajectory", "Vslam
 __version__ = "0.1.0"
 
 _LAZY = {
-    "StereoCamera": "vslam.camera",
-    "StereoFrame": "vslam.camera",
-    "StereoSequence": "vslam.sequence",
-    "Trajectory": "vslam.trajectory",
-    "VslamError": "vslam.errors",
+    "StereoCamera": "camera",
+    "StereoFrame": "camera",
+    "StereoSequence": "sequence",
+    "Trajectory": "trajectory",
+    "VslamError": "errors",
 }
 
-
-def __getattr__(name: str) -> Any:
-    """Import the module of a public name on first use (and keep it as an attribute)."""
-    if name in _LAZY:
-        value = getattr(importlib.import_module(_LAZY[name]), name)
-        globals()[name] = value
-        return value
-    raise AttributeError(f"module 'vslam' has no attribute {name!r}")
-
-
-def __dir__() -> list[str]:
-    """The public names, lazy ones included."""
-    return sorted({*globals(), *__all__})
+#: Resolved once, then kept as attributes; ``dir(vslam)`` lists the lazy names too.
+__getattr__ = lazy_getattr(__name__, _LAZY, cache=True)
+__dir__ = lazy_dir(__name__, __all__)

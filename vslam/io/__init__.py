@@ -7,20 +7,14 @@ own modules and are imported lazily so ``import vslam.io`` stays cheap.
 
 from __future__ import annotations
 
-import importlib
-from typing import Any
+from vslam.exports import lazy_getattr
 
 __all__ = ["open_sequence", "read_trajectory", "write_trajectory"]
 
 _LAZY = {
-    "read_trajectory": "vslam.io.trajectories",
-    "write_trajectory": "vslam.io.trajectories",
-    "open_sequence": "vslam.io.sequences",
+    "read_trajectory": "trajectories",
+    "write_trajectory": "trajectories",
+    "open_sequence": "sequences",
 }
 
-
-def __getattr__(name: str) -> Any:
-    """Import the backend module of a public name on first use."""
-    if name in _LAZY:
-        return getattr(importlib.import_module(_LAZY[name]), name)
-    raise AttributeError(f"module 'vslam.io' has no attribute {name!r}")
+__getattr__ = lazy_getattr(__name__, _LAZY)

@@ -8,8 +8,7 @@ and the back-end modules (local BA, place index, loop closing) stay optional.
 
 from __future__ import annotations
 
-import importlib
-from typing import Any
+from vslam.exports import lazy_getattr
 
 __all__ = [
     "Pose",
@@ -24,20 +23,15 @@ __all__ = [
 ]
 
 _LAZY = {
-    "Settings": "vslam.slam.settings",
-    "apply_overrides": "vslam.slam.settings",
-    "load_settings": "vslam.slam.settings",
-    "settings_hash": "vslam.slam.settings",
-    "valid_keys": "vslam.slam.settings",
-    "Pose": "vslam.slam.system",
-    "Slam": "vslam.slam.system",
-    "RunResult": "vslam.slam.run",
-    "run_slam": "vslam.slam.run",
+    "Settings": "settings",
+    "apply_overrides": "settings",
+    "load_settings": "settings",
+    "settings_hash": "settings",
+    "valid_keys": "settings",
+    "Pose": "system",
+    "Slam": "system",
+    "RunResult": "run",
+    "run_slam": "run",
 }
 
-
-def __getattr__(name: str) -> Any:
-    """Import the module of a public name on first use."""
-    if name in _LAZY:
-        return getattr(importlib.import_module(_LAZY[name]), name)
-    raise AttributeError(f"module 'vslam.slam' has no attribute {name!r}")
+__getattr__ = lazy_getattr(__name__, _LAZY)

@@ -2,13 +2,13 @@
 mapping (culling, triangulation, fusion), local and global bundle adjustment, the pose graph,
 the BA worker process and the keyframe database for relocalisation.
 
-Names are exported lazily (see :mod:`vslam.slam.exports`): importing the package is cheap and
+Names are exported lazily (see :mod:`vslam.exports`): importing the package is cheap and
 gtsam is loaded only by the modules that optimise.
 """
 
 from __future__ import annotations
 
-from vslam.slam.exports import lazy_getattr
+from vslam.exports import lazy_getattr
 
 _LAZY = {
     "BAProblem": "ba_problem",

@@ -1,12 +1,12 @@
 """vslam.slam.frontend: what happens to each frame — ORB extraction, stereo matching, the
 frame, tracking against the map, pose-only optimisation and descriptor matching.
 
-Names are exported lazily (see :mod:`vslam.slam.exports`): importing the package is cheap.
+Names are exported lazily (see :mod:`vslam.exports`): importing the package is cheap.
 """
 
 from __future__ import annotations
 
-from vslam.slam.exports import lazy_getattr
+from vslam.exports import lazy_getattr
 
 _LAZY = {
     "hamming_pairs": "descriptors",

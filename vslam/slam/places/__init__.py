@@ -2,12 +2,12 @@
 bag-of-words place index, loop detection and geometric verification, and loop closing
 (pose-graph correction, then a global bundle adjustment).
 
-Names are exported lazily (see :mod:`vslam.slam.exports`): importing the package is cheap.
+Names are exported lazily (see :mod:`vslam.exports`): importing the package is cheap.
 """
 
 from __future__ import annotations
 
-from vslam.slam.exports import lazy_getattr
+from vslam.exports import lazy_getattr
 
 _LAZY = {
     "EssentialGraph": "loop_correction",
