@@ -9,6 +9,7 @@ import cv2
 import numpy as np
 import pytest
 
+from tests.support.images import textured_image
 from vslam.errors import SettingsError
 from vslam.slam.frontend.features import (
     EDGE_THRESHOLD,
@@ -23,18 +24,6 @@ from vslam.slam.frontend.features import (
     rbrief_descriptors,
 )
 from vslam.slam.frontend.quadtree import distribute_quadtree
-
-
-def textured_image(shape: tuple[int, int], seed: int, contrast: float = 1.0) -> np.ndarray:
-    """Noise at several scales (2-32 px), stretched to 0..255: corners at every pyramid level."""
-    rng = np.random.default_rng(seed)
-    h, w = shape
-    acc = np.zeros(shape, dtype=np.float64)
-    for cell in (2, 4, 8, 16, 32):
-        small = rng.standard_normal((h // cell + 2, w // cell + 2))
-        acc += cv2.resize(small, (w, h), interpolation=cv2.INTER_CUBIC) * math.sqrt(cell)
-    acc = (acc - acc.mean()) / acc.std()
-    return np.clip(128 + 40 * contrast * acc, 0, 255).astype(np.uint8)
 
 
 @pytest.fixture(scope="module")

@@ -9,6 +9,7 @@ import cv2
 import numpy as np
 import pytest
 
+from tests.support.images import textured_image
 from vslam.camera import StereoCamera
 from vslam.errors import SettingsError
 from vslam.slam.frontend.features import Features, OrbExtractor, OrbParams
@@ -25,17 +26,6 @@ CAM = StereoCamera(
     fx=458.654, fy=457.296, cx=367.215, cy=248.375, baseline=0.11, width=752, height=480
 )
 
-
-def textured_image(shape: tuple[int, int], seed: int) -> np.ndarray:
-    """Noise at several scales (2-32 px), stretched to 0..255."""
-    rng = np.random.default_rng(seed)
-    h, w = shape
-    acc = np.zeros(shape, dtype=np.float64)
-    for cell in (2, 4, 8, 16, 32):
-        small = rng.standard_normal((h // cell + 2, w // cell + 2))
-        acc += cv2.resize(small, (w, h), interpolation=cv2.INTER_CUBIC) * math.sqrt(cell)
-    acc = (acc - acc.mean()) / acc.std()
-    return np.clip(128 + 40 * acc, 0, 255).astype(np.uint8)
 
 
 def shifted(img: np.ndarray, d: float) -> np.ndarray:
