@@ -183,6 +183,17 @@ class RtiNmpc:
         b.ubar[:] = b.unew
         return "ok"
 
+    def _fallback_plan(self, u0: FloatArray, lo: float, hi: float) -> None:
+        """After a failed QP keep the (shifted or cold) plan, but as the OCP would have it:
+        θ̇_0 pinned to ``u0``, each later θ̇ within θ̈_max·dt of the one before, all in the box
+        (without the pin a failed first QP commanded the reference speed from standstill)."""
+        U = self._U
+        step = self.params.theta_ddot_max * self.params.dt_ocp
+        U[0] = u0
+        for k in range(1, U.shape[0]):
+            U[k] = np.clip(U[k], U[k - 1] - step, U[k - 1] + step)
+        np.clip(U, lo, hi, out=U)
+
     def solve(
         self,
         x_msr: FloatArray,
@@ -234,8 +245,8 @@ class RtiNmpc:
             shift_plan(self._X, frac)
             shift_plan(self._U, frac)
             status = self._iterate()
-        if status != "ok":  # keep the (shifted) previous plan, clipped into the box
-            np.clip(self._U, lo, hi, out=self._U)
+        if status != "ok":
+            self._fallback_plan(par[3:5], lo, hi)
         cmd = issue_command(p, self._U[0], self._U[1], next_period(p, elapsed_s))
         self._last_cmd = cmd
         ms = (time.perf_counter() - t0) * 1e3
