@@ -29,11 +29,14 @@ __all__ = [
 
 
 def _save(fig: plt.Figure, path: Path) -> Path:
-    """Lay out, write ``fig`` as ``path`` (its folder made) and free it: every figure's ending."""
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    plt.close(fig)
+    """Lay out, write ``fig`` as ``path`` (its folder made) and free it, also when writing
+    fails (a report that skips a plot must not keep its figure open): every figure's ending."""
+    try:
+        fig.tight_layout()
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(path)
+    finally:
+        plt.close(fig)
     return path
 
 

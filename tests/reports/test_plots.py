@@ -264,3 +264,17 @@ def test_every_figure_is_closed_after_saving(tmp_path: Path) -> None:
     plots.error_over_time(t, t, tmp_path / "e.png", "e")
     plots.wheel_tracking_plot(t, np.ones((4, 2)), np.ones((4, 2)), tmp_path / "w.png")
     assert set(plt.get_fignums()) == before
+
+
+def test_a_figure_is_freed_when_writing_it_fails(tmp_path: Path) -> None:
+    """A plot whose folder cannot be made (a file stands there) raises, and leaves no figure
+    open: ``sweep_section`` turns the error into a skip note, so a leak would go unseen."""
+    import matplotlib.pyplot as plt
+
+    blocker = tmp_path / "figs"
+    blocker.write_text("not a folder")
+    before = set(plt.get_fignums())
+    fig = plt.figure()
+    with pytest.raises(OSError):
+        plots._save(fig, blocker / "x.png")
+    assert set(plt.get_fignums()) == before
