@@ -49,23 +49,26 @@ def so3_exp(phi: F64) -> F64:
 
 
 def so3_log(R: F64) -> F64:
-    """Rotation matrix to rotation vector (3,), robust near 0 and π."""
+    """Rotation matrix to rotation vector (3,), accurate to rounding at every angle.
+
+    θ = atan2(‖w‖/2, (tr R − 1)/2) (``arccos`` of the trace alone loses half the digits near
+    0 and π); the axis is w/‖w‖ up to π/2 and, beyond, the largest column of the symmetric
+    part (R + Rᵀ)/2 − cos θ·I = (1 − cos θ)·a·aᵀ, signed by w, as w vanishes at π."""
     R = np.asarray(R, dtype=np.float64)
-    cos_t = np.clip((np.trace(R) - 1.0) * 0.5, -1.0, 1.0)
-    theta = float(np.arccos(cos_t))
     w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    s2 = float(np.linalg.norm(w))  # 2 sin θ
+    c = (float(np.trace(R)) - 1.0) * 0.5
+    theta = float(np.arctan2(0.5 * s2, c))
     if theta < 1e-8:
         return 0.5 * w
-    if np.pi - theta < 1e-5:
-        # near π: axis from the diagonal of (R + I) / 2
-        m = (R + np.eye(3)) * 0.5
-        i = int(np.argmax(np.diag(m)))
-        axis = m[:, i] / np.sqrt(max(m[i, i], 1e-12))
-        axis /= np.linalg.norm(axis)
-        if np.dot(axis, w) < 0:
-            axis = -axis
-        return axis * theta
-    return w * (theta / (2.0 * np.sin(theta)))
+    if c >= 0.0:
+        return w * (theta / s2)
+    b = 0.5 * (R + R.T) - c * np.eye(3)
+    i = int(np.argmax(np.diag(b)))
+    axis = b[:, i] / np.linalg.norm(b[:, i])
+    if np.dot(axis, w) < 0:
+        axis = -axis
+    return axis * theta
 
 
 def _left_jacobian(phi: F64) -> F64:
