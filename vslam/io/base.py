@@ -84,11 +84,12 @@ class BaseSequence:
 
     def __iter__(self) -> Iterator[StereoFrame]:
         """Yield frames lazily in time order; warn once with counts if any were dropped."""
-        before = self.skipped_frames
+        before, reasons_before = self.skipped_frames, self.skip_reasons.copy()
         yield from self._frames()
         dropped = self.skipped_frames - before
         if dropped:
-            detail = ", ".join(f"{n} {why}" for why, n in sorted(self.skip_reasons.items()))
+            reasons = self.skip_reasons - reasons_before  # this pass's drops only
+            detail = ", ".join(f"{n} {why}" for why, n in sorted(reasons.items()))
             log.warning("%s: skipped %d frame(s) (%s)", self.uri, dropped, detail)
 
     def timestamps(self) -> NDArray[np.float64]:
