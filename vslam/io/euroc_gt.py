@@ -29,7 +29,7 @@ def read_euroc_gt(path: str | os.PathLike[str]) -> Trajectory:
     frac = np.abs(ns - np.round(ns)) > 0
     if frac.any() and float(np.max(np.abs(ns))) < 1e12:
         raise FormatError(
-            f"{path}: timestamps look like seconds (e.g. {ns[int(np.argmax(frac))]!r}); "
+            f"{path}: timestamps look like seconds (e.g. {float(ns[int(np.argmax(frac))])}); "
             "EuRoC CSV expects integer nanoseconds"
         )
     stamps = np.divide(ns, 1e9)

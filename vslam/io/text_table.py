@@ -120,7 +120,7 @@ def read_table(
     ``ncols`` is the allowed column count (or counts). Raises InputFileError for a missing file
     and FormatError naming the line for a wrong column count or a non-numeric field.
     """
-    path = _existing(Path(path), what or "trajectory")
+    path = _existing(Path(path), what.split(":")[0] if what else "trajectory")  # e.g. "TUM"
     allowed = (ncols,) if isinstance(ncols, int) else tuple(ncols)
     try:
         with warnings.catch_warnings():  # "input contained no data": reported below instead
