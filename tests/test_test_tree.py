@@ -78,3 +78,43 @@ def test_flat_files_are_mirrored() -> None:
     """Test modules of a mirrored package live in its directory, not flat in ``tests/``."""
     flat = sorted(p.name for p in TESTS.glob("test_*.py") if p.name.startswith(MIRRORED))
     assert not flat, f"move these into the mirrored directories (tests/README.md): {flat}"
+
+
+#: The library packages whose modules each have a test module (issue 18 item 6).
+LIBRARY = ("vslam", "tuning", "control_loop", "reports")
+
+
+def mirrored_test_path(module: Path) -> Path:
+    """Where the test module of library ``module`` lives: ``vslam/a/b.py`` ->
+    ``tests/a/test_b.py``, ``vslam/b.py`` -> ``tests/test_b.py``, ``tuning/b.py`` ->
+    ``tests/tuning/test_b.py`` (tests/README.md)."""
+    parts = module.relative_to(ROOT).parts
+    dirs = parts[1:-1] if parts[0] == "vslam" else parts[:-1]
+    return TESTS.joinpath(*dirs, f"test_{module.stem}.py")
+
+
+def test_mirrored_test_path_rule() -> None:
+    """The rule, on one module of each kind."""
+    assert mirrored_test_path(ROOT / "vslam/slam/frontend/stereo.py") == (
+        TESTS / "slam/frontend/test_stereo.py")
+    assert mirrored_test_path(ROOT / "vslam/trajectory.py") == TESTS / "test_trajectory.py"
+    assert mirrored_test_path(ROOT / "tuning/grid.py") == TESTS / "tuning/test_grid.py"
+
+
+def test_every_library_module_has_a_test_module() -> None:
+    """Each ``.py`` of the library (package ``__init__``/``__main__`` aside) has a test module at
+    its mirrored path, holding at least one test function."""
+    missing, empty = [], []
+    for pkg in LIBRARY:
+        for module in sorted((ROOT / pkg).rglob("*.py")):
+            if module.name in ("__init__.py", "__main__.py"):
+                continue
+            test = mirrored_test_path(module)
+            if not test.is_file():
+                missing.append(str(module.relative_to(ROOT)))
+            elif not any(isinstance(n, ast.FunctionDef | ast.AsyncFunctionDef)
+                         and n.name.startswith("test")
+                         for n in ast.walk(ast.parse(test.read_text(encoding="utf-8")))):
+                empty.append(str(test.relative_to(ROOT)))
+    assert not missing, f"library modules without a test module at the mirrored path: {missing}"
+    assert not empty, f"test modules without a test function: {empty}"
