@@ -4,11 +4,11 @@ still shows in the peak RSS (sampled, not read once at the end)."""
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 import time
 
-import numpy as np
 import psutil
 
 from vslam.slam.resources import ResourceMonitor
@@ -34,14 +34,29 @@ def test_cpu_of_the_process_and_its_reaped_children_is_counted() -> None:
     assert fig["cpu_percent"] == round(100.0 * mon.cpu / (mon.wall * cores), 2)
 
 
+_FREED_PEAK = """
+import json, time
+import numpy as np
+from vslam.slam.resources import ResourceMonitor
+size = 96 * 2**20
+with ResourceMonitor(interval=0.02) as mon:
+    base = mon.rss_now
+    block = np.ones(size, dtype=np.uint8)  # pages touched: resident
+    deadline = time.monotonic() + 10.0
+    while mon.peak_rss < base + 0.8 * size and time.monotonic() < deadline:
+        time.sleep(0.05)  # give the sampler thread its turn (the machine may be loaded)
+    del block
+print(json.dumps([base, mon.peak_rss, mon.rss_now, size, mon.figures()["peak_rss_mib"]]))
+"""
+
+
 def test_a_freed_allocation_still_shows_in_the_peak() -> None:
-    size = 96 * 2**20
-    with ResourceMonitor(interval=0.02) as mon:
-        base = mon.rss_now
-        block = np.ones(size, dtype=np.uint8)  # pages touched: resident
-        deadline = time.monotonic() + 10.0
-        while mon.peak_rss < base + 0.8 * size and time.monotonic() < deadline:
-            time.sleep(0.05)  # give the sampler thread its turn (the machine may be loaded)
-        del block
-    assert mon.peak_rss >= base + 0.8 * size
-    assert mon.figures()["peak_rss_mib"] == round(mon.peak_rss / 2**20, 1)
+    """A 96 MiB block freed before the end shows in the peak, not in the RSS at the end. Run in
+    a fresh interpreter: a test worker's children (Ray's processes) come and go and its heap
+    may already hold freed pages, either of which can hide 96 MiB in the worker itself."""
+    proc = subprocess.run([sys.executable, "-c", _FREED_PEAK], capture_output=True, text=True,
+                          check=True, timeout=120)
+    base, peak, after, size, peak_mib = json.loads(proc.stdout)
+    assert peak >= base + 0.8 * size
+    assert after < base + 0.5 * size  # freed: the end-of-run RSS alone would have missed it
+    assert peak_mib == round(peak / 2**20, 1)
