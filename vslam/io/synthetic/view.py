@@ -211,8 +211,24 @@ class ViewRenderer:
         f = 4
         A = np.array([[f, 0.0, 0.5 * f - 0.5], [0.0, f, 0.5 * f - 0.5], [0.0, 0.0, 1.0]])
         wq, hq = -(-self.W // f), -(-v1 // f)
-        small = cv2.warpPerspective(sky.level.image, np.linalg.inv(Hs) @ A, (wq, hq),
+        M = np.linalg.inv(Hs) @ A
+        small = cv2.warpPerspective(sky.level.image, M, (wq, hq),
                                     flags=_WARP, borderMode=cv2.BORDER_REPLICATE)
+        # Quarter pixels at or past the horizon (w ≤ 0: the plane behind the camera), or so
+        # near it that the texel coordinates overflow OpenCV's fixed point (it returns garbage,
+        # e.g. 255), take the nearest valid quarter pixel of their column, so the upsample does
+        # not blend them into the rows above the horizon. Valid pixels form a convex region
+        # (linear constraints), so each column's are one run [lo, hi].
+        x, y = np.arange(wq, dtype=np.float64), np.arange(hq, dtype=np.float64)[:, None]
+        X, Y, w = (M[k, 0] * x + M[k, 1] * y + M[k, 2] for k in range(3))
+        ok = w > 1e-6 * np.maximum(np.abs(X), np.abs(Y))  # in front, |texel coords| < 1e6
+        cols = np.nonzero(ok.any(axis=0) & ~ok.all(axis=0))[0]
+        if cols.size:
+            okc = ok[:, cols]
+            lo = np.argmax(okc, axis=0)
+            hi = hq - 1 - np.argmax(okc[::-1], axis=0)
+            src = np.clip(np.arange(hq)[:, None], lo, hi)
+            small[:, cols] = np.take_along_axis(small[:, cols], src, axis=0)
         big = cv2.resize(small, (wq * f, hq * f), interpolation=cv2.INTER_LINEAR)
         self._img[:v1] = big[:v1, :self.W]
 
