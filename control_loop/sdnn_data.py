@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike
-from scipy.ndimage import median_filter
+from scipy.ndimage import median_filter, uniform_filter1d
 from scipy.signal import lfilter
 
 from control_loop.actuator import DrivePair
@@ -55,11 +55,17 @@ def hampel(x: ArrayLike, half_window: int = 25, n_sigmas: float = 4.0) -> tuple[
     return out, int(bad.sum())
 
 
-def estimate_lag(command: ArrayLike, response: ArrayLike, max_lag: int) -> int:
+def estimate_lag(command: ArrayLike, response: ArrayLike, max_lag: int, smooth: int = 1) -> int:
     """Delay (samples, ≥ 0) of ``response`` behind ``command``: the shift maximising the
-    cross-correlation of their first differences (differences remove the common ramp)."""
-    c = np.diff(np.asarray(command, dtype=np.float64))
-    r = np.diff(np.asarray(response, dtype=np.float64))
+    cross-correlation of their first differences (differences remove the common ramp).
+    ``smooth`` > 1 first averages both over that many samples (the same filter on both, so no
+    shift between them): differencing white sensor noise amplifies it, and at 1 kHz it would
+    otherwise swamp the ~1 Hz dither the lag is read from."""
+    c = np.asarray(command, dtype=np.float64)
+    r = np.asarray(response, dtype=np.float64)
+    if smooth > 1:
+        c, r = uniform_filter1d(c, smooth), uniform_filter1d(r, smooth)
+    c, r = np.diff(c), np.diff(r)
     n = min(c.size, r.size)
     c, r = c[:n] - c[:n].mean(), r[:n] - r[:n].mean()
     nfft = 1 << int(np.ceil(np.log2(2 * n)))
@@ -131,7 +137,7 @@ def collect_ramp_data(
     for side in range(2):
         clean[:, side], nrem = hampel(meas[:, side])
         removed += nrem
-    lag = estimate_lag(cmd, clean.mean(axis=1), max_lag=round(0.5 / dt))
+    lag = estimate_lag(cmd, clean.mean(axis=1), max_lag=round(0.5 / dt), smooth=round(0.05 / dt))
     v = rp.wheel_radius * clean[lag:][::decim]
     rpm = cmd[: cmd.size - lag][::decim]
     return RampData(

@@ -195,3 +195,24 @@ def test_split_rejects_mismatched_data_and_bad_ratios() -> None:
     for ratios in ((0.7, 0.2, 0.2), (1.2, -0.1, -0.1)):
         with pytest.raises(ControlError, match="ratios"):
             split_and_scale(x, x, ratios=ratios)
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_ramp_lag_holds_under_the_default_sensor_noise(seed: int) -> None:
+    """With the default 0.002 rad/s sensor noise the lag read from the ramps is the noise-free
+    one (±2 samples) and still grows by the added 40 ms of sensor delay (±2): unsmoothed first
+    differences of the 1 kHz log were noise-dominated (measured: 89-213 samples where the
+    noise-free lag was 137 or 176)."""
+    quiet = _ramp(sensor_delay_s=0.02, seed=seed).lag_samples
+    noisy = _ramp(sensor_delay_s=0.02, sensor_noise=0.002, seed=seed).lag_samples
+    later = _ramp(sensor_delay_s=0.06, sensor_noise=0.002, seed=seed).lag_samples
+    assert abs(noisy - quiet) <= 2
+    assert abs((later - noisy) - 40) <= 2
+
+
+def test_smoothing_does_not_shift_a_clean_lag() -> None:
+    """The same moving average on both signals leaves a pure delay where it was."""
+    rng = np.random.default_rng(4)
+    cmd = np.cumsum(rng.standard_normal(4000))
+    resp = np.concatenate([np.zeros(37), cmd[:-37]])
+    assert estimate_lag(cmd, resp, max_lag=200, smooth=50) == 37
