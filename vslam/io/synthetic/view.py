@@ -217,18 +217,22 @@ class ViewRenderer:
         # Quarter pixels at or past the horizon (w ≤ 0: the plane behind the camera), or so
         # near it that the texel coordinates overflow OpenCV's fixed point (it returns garbage,
         # e.g. 255), take the nearest valid quarter pixel of their column, so the upsample does
-        # not blend them into the rows above the horizon. Valid pixels form a convex region
-        # (linear constraints), so each column's are one run [lo, hi].
-        x, y = np.arange(wq, dtype=np.float64), np.arange(hq, dtype=np.float64)[:, None]
-        X, Y, w = (M[k, 0] * x + M[k, 1] * y + M[k, 2] for k in range(3))
-        ok = w > 1e-6 * np.maximum(np.abs(X), np.abs(Y))  # in front, |texel coords| < 1e6
-        cols = np.nonzero(ok.any(axis=0) & ~ok.all(axis=0))[0]
-        if cols.size:
-            okc = ok[:, cols]
-            lo = np.argmax(okc, axis=0)
-            hi = hq - 1 - np.argmax(okc[::-1], axis=0)
-            src = np.clip(np.arange(hq)[:, None], lo, hi)
-            small[:, cols] = np.take_along_axis(small[:, cols], src, axis=0)
+        # not blend them into the rows above the horizon. Validity is linear constraints on
+        # (x, y): a row valid at both ends is valid throughout, and each column's valid pixels
+        # are one run [lo, hi].
+        yq = np.arange(hq, dtype=np.float64)[:, None]
+
+        def valid(x: F64, y: F64) -> NDArray[np.bool_]:
+            X, Y, w = (M[k, 0] * x + M[k, 1] * y + M[k, 2] for k in range(3))
+            return w > 1e-6 * np.maximum(np.abs(X), np.abs(Y))  # in front, |texel| < 1e6
+
+        part = np.nonzero(~valid(np.array([0.0, wq - 1.0]), yq).all(axis=1))[0]
+        if part.size:
+            ok = np.ones((hq, wq), dtype=bool)
+            ok[part] = valid(np.arange(wq, dtype=np.float64), yq[part])
+            lo, hi = np.argmax(ok, axis=0), hq - 1 - np.argmax(ok[::-1], axis=0)
+            src = np.where(ok.any(axis=0), np.clip(part[:, None], lo, hi), part[:, None])
+            small[part] = small[src, np.arange(wq)]
         big = cv2.resize(small, (wq * f, hq * f), interpolation=cv2.INTER_LINEAR)
         self._img[:v1] = big[:v1, :self.W]
 
