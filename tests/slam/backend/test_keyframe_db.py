@@ -169,3 +169,22 @@ def test_default_database_uses_the_package_vocabulary(monkeypatch: pytest.Monkey
     with caplog.at_level(logging.WARNING, logger="vslam.slam.backend.keyframe_db"):
         assert KeyframeDatabase.default() is None
     assert "no vocabulary for relocalisation" in caplog.text and "no such file" in caplog.text
+
+
+def test_fill_up_takes_the_kept_groups_members_by_score_and_never_a_dropped_group() -> None:
+    """A–B and B–C covisible: A's group {A, B} 1.85 and B's {B, A, C} 2.35 are both
+    represented by A (kept); C's {C, B} 1.35 (best B) < 0.75·2.35 is dropped as a group, but B
+    and C are members of a kept group, so the fill-up lists B (.85) before C (.5). With D–E
+    covisible too, nothing changes: D and E are not candidates (too few common words)."""
+    db, mp = _setup(covis=((A, B), (B, C)))
+    assert db.candidates(mp, QUERY) == [A, B, C]
+    assert db.candidates(mp, QUERY, top=2) == [A, B]
+    db, mp = _setup(covis=((A, B), (B, C), (D, E)))
+    assert db.candidates(mp, QUERY) == [A, B, C]
+
+
+def test_fill_up_skips_members_of_dropped_groups_only() -> None:
+    """No covisibility: A (1.0) and B (.85) are kept groups, C (.5 < .75) a dropped one; the
+    fill-up has no kept group's other member to add, so C stays out: [A, B]."""
+    db, mp = _setup()
+    assert db.candidates(mp, QUERY, top=5) == [A, B]

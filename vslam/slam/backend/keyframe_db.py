@@ -64,7 +64,7 @@ class KeyframeDatabase:
         """Keyframes of ``mp`` to try relocalising against, best first (DBoW2/ORB-SLAM rules:
         common words ≥ 0.8 × the best, group score = own + covisible candidates' scores,
         groups ≥ 0.75 × the best group, each group represented by its best keyframe), then
-        the other candidates by score, ``top`` in all."""
+        the kept groups' other members by score, ``top`` in all."""
         t0 = time.perf_counter()
         try:
             if len(self.index) == 0 or len(descriptors) == 0:
@@ -80,17 +80,23 @@ class KeyframeDatabase:
             rows = np.flatnonzero(ok)
             cand = dict(zip(row_kf[rows].tolist(), score[rows].tolist(), strict=True))
             groups: dict[int, float] = {}
+            group_of: dict[int, list[int]] = {}  # candidate -> its group's members
             for c in cand:
                 members = [c, *[n for n in mp.covisible(c, n_group) if n in cand]]
                 acc = float(sum(cand[m] for m in members))
                 best = max(members, key=cand.__getitem__)
                 groups[best] = max(groups.get(best, 0.0), acc)
+                group_of[c] = members
             best_acc = max(groups.values())
-            keep = [(a, k) for k, a in groups.items() if a >= 0.75 * best_acc]
-            keep.sort(reverse=True)
+            kept = {k for k, a in groups.items() if a >= 0.75 * best_acc}
+            keep = sorted(((groups[k], k) for k in kept), reverse=True)
             out = [k for _, k in keep[:top]]
-            # repetitive texture flattens the scores: fill up with the best other candidates
-            rest = sorted((k for k in cand if k not in groups), key=lambda k: -cand[k])
+            # repetitive texture flattens the scores: fill up with the best other members of
+            # the kept groups (never from a dropped group, which failed the 0.75 rule)
+            chosen = set(out)
+            members = {m for c in cand if max(group_of[c], key=cand.__getitem__) in kept
+                       for m in group_of[c]}
+            rest = sorted(members - chosen, key=lambda k: (-cand[k], k))
             return (out + rest)[:top]
         finally:
             self.query_ms.append((time.perf_counter() - t0) * 1e3)
