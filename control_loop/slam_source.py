@@ -303,7 +303,9 @@ class SlamPoseSource:
         while q and t + _EPS >= q[0][0]:
             _, i = q.popleft()
             rec = self._records[i]
-            if rec.stamp <= self._last_stamp:  # older than one already delivered
+            # older than one already delivered or than this step's newest ready result
+            newest = self._last_stamp if out is None else self._records[out].stamp
+            if rec.stamp <= newest:
                 self._set(i, status="superseded")
                 continue
             if out is not None:

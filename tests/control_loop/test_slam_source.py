@@ -7,10 +7,12 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Iterator
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
+from control_loop import slam_source, slam_worker
 from control_loop.pose_source import PoseSource
 from control_loop.reference import LemniscateParams, lemniscate_path
 from control_loop.slam_process import SlamProcess
@@ -23,6 +25,7 @@ from control_loop.slam_source import (
     make_slam_pose_source,
     received_pose_metrics,
 )
+from control_loop.slam_worker import FrameOutcome
 from vslam.errors import ControlError
 from vslam.io.synthetic import CameraMount, SyntheticWorld, camera_pose_from_robot
 from vslam.metrics import ape
@@ -182,6 +185,41 @@ def test_perfect_slam_gives_the_true_pose_late_by_track_time(worker: str) -> Non
         np.testing.assert_allclose(pose, lemniscate_pose(stamp), atol=1e-9)
     st = src.stats()
     assert (st.captures, st.delivered, st.lost, st.dropped_busy) == (21, 21, 0, 0)
+
+
+@WORKERS
+def test_an_older_pose_ready_in_the_same_step_never_replaces_a_newer_one(
+    worker: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # Uneven track times (a loaded machine): capture 1 (stamp 0.05) takes 80.5 ms and capture
+    # 2 (stamp 0.10) 30.2 ms, so 2 is ready at 0.1342, just before 1 at 0.1345, and both are
+    # first seen at the 0.135 step. The newer pose (2) is delivered and the older superseded,
+    # never the other way round (the measured times are replaced: no sleeps, deterministic).
+    proc = {0: 20.0, 1: 80.5, 2: 30.2}
+    real = slam_worker.track_frame
+
+    def timed(world: object, slam: object, T_w_c: np.ndarray, stamp: float, index: int,
+              on_track: Callable[[float, float], None] | None = None) -> FrameOutcome:
+        out = real(world, slam, T_w_c, stamp, index, on_track)
+        return replace(out, track_ms=proc.get(index, 10.0), map_ms=0.0)
+
+    monkeypatch.setattr(slam_source, "track_frame", timed)  # inline
+    monkeypatch.setattr(slam_worker, "track_frame", timed)  # on the worker thread
+    src = fake_source("independent", lambda k: 0.0, worker)
+    got = drive(src, 0.3)
+    recs = src.records
+    assert [(r.index, r.status) for r in recs[:4]] == [
+        (0, "delivered"), (1, "superseded"), (2, "delivered"), (3, "delivered")]
+    assert recs[2].ready < recs[1].ready and recs[1].ready - recs[2].ready < DT
+    assert [round(s, 9) for _, _, s in got] == [0.0, 0.1, 0.15, 0.2, 0.25]
+    assert got[1][0] == pytest.approx(0.135, abs=1e-9)
+    for t, _, stamp in got:
+        r = next(x for x in recs if x.stamp == stamp)
+        assert r.ready - 1e-9 <= t < r.ready + DT + 1e-9
+    for r in recs:  # the rule test_real_slam_poses_arrive_at_20_hz_late_by_track_time checks
+        if r.status == "superseded":
+            assert any(q.stamp > r.stamp and q.ready <= r.ready + DT for q in recs)
+    src.close()
 
 
 class MergingSlam(PerfectSlam):
