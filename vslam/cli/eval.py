@@ -11,9 +11,10 @@ from __future__ import annotations
 
 import argparse
 import logging
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from vslam.cli.common import emit_json
+from vslam.io.kitti_poses import is_stampless
 from vslam.io.trajectories import parse_uri, read_trajectory
 from vslam.metrics import (
     ALIGN_METHODS,
@@ -26,6 +27,9 @@ from vslam.metrics import (
     kitti_drift,
     rpe,
 )
+
+if TYPE_CHECKING:
+    from vslam.trajectory import Trajectory
 
 __all__ = ["register", "run_eval"]
 
@@ -87,11 +91,17 @@ def register(subparsers: Any) -> None:
         q.set_defaults(func=run_eval)
 
 
-def _settings(args: argparse.Namespace) -> AssociationSettings:
-    """Association settings from the CLI: index pairing for two stamp-less KITTI files."""
+def _settings(args: argparse.Namespace, ref: Trajectory, est: Trajectory
+              ) -> AssociationSettings:
+    """Association settings from the CLI: two KITTI pose files pair by index, as evo does,
+    unless both have stamps (a ``<stem>_times.txt`` beside each): then by time, so an estimate
+    that lost frames is not paired pose k with pose k."""
     both_kitti = all(parse_uri(u).fmt == "kitti" and parse_uri(u).fragment is None
                      for u in (args.ref, args.est))
-    if both_kitti:
+    if both_kitti and not (is_stampless(ref) or is_stampless(est)):
+        log.info("REF and EST are KITTI pose files with times files: pairing by time "
+                 "(evo would pair them by index)")
+    elif both_kitti:
         log.info("REF and EST are KITTI pose files: pairing poses by index (as evo)")
         return AssociationSettings(method="index")
     return AssociationSettings(max_diff=args.t_max_diff, t_offset=args.t_offset,
@@ -139,7 +149,7 @@ def run_eval(args: argparse.Namespace) -> int:
     """Read both trajectories, compute the metric, print or write JSON; returns 0."""
     ref = read_trajectory(args.ref)
     est = read_trajectory(args.est)
-    assoc = _settings(args)
+    assoc = _settings(args, ref, est)
     res: MetricResult | DriftResult
     if args.metric == "ape":
         res = ape(ref, est, relation=args.relation, align=args.align,

@@ -8,6 +8,7 @@ onto the first reference pose; ``scale`` applies only the Sim(3) scale, like evo
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 from typing import Literal
 
@@ -28,6 +29,8 @@ __all__ = [
     "umeyama",
     "yaw_fit",
 ]
+
+log = logging.getLogger(__name__)
 
 AlignMethod = Literal["none", "se3", "sim3", "scale", "origin", "posyaw"]
 ALIGN_METHODS: tuple[str, ...] = ("none", "se3", "sim3", "scale", "origin", "posyaw")
@@ -76,6 +79,12 @@ def quat_multiply(a: F64, b: F64) -> F64:
     ], axis=-1)
 
 
+#: Second/first singular value of the cross-covariance below which the positions are taken
+#: as collinear (refused) or nearly so (warned): the rotation about the line is not fixed.
+COLLINEAR_RATIO = 1e-9
+ILL_CONDITIONED_RATIO = 1e-4
+
+
 def umeyama(x: F64, y: F64, with_scale: bool = False) -> tuple[F64, F64, float]:
     """Least-squares (R, t, s) with ``y ≈ s·R·x + t`` for (N,3) point sets (Umeyama 1991)."""
     x = np.asarray(x, dtype=np.float64)
@@ -86,11 +95,17 @@ def umeyama(x: F64, y: F64, with_scale: bool = False) -> tuple[F64, F64, float]:
     sigma_x = float(np.sum(xc * xc)) / n
     cov = yc.T @ xc / n
     u, d, vt = np.linalg.svd(cov)
-    if np.count_nonzero(d > np.finfo(d.dtype).eps) < 2:
+    # rank < 2 relative to the largest singular value: a straight line off the axes leaves
+    # rounding noise (~1e-15), which an absolute eps took for a second direction
+    if d[0] <= np.finfo(d.dtype).eps or d[1] <= COLLINEAR_RATIO * d[0]:
         raise AlignmentError(
             f"degenerate point set for alignment ({n} poses, rank < 2): the trajectory barely "
-            "moves"
+            "moves or runs on a straight line, so the rotation about it is undetermined"
         )
+    if d[1] < ILL_CONDITIONED_RATIO * d[0]:
+        log.warning("alignment over %d poses is ill-conditioned (nearly a straight line: "
+                    "second/first spread %.1e): the rotation about the line is poorly "
+                    "determined", n, d[1] / d[0])
     s_mat = np.eye(3)
     if np.linalg.det(u) * np.linalg.det(vt) < 0:
         s_mat[2, 2] = -1.0

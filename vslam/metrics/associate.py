@@ -196,7 +196,9 @@ def associate(ref: Trajectory, est: Trajectory, settings: AssociationSettings | 
     rname, ename = ref.name or "reference", est.name or "estimate"
     if s.method != "index":
         _check_stamped(ref, est, rname, ename)
-    if s.method == "index":
+    if s.method == "index" or (is_stampless(ref) and is_stampless(est)):
+        # two stamp-less (KITTI) files pair by index whatever was asked: their made-up stamps
+        # 0..N-1 would pair pose k with pose k at any length, silently
         if len(ref) != len(est):
             raise AssociationError(
                 f"{rname} has {len(ref)} poses and {ename} {len(est)}: pairing by index "
@@ -219,7 +221,9 @@ def associate(ref: Trajectory, est: Trajectory, settings: AssociationSettings | 
         )
     short_m = take(short, i_short)
     if s.method == "interpolate":
-        long_m, i_long = interpolate_trajectory(long_, short_m.timestamps - offset)
+        order = np.argsort(long_.timestamps, kind="stable")  # searchsorted needs sorted stamps
+        long_m, i_sorted = interpolate_trajectory(take(long_, order), short_m.timestamps - offset)
+        i_long = order[i_sorted]
     else:
         long_m = take(long_, i_long)
     log.debug("associated %d of %d poses", i_short.size, len(short))

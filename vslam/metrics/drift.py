@@ -52,7 +52,8 @@ class DriftResult:
             "trans_pct": self.translational_pct,
             "rot_deg_per_100m": self.rotational_deg_per_100m,
             "per_length": [
-                {"length_m": L, "segments": c, "trans_pct": t, "rot_deg_per_100m": r}
+                {"length_m": L, "segments": c, "trans_pct": _finite(t),
+                 "rot_deg_per_100m": _finite(r)}
                 for L, c, t, r in zip(self.lengths, self.per_length_segments,
                                       self.per_length_pct, self.per_length_deg_per_100m,
                                       strict=True)
@@ -63,11 +64,18 @@ class DriftResult:
         return out
 
 
+def _finite(x: float) -> float | None:
+    """``x``, or None (JSON null) for a length with no segment: bare NaN is not JSON."""
+    return x if np.isfinite(x) else None
+
+
 def kitti_segment_errors(ref: Trajectory, est: Trajectory,
                          lengths: tuple[float, ...] = KITTI_LENGTHS, step: int = 10
                          ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
     """(M,) translational error per metre, rotational error (rad) per metre and segment length
     of every valid KITTI segment (paired trajectories of equal length)."""
+    if len(ref) != len(est):
+        raise AssociationError(f"KITTI drift needs equal lengths, got {len(ref)} and {len(est)}")
     dist = ref.cumulative_distance()
     n = dist.size
     first = np.arange(0, n, step)

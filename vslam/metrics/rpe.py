@@ -156,6 +156,8 @@ def pairs_by_angle(rotations: Rotation, delta: float, tol: float, all_pairs: boo
 def rpe_errors(ref: Trajectory, est: Trajectory, pairs: IntPairs, relation: str = "trans"
                ) -> F64:
     """Per-pair RPE values of associated (and aligned) trajectories for index pairs (M, 2)."""
+    if len(ref) != len(est):
+        raise AssociationError(f"RPE needs equal lengths, got {len(ref)} and {len(est)}")
     i, j = pairs[:, 0], pairs[:, 1]
     dt_q = relative_translations(ref, i, j)
     dt_p = relative_translations(est, i, j)
