@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from vslam.errors import AlignmentError, AssociationError
+from vslam.errors import AssociationError
 from vslam.metrics.drift import KITTI_LENGTHS, kitti_drift, kitti_segment_errors
 from vslam.trajectory import Trajectory
 
@@ -61,8 +61,9 @@ def test_heading_rate_error_is_its_degrees_per_100m() -> None:
 
 
 def test_sim3_alignment_removes_a_pure_scale_error() -> None:
-    """On a curved path (a straight one cannot fix a rotation: refused) half-size estimate
-    positions are scaled back by exactly 2 and leave no drift."""
+    """On a curved path half-size estimate positions are scaled back by exactly 2 and leave no
+    drift; on a straight one too (drift is relative: the undetermined twist about the line does
+    not enter it), with the warning that the twist was not determined."""
     ref = _straight()
     curve = ref.positions + np.column_stack([np.zeros(N), 10.0 * np.sin(ref.positions[:, 0] / 50),
                                              np.zeros(N)])
@@ -71,8 +72,10 @@ def test_sim3_alignment_removes_a_pure_scale_error() -> None:
     res = kitti_drift(ref, est, align="sim3")
     assert res.translational_pct == pytest.approx(0.0, abs=1e-7)
     assert res.alignment.scale == pytest.approx(2.0, rel=1e-9)
-    with pytest.raises(AlignmentError, match="degenerate"):
-        kitti_drift(_straight(), _straight(scale=0.5), align="sim3")
+    line = kitti_drift(_straight(), _straight(scale=0.5), align="sim3")
+    assert line.alignment.scale == pytest.approx(2.0, rel=1e-9)
+    assert line.translational_pct == pytest.approx(0.0, abs=1e-7)
+    assert any("straight line" in w for w in line.warnings)
 
 
 def test_a_path_shorter_than_the_shortest_segment_is_refused() -> None:

@@ -67,11 +67,22 @@ def _wiggly(n: int = 30, t0: float = 50.0) -> Trajectory:
 @pytest.mark.parametrize("method", ["se3", "sim3"])
 def test_a_straight_line_off_the_axes_is_refused_like_one_along_x(method: str) -> None:
     """A rigid copy of a straight diagonal line: rotation about the line is undetermined, so
-    the fit must be refused (as it is for a line along x); today rot-deg APE is ~4.4°."""
+    a rotation APE must be refused (as it is for a line along x); it was ~4.4° of noise."""
     ref = _diagonal_line()
     est = _rigid_copy(ref)
     with pytest.raises(AlignmentError, match="degenerate"):
         ape(ref, est, align=method, relation="rot-deg")
+
+
+@pytest.mark.parametrize("method", ["se3", "sim3"])
+def test_position_ape_on_a_straight_line_is_computed_and_flagged(method: str) -> None:
+    """Position errors do not depend on the twist about a straight reference: the rigid copy
+    aligns to 0 m (the twist-free fit) and the result says the twist was not determined."""
+    ref = _diagonal_line()
+    res = ape(ref, _rigid_copy(ref), align=method, relation="trans")
+    assert res.stats.max < 1e-9
+    assert any("straight line" in w for w in res.warnings)
+    assert "warnings" in res.to_json()
 
 
 def test_n_to_align_over_a_straight_start_is_refused() -> None:

@@ -44,6 +44,8 @@ class Alignment:
     rotation: F64
     translation: F64
     scale: float
+    #: What the caller should know about the fit (e.g. a straight line's undetermined roll).
+    warnings: tuple[str, ...] = ()
 
     def apply(self, traj: Trajectory) -> Trajectory:
         """The aligned trajectory (rotations left-multiplied by R, positions mapped).
@@ -85,8 +87,14 @@ COLLINEAR_RATIO = 1e-9
 ILL_CONDITIONED_RATIO = 1e-4
 
 
-def umeyama(x: F64, y: F64, with_scale: bool = False) -> tuple[F64, F64, float]:
-    """Least-squares (R, t, s) with ``y ≈ s·R·x + t`` for (N,3) point sets (Umeyama 1991)."""
+def umeyama(x: F64, y: F64, with_scale: bool = False, allow_collinear: bool = False
+            ) -> tuple[F64, F64, float]:
+    """Least-squares (R, t, s) with ``y ≈ s·R·x + t`` for (N,3) point sets (Umeyama 1991).
+
+    Points on a straight line (rank 1 relative to the largest spread; an absolute eps took
+    the rounding noise of a line off the axes for a second direction) leave the rotation about
+    the line free: AlignmentError, or with ``allow_collinear`` the smallest rotation taking
+    one line onto the other (no twist about it)."""
     x = np.asarray(x, dtype=np.float64)
     y = np.asarray(y, dtype=np.float64)
     n = x.shape[0]
@@ -95,17 +103,23 @@ def umeyama(x: F64, y: F64, with_scale: bool = False) -> tuple[F64, F64, float]:
     sigma_x = float(np.sum(xc * xc)) / n
     cov = yc.T @ xc / n
     u, d, vt = np.linalg.svd(cov)
-    # rank < 2 relative to the largest singular value: a straight line off the axes leaves
-    # rounding noise (~1e-15), which an absolute eps took for a second direction
-    if d[0] <= np.finfo(d.dtype).eps or d[1] <= COLLINEAR_RATIO * d[0]:
+    if d[0] <= np.finfo(d.dtype).eps:
         raise AlignmentError(
             f"degenerate point set for alignment ({n} poses, rank < 2): the trajectory barely "
-            "moves or runs on a straight line, so the rotation about it is undetermined"
+            "moves"
         )
+    if d[1] <= COLLINEAR_RATIO * d[0]:
+        if not allow_collinear:
+            raise AlignmentError(
+                f"degenerate point set for alignment ({n} poses on a straight line): the "
+                "rotation about the line is undetermined; align on more of the trajectory"
+            )
+        r = _smallest_rotation(vt[0], u[:, 0])
+        c = d[0] / sigma_x if with_scale else 1.0
+        return r, my - c * (r @ mx), c
     if d[1] < ILL_CONDITIONED_RATIO * d[0]:
-        log.warning("alignment over %d poses is ill-conditioned (nearly a straight line: "
-                    "second/first spread %.1e): the rotation about the line is poorly "
-                    "determined", n, d[1] / d[0])
+        log.info("alignment over %d poses is ill-conditioned (nearly a straight line: "
+                 "second/first spread %.1e)", n, d[1] / d[0])
     s_mat = np.eye(3)
     if np.linalg.det(u) * np.linalg.det(vt) < 0:
         s_mat[2, 2] = -1.0
@@ -113,6 +127,17 @@ def umeyama(x: F64, y: F64, with_scale: bool = False) -> tuple[F64, F64, float]:
     c = float(np.trace(np.diag(d) @ s_mat)) / sigma_x if with_scale else 1.0
     t = my - c * (r @ mx)
     return r, t, c
+
+
+def _smallest_rotation(a: F64, b: F64) -> F64:
+    """The rotation of least angle taking unit vector ``a`` to unit vector ``b``."""
+    v = np.cross(a, b)
+    c = float(np.dot(a, b))
+    if c < -1.0 + 1e-12:  # opposite: a half turn about any axis normal to a
+        axis = np.cross(a, np.eye(3)[int(np.argmin(np.abs(a)))])
+        return Rotation.from_rotvec(np.pi * axis / np.linalg.norm(axis)).as_matrix()
+    k = np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+    return np.eye(3) + k + k @ k / (1.0 + c)
 
 
 def yaw_fit(x: F64, y: F64) -> tuple[F64, F64]:
@@ -130,11 +155,14 @@ def yaw_fit(x: F64, y: F64) -> tuple[F64, F64]:
 
 
 def align_trajectory(est: Trajectory, ref: Trajectory, method: str = "se3",
-                     n_to_align: int = -1) -> tuple[Trajectory, Alignment]:
+                     n_to_align: int = -1, straight_ok: bool = False
+                     ) -> tuple[Trajectory, Alignment]:
     """Align associated ``est`` onto ``ref`` (equal lengths); returns (aligned est, alignment).
 
     Raises AlignmentError for an unknown method, too few poses (< 3 for Umeyama, < 2 for
-    posyaw/origin: 1) or a degenerate (motionless/collinear) point set.
+    posyaw/origin: 1) or a degenerate (motionless/collinear) point set. ``straight_ok``: the
+    caller's figures do not depend on the rotation about a straight line (position APE, RPE,
+    drift), so a line aligned on all poses is fitted with the smallest rotation and a warning.
     """
     if method not in ALIGN_METHODS:
         raise AlignmentError(f"unknown alignment {method!r}, expected one of {ALIGN_METHODS}")
@@ -165,6 +193,26 @@ def align_trajectory(est: Trajectory, ref: Trajectory, method: str = "se3",
         r, t = yaw_fit(x, y)
         al = Alignment("posyaw", r, t, 1.0)
         return al.apply(est), al
-    r, t, s = umeyama(x, y, with_scale=method in ("sim3", "scale"))
-    al = Alignment("scale", eye, zero, s) if method == "scale" else Alignment(method, r, t, s)
+    # a straight line aligned on all poses: any twist about it gives the same position errors
+    # (a line has no off-line part to turn), so take the smallest rotation and say so; on part
+    # of the poses the twist would move the rest by an arbitrary amount, so that is refused
+    free_twist = straight_ok and n == len(est)
+    r, t, s = umeyama(x, y, with_scale=method in ("sim3", "scale"), allow_collinear=free_twist)
+    notes: tuple[str, ...] = ()
+    if free_twist and _collinear(x, y):
+        notes = (f"{ref.name or 'reference'} runs on a straight line: the alignment's rotation "
+                 "about it is undetermined (smallest rotation taken); the figures here do not "
+                 "depend on it",)
+        log.warning("%s", notes[0])
+    if method == "scale":
+        al = Alignment("scale", eye, zero, s, notes)
+    else:
+        al = Alignment(method, r, t, s, notes)
     return al.apply(est), al
+
+
+def _collinear(x: F64, y: F64) -> bool:
+    """Whether the cross-covariance of ``x`` and ``y`` has rank 1 (see :func:`umeyama`)."""
+    xc, yc = x - x.mean(axis=0), y - y.mean(axis=0)
+    d = np.linalg.svd(yc.T @ xc, compute_uv=False)
+    return bool(d[1] <= COLLINEAR_RATIO * d[0])

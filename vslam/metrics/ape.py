@@ -79,12 +79,14 @@ def ape(
     if relation not in RELATIONS:
         raise SettingsError(f"unknown pose relation {relation!r}, expected one of {RELATIONS}")
     pair = associate(ref, est, association)
-    est_al, alignment = align_trajectory(pair.est, pair.ref, align, n_to_align)
+    # position errors do not depend on the twist about a straight reference; rotation ones do
+    est_al, alignment = align_trajectory(pair.est, pair.ref, align, n_to_align,
+                                         straight_ok=relation == "trans")
     errors = ape_errors(pair.ref, est_al, relation)
     k = np.arange(len(errors), dtype=np.intp)
     return MetricResult(
         metric="ape", relation=relation, align=align, stats=error_stats(errors), errors=errors,
         alignment=alignment, ref_name=ref.name, est_name=est.name, reference=pair.ref,
-        aligned_estimate=est_al, warnings=pair.warnings,
+        aligned_estimate=est_al, warnings=pair.warnings + alignment.warnings,
         pairs=np.column_stack([k, k]),
     )

@@ -115,7 +115,9 @@ def kitti_drift(
 ) -> DriftResult:
     """KITTI benchmark drift of ``est`` against ``ref`` after association (and alignment)."""
     pair = associate(ref, est, association)
-    est_al, alignment = align_trajectory(pair.est, pair.ref, align, n_to_align)
+    # relative errors do not depend on the alignment's rotation (a straight line is fine)
+    est_al, alignment = align_trajectory(pair.est, pair.ref, align, n_to_align,
+                                         straight_ok=True)
     t_err, r_err, seg_len = kitti_segment_errors(pair.ref, est_al, lengths, step)
     if t_err.size == 0:
         raise AssociationError(
@@ -141,5 +143,5 @@ def kitti_drift(
         per_length_segments=tuple(per_c),
         align=align,
         alignment=alignment,
-        warnings=pair.warnings,
+        warnings=pair.warnings + alignment.warnings,
     )

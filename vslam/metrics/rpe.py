@@ -211,7 +211,9 @@ def rpe(
     if (unit == "deg" and delta > 180) or (unit == "rad" and delta > np.pi):
         raise SettingsError(f"--delta {delta} {unit} is beyond a half turn")
     pair = associate(ref, est, association)
-    est_al, alignment = align_trajectory(pair.est, pair.ref, align, n_to_align)
+    # relative errors do not depend on the alignment's rotation (a straight line is fine)
+    est_al, alignment = align_trajectory(pair.est, pair.ref, align, n_to_align,
+                                         straight_ok=True)
     base = pair.ref if pairs_from_reference else est_al
     n = len(base)
     if unit == "frames":
@@ -231,6 +233,6 @@ def rpe(
     return MetricResult(
         metric="rpe", relation=relation, align=align, stats=error_stats(errors), errors=errors,
         alignment=alignment, ref_name=ref.name, est_name=est.name, reference=pair.ref,
-        aligned_estimate=est_al, warnings=pair.warnings, pairs=pairs,
+        aligned_estimate=est_al, warnings=pair.warnings + alignment.warnings, pairs=pairs,
         delta=float(delta), unit=unit, all_pairs=all_pairs,
     )
