@@ -385,8 +385,6 @@ def test_kitti_p1_intrinsics_differing_from_p0(tmp_path: Path,
     assert cam.project(x[None])[0, 2] == pytest.approx(truth[0] / truth[2], abs=0.01)
 
 
-@pytest.mark.xfail(strict=True, reason="CameraInfo/LEFT.P-RIGHT.P: the right image is remapped "
-                   "into P1's K but the camera model uses P0's; cx differing by 5 px -> depth off")
 def test_camera_info_p1_intrinsics_differing_from_p0() -> None:
     """Raw cameras identical (K, D = 0, R = I, right 0.25 m along +x); the right CameraInfo's P
     has cx' = 45 (ROS allows it: Z = −Tx / (d − (cx_l − cx_r))). Truth: the rectified right

@@ -208,8 +208,10 @@ def rectify(rig: StereoRig, alpha: float = 0.0) -> tuple[StereoCamera, Rectifica
 
     Radial-tangential rigs use ``cv2.stereoRectify``, equidistant ones
     ``cv2.fisheye.stereoRectify`` (``CALIB_ZERO_DISPARITY``; ``alpha``/balance 0 keeps only valid
-    pixels). A rectification given by the source is used as is; an already rectified rig
-    passes through without remapping (so written sequences read back bit-identical).
+    pixels). A rectification given by the source (R0, R1, P0, P1) is used as given, except
+    that both images are remapped into P0's 3×3 (the StereoCamera's intrinsics; P1 only gives
+    the baseline −P1[0,3]/P1[0,0]); an already rectified rig passes through without
+    remapping (so written sequences read back bit-identical).
     Raises CalibrationError if the result is vertical, has baseline ≤ 0 or maps no pixel.
     """
     import cv2
@@ -262,9 +264,19 @@ def rectify(rig: StereoRig, alpha: float = 0.0) -> tuple[StereoCamera, Rectifica
         )
     cam = StereoCamera(float(p0[0, 0]), float(p0[1, 1]), float(p0[0, 2]), float(p0[1, 2]),
                        baseline, size[0], size[1])
+    # Both images are remapped into P0's 3×3, the intrinsics the StereoCamera has: a given P1
+    # may have its own (ROS allows cx' ≠ cx; Z = −Tx / (d − (cx − cx'))), and a right image
+    # remapped into P1's K would shift every disparity by cx' − cx. R1 alone makes the right
+    # rectified frame parallel to the left one, so viewing it through P0's K is exact; the
+    # baseline −P1[0,3]/P1[0,0] is metric and stays. (OpenCV's own P1 has P0's 3×3 anyway.)
+    k_rect = p0[:, :3]
+    if not np.array_equal(k_rect, p1[:, :3]):
+        log.info("%s: right projection's 3x3 differs from the left's; the right image is "
+                 "remapped into the left's (fx %.6g, cx %.6g, cy %.6g)", where,
+                 k_rect[0, 0], k_rect[0, 2], k_rect[1, 2])
     maps = []
     fractions = []
-    for k, d, r, p in ((rig.K0, rig.D0, r0, p0), (rig.K1, rig.D1, r1, p1)):
+    for k, d, r, p in ((rig.K0, rig.D0, r0, k_rect), (rig.K1, rig.D1, r1, k_rect)):
         if rig.model == "equidistant":
             mx, my = cv2.fisheye.initUndistortRectifyMap(k, d.reshape(4, 1), r, p, size,
                                                          cv2.CV_32FC1)
