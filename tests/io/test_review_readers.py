@@ -364,8 +364,6 @@ def test_unnamed_two_topics_are_not_paired_silently(tmp_path: Path,
     assert "/camera/depth/image_raw" in _warnings(caplog, tmp_path)
 
 
-@pytest.mark.xfail(strict=True, reason="KITTI: P1's intrinsics are never compared with P0's; "
-                   "a P1 cx 5 px off shifts every disparity by 5 px (wrong depth, no warning)")
 def test_kitti_p1_intrinsics_differing_from_p0(tmp_path: Path,
                                                caplog: pytest.LogCaptureFixture) -> None:
     """Truth: KITTI images are rectified with P0/P1, so a point X shows in the right image at

@@ -26,6 +26,9 @@ __all__ = ["KittiSequence", "read_kitti_calib", "read_kitti_poses", "read_kitti_
 
 log = logging.getLogger(__name__)
 
+#: Largest difference (px) between P0's and P1's 3×3 parts read as rounding of the same number.
+_P_TOL = 1e-3
+
 
 def read_kitti_calib(path: Path) -> dict[str, NDArray[np.float64]]:
     """``calib.txt`` as ``{name: 3×4 matrix}`` (lines ``NAME: 12 numbers``)."""
@@ -123,6 +126,17 @@ class KittiSequence(BaseSequence):
         fx = float(p0[0, 0])
         if fx <= 0 or p1[0, 0] <= 0:
             raise CalibrationError(f"{calib_path}: focal length must be > 0, got {fx}")
+        # The StereoCamera has one camera matrix (P0's): a P1 with its own fx/cx/cy would put
+        # every right pixel elsewhere than P1 says. KITTI's own files have identical 3×3 parts;
+        # the tolerance only absorbs the printed digits.
+        diff = float(np.abs(p1[:, :3] - p0[:, :3]).max())
+        if diff > _P_TOL:
+            raise CalibrationError(
+                f"{calib_path}: P1's 3x3 part (fx {p1[0, 0]:.7g}, fy {p1[1, 1]:.7g}, "
+                f"cx {p1[0, 2]:.7g}, cy {p1[1, 2]:.7g}) differs from P0's (fx {p0[0, 0]:.7g}, "
+                f"fy {p0[1, 1]:.7g}, cx {p0[0, 2]:.7g}, cy {p0[1, 2]:.7g}) by up to {diff:.3g} px: "
+                f"expected the same camera matrix for the rectified pair (within {_P_TOL} px)"
+            )
         baseline = float((p0[0, 3] - p1[0, 3]) / p1[0, 0])
         if not baseline > 0:
             raise CalibrationError(
