@@ -444,8 +444,6 @@ def test_kitti_times_shorter_than_images(tmp_path: Path,
     assert "times.txt" in _warnings(caplog, tmp_path)
 
 
-@pytest.mark.xfail(strict=True, reason="bag INS: the lever arm is found only when the camera is "
-                   "below the fix frame; siblings under base_link (REP 105) get none")
 def test_ins_lever_arm_through_a_common_parent(tmp_path: Path) -> None:
     """/tf_static base_link→gps (0, 0, 1) and base_link→cam0 (1, 0, 0), identity orientation:
     T_gps_cam0 = T_base_gps⁻¹·T_base_cam0 = (1, 0, −1), so the INS camera track starts at
@@ -455,6 +453,49 @@ def test_ins_lever_arm_through_a_common_parent(tmp_path: Path) -> None:
     with open_sequence(f"bag:{path}") as b:
         assert b.ins is not None
         np.testing.assert_allclose(b.ins.positions[0], [1.0, 0.0, -1.0], atol=1e-6)
+
+
+def test_static_transform_through_a_common_parent_with_rotations(tmp_path: Path) -> None:
+    """Rotated REP-105 siblings (base_link→gps, base_link→cam0) and a frame below the camera:
+    the pose of child in parent is T_base_parent⁻¹·T_base_child (scipy-composed), either way
+    round, and frames of two separate trees have none."""
+    from vslam.io.bag_ins import static_transform
+    from vslam.io.bag_poses import open_reader
+
+    def pose(euler: list[float], xyz: list[float]) -> np.ndarray:
+        m = np.eye(4)
+        m[:3, :3] = Rotation.from_euler("zyx", euler, degrees=True).as_matrix()
+        m[:3, 3] = xyz
+        return m
+
+    t_gps = pose([30, 5, -10], [0.1, 0.2, 1.5])
+    t_cam = pose([-80, 2, 95], [1.2, -0.3, 0.4])
+    t_lens = pose([0, 0, 45], [0.0, 0.05, 0.0])
+    edges = [("base_link", "gps", t_gps), ("base_link", "cam0", t_cam), ("cam0", "lens", t_lens),
+             ("map", "other", np.eye(4))]
+    path = tmp_path / "tf"
+    with BagStereoWriter(path, "rosbag2") as bag:
+        t = bag.typestore.types
+        out = []
+        for parent, child, m in edges:
+            q = Rotation.from_matrix(m[:3, :3]).as_quat()
+            out.append(t["geometry_msgs/msg/TransformStamped"](
+                bag.header(T0, parent), child, t["geometry_msgs/msg/Transform"](
+                    t["geometry_msgs/msg/Vector3"](*m[:3, 3]),
+                    t["geometry_msgs/msg/Quaternion"](*q))))
+        bag.write("/tf_static", "tf2_msgs/msg/TFMessage", T0, t["tf2_msgs/msg/TFMessage"](out))
+    reader = open_reader(path)
+    try:
+        want = np.linalg.inv(t_gps) @ t_cam @ t_lens
+        np.testing.assert_allclose(static_transform(reader, "gps", "lens"), want, atol=1e-9)
+        np.testing.assert_allclose(static_transform(reader, "lens", "/gps"),
+                                   np.linalg.inv(want), atol=1e-9)
+        np.testing.assert_allclose(static_transform(reader, "base_link", "lens"), t_cam @ t_lens,
+                                   atol=1e-9)
+        assert static_transform(reader, "gps", "other") is None
+        assert static_transform(reader, "gps", "nowhere") is None
+    finally:
+        reader.close()
 
 
 @pytest.mark.xfail(strict=True, reason="bag INS: an Imu whose orientation_covariance[0] is -1 "

@@ -7,8 +7,9 @@ namespace); ambiguity is a :class:`~vslam.errors.SequenceError` asking for ``ins
 ``ins_orientation=TOPIC``. :func:`read_ins_trajectory` converts the fixes to a local
 east-north-up frame whose origin is the first valid fix (pymap3d, WGS-84), slerps the
 orientation to the fix stamps, and carries the pose from the fix's ``frame_id`` to the camera's
-through the ``/tf_static`` chain (the lever arm), so the result is comparable with the SLAM's
-left-camera trajectory. All fixes without a fix (status < 0) is an error, not an empty INS.
+through the ``/tf_static`` tree (the lever arm, via the two frames' lowest common ancestor), so
+the result is comparable with the SLAM's left-camera trajectory. All fixes without a fix
+(status < 0) is an error, not an empty INS.
 """
 
 from __future__ import annotations
@@ -87,8 +88,30 @@ def find_ins_topics(where: str, types: dict[str, str], ins: str | None,
     return ins, orientation
 
 
+def _ancestors(edges: dict[str, tuple[str, F64]], frame: str) -> dict[str, F64]:
+    """``{ancestor: pose of frame in ancestor}`` walking up the tree from ``frame`` (itself
+    included, identity); stops at the root or at a loop."""
+    out = {frame: np.eye(4)}
+    pose = np.eye(4)
+    for _ in range(len(edges)):
+        if frame not in edges:
+            break
+        par, mat = edges[frame]
+        if par in out:  # a loop in a malformed tree
+            break
+        pose = mat @ pose
+        frame = par
+        out[frame] = pose
+    return out
+
+
 def static_transform(reader: Any, parent: str, child: str) -> F64 | None:
-    """4×4 pose of ``child`` in ``parent`` composed from ``/tf_static`` edges (None: no chain)."""
+    """4×4 pose of ``child`` in ``parent`` composed from ``/tf_static`` edges (None: the two
+    frames are not in one tree).
+
+    The chain runs through the lowest common ancestor, so siblings such as REP 105's
+    ``base_link → gps`` and ``base_link → cam0`` are found: ``T_parent_child =
+    T_lca_parent⁻¹ · T_lca_child`` (either frame may also be the other's ancestor)."""
     parent, child = parent.lstrip("/"), child.lstrip("/")
     if parent == child:
         return np.eye(4)
@@ -100,16 +123,10 @@ def static_transform(reader: Any, parent: str, child: str) -> F64 | None:
     for (par, chi, _), rows in _tf_rows(reader, ((static, True),)).items():
         r = np.asarray(rows[-1][1:], dtype=np.float64)
         edges[chi] = (par, pq_to_matrices(r[None, :3], r[None, 3:])[0])
-    out = np.eye(4)
-    frame = child
-    for _ in range(len(edges) + 1):
-        if frame == parent:
-            return out
-        if frame not in edges:
-            return None
-        par, mat = edges[frame]
-        out = mat @ out
-        frame = par
+    of_child = _ancestors(edges, child)
+    for frame, t_frame_parent in _ancestors(edges, parent).items():  # nearest first
+        if frame in of_child:
+            return np.asarray(np.linalg.inv(t_frame_parent) @ of_child[frame], np.float64)
     return None
 
 
@@ -126,7 +143,7 @@ def read_ins_trajectory(path: str | Path, fix_topic: str, orientation_topic: str
     """The INS as poses of ``camera_frame`` in local ENU (origin: the first valid fix).
 
     Raises FormatError when no fix is valid or the orientation does not overlap the fixes.
-    Without a ``/tf_static`` chain from the fix's frame to ``camera_frame`` the INS frame is
+    Without a ``/tf_static`` path between the fix's frame and ``camera_frame`` the INS frame is
     used as is, with a warning (the lever arm then biases APE by its length). ``reader``: the
     bag already open (left open), else it is opened and closed here."""
     path = Path(path)
