@@ -498,8 +498,6 @@ def test_static_transform_through_a_common_parent_with_rotations(tmp_path: Path)
         reader.close()
 
 
-@pytest.mark.xfail(strict=True, reason="bag INS: an Imu whose orientation_covariance[0] is -1 "
-                   "(no orientation, per sensor_msgs/Imu) is used as the INS orientation")
 def test_imu_without_orientation_is_not_the_ins_orientation(tmp_path: Path) -> None:
     """sensor_msgs/Imu: 'if you are interpreting this message, please check for a value of -1
     in the first element of each covariance matrix, and disregard the associated estimate'."""
@@ -510,6 +508,20 @@ def test_imu_without_orientation_is_not_the_ins_orientation(tmp_path: Path) -> N
         return
     with seq:
         assert seq.ins is None
+
+
+def test_imu_without_orientation_named_for_the_ins_is_refused(
+        tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    """Auto-picked: not used, warned naming the Imu. Named as the INS fix (its only Imu has
+    no orientation): refused; named as ins_orientation: refused naming the covariance."""
+    path = _ins_bag(tmp_path / "b", "cam0", imu_cov0=-1.0)
+    with caplog.at_level(logging.WARNING), open_sequence(f"bag:{path}") as b:
+        assert b.ins is None
+    assert "/ins/imu carries no orientation" in _warnings(caplog, tmp_path)
+    with pytest.raises(SequenceError, match="needs an orientation"):
+        open_sequence(f"bag:{path}?ins=/ins/fix")
+    with pytest.raises(VslamError, match=r"/ins/imu: no Imu message has an orientation"):
+        open_sequence(f"bag:{path}?ins_orientation=/ins/imu")
 
 
 @pytest.mark.xfail(strict=True, reason="16-bit images holding 12-bit data are scaled by 1/256 "

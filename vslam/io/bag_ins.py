@@ -15,6 +15,7 @@ the result is comparable with the SLAM's left-camera trajectory. All fixes witho
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -22,11 +23,17 @@ import numpy as np
 
 from vslam.arrays import F64
 from vslam.errors import FormatError, SequenceError, VslamError
-from vslam.io.bag_poses import POSE_MSGTYPES, _read_fix, _tf_rows, open_reader
+from vslam.io.bag_poses import (
+    POSE_MSGTYPES,
+    _read_fix,
+    _tf_rows,
+    imu_lacks_orientation,
+    open_reader,
+)
 from vslam.trajectory import Trajectory, pq_to_matrices
 
-__all__ = ["FIX_MSGTYPE", "IMU_MSGTYPE", "find_ins_topics", "read_ins_trajectory",
-           "static_transform"]
+__all__ = ["FIX_MSGTYPE", "IMU_MSGTYPE", "find_ins_topics", "imu_topic_has_orientation",
+           "read_ins_trajectory", "static_transform"]
 
 log = logging.getLogger(__name__)
 
@@ -39,9 +46,18 @@ def _namespace(topic: str) -> str:
     return topic.rsplit("/", 1)[0]
 
 
-def _pick_orientation(where: str, fix: str, types: dict[str, str]) -> str | None:
-    """The orientation topic of INS ``fix``: the one Imu topic, or the one in its namespace."""
+def _pick_orientation(where: str, fix: str, types: dict[str, str],
+                      oriented: Callable[[str], bool]) -> str | None:
+    """The orientation topic of INS ``fix``: the one Imu topic, or the one in its namespace.
+    Imu topics for which ``oriented`` is False (no orientation estimate) are not candidates;
+    leaving them out is logged."""
     imus = sorted(t for t, m in types.items() if m == IMU_MSGTYPE)
+    blind = [t for t in imus if not oriented(t)]
+    if blind:
+        log.warning("%s: Imu %s carries no orientation (orientation_covariance[0] = -1, "
+                    "sensor_msgs/Imu's 'no estimate'): not an INS orientation", where,
+                    ", ".join(blind))
+        imus = [t for t in imus if t not in blind]
     if len(imus) <= 1:
         return imus[0] if imus else None
     near = [t for t in imus if _namespace(t) == _namespace(fix)]
@@ -51,13 +67,28 @@ def _pick_orientation(where: str, fix: str, types: dict[str, str]) -> str | None
                         f"INS {fix}; give ins_orientation=TOPIC")
 
 
+def imu_topic_has_orientation(reader: Any, topic: str) -> bool:
+    """False when the first message of Imu ``topic`` says it has no orientation
+    (``orientation_covariance[0] == -1``); True otherwise (also for an empty topic, which
+    reading the INS then reports)."""
+    conns = [c for c in reader.connections if c.topic == topic]
+    try:
+        for conn, _, raw in reader.messages(connections=conns):
+            return not imu_lacks_orientation(reader.deserialize(raw, conn.msgtype))
+    except Exception:  # a damaged bag: reading the INS reports it in one line
+        return True
+    return True
+
+
 def find_ins_topics(where: str, types: dict[str, str], ins: str | None,
-                    orientation: str | None) -> tuple[str, str] | None:
+                    orientation: str | None, reader: Any = None) -> tuple[str, str] | None:
     """(fix topic, orientation topic) of the bag's INS, or None when it has none.
 
     ``ins`` (a topic, or ``none``) and ``orientation`` are the user's choice; without them the
     bag must hold one NavSatFix topic (two are refused: which one is the INS?) and an Imu
-    topic. A NavSatFix without any orientation topic is not used as INS (logged)."""
+    topic. A NavSatFix without any orientation topic is not used as INS (logged). With the open
+    bag ``reader``, an Imu topic whose messages say they carry no orientation
+    (``orientation_covariance[0] == -1``) is not picked as the orientation."""
     if ins is not None and ins.lower() == "none":
         return None
     named = ins is not None or orientation is not None
@@ -73,13 +104,17 @@ def find_ins_topics(where: str, types: dict[str, str], ins: str | None,
         found = f"{types[ins]}" if ins in types else "absent"
         raise SequenceError(f"{where}: ins={ins}: expected a NavSatFix topic ({found}); "
                             f"NavSatFix topics: {', '.join(fixes) or 'none'}")
-    orientation = orientation or _pick_orientation(where, ins, types)
+
+    def oriented(topic: str) -> bool:
+        return reader is None or imu_topic_has_orientation(reader, topic)
+
+    orientation = orientation or _pick_orientation(where, ins, types, oriented)
     if orientation is None:
         if named:
             raise SequenceError(f"{where}: INS {ins} needs an orientation: give "
                                 "ins_orientation=TOPIC (Imu or a pose topic)")
-        log.warning("%s: NavSatFix %s has no Imu topic beside it: not used as INS (give "
-                    "ins_orientation=TOPIC to use it)", where, ins)
+        log.warning("%s: NavSatFix %s has no Imu topic with an orientation beside it: not used "
+                    "as INS (give ins_orientation=TOPIC to use it)", where, ins)
         return None
     allowed = (IMU_MSGTYPE, *POSE_MSGTYPES)
     if types.get(orientation) not in allowed:

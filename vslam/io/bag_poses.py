@@ -35,6 +35,7 @@ __all__ = [
     "bag_open_problem",
     "bag_topic_table",
     "bag_topics",
+    "imu_lacks_orientation",
     "is_bag_path",
     "open_reader",
     "read_bag_trajectory",
@@ -286,6 +287,13 @@ def _interp_edge(e: _Edge, stamps: F64) -> Trajectory:
     return Trajectory(stamps, pos, rot)
 
 
+def imu_lacks_orientation(msg: Any) -> bool:
+    """True for a ``sensor_msgs/Imu`` whose ``orientation_covariance[0]`` is −1: per the message
+    definition its orientation is no estimate and must be disregarded."""
+    cov = np.asarray(msg.orientation_covariance, dtype=np.float64).ravel()
+    return bool(cov.size and cov[0] == -1.0)
+
+
 def _orientation_at(
     path: Path, reader: Any, topic: str, stamps: F64
 ) -> tuple[F64, NDArray[np.bool_]]:
@@ -295,6 +303,20 @@ def _orientation_at(
         raise FormatError(f"{path}: no topic {topic!r}; the bag has: {_topics_line(reader)}")
     msgs = _messages(reader, topic)
     if conn.msgtype == _IMU:
+        # sensor_msgs/Imu: orientation_covariance[0] == -1 means "no orientation estimate"
+        # (the quaternion is a placeholder, often identity or zeros): those are left out.
+        given = [m for m in msgs if not imu_lacks_orientation(m)]
+        if len(given) < len(msgs):
+            if not given:
+                raise FormatError(
+                    f"{path}#{topic}: no Imu message has an orientation (orientation_covariance"
+                    f"[0] = -1 in all {len(msgs)}: 'no estimate' per sensor_msgs/Imu); expected "
+                    "an orientation topic"
+                )
+            log.warning("%s#%s: dropped %d of %d Imu messages without an orientation "
+                        "(orientation_covariance[0] = -1)", path, topic, len(msgs) - len(given),
+                        len(msgs))
+        msgs = given
         t = np.array([_stamp(m) for m in msgs], dtype=np.float64)
         q = np.array([(m.orientation.x, m.orientation.y, m.orientation.z, m.orientation.w)
                       for m in msgs], dtype=np.float64).reshape(-1, 4)

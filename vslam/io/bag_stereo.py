@@ -309,7 +309,7 @@ class BagStereoSequence(BaseSequence):
         self.ins: Trajectory | None = None
         self.ins_topic: str | None = None
         self.ins_orientation_topic: str | None = None
-        picked = find_ins_topics(str(self.path), self._types, ins, orientation)
+        picked = find_ins_topics(str(self.path), self._types, ins, orientation, self._reader)
         if picked is not None:
             self.ins = read_ins_trajectory(self.path, picked[0], picked[1], self.left_frame,
                                            reader=self._reader)
