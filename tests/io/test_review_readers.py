@@ -406,8 +406,6 @@ def test_camera_info_p1_intrinsics_differing_from_p0() -> None:
     assert np.abs(looked - raw[:2] / raw[2]).max() < 0.1
 
 
-@pytest.mark.xfail(strict=True, reason="bag: CameraInfo beside an image_rect topic is applied "
-                   "again (undistort + rectify twice) without a word")
 def test_image_rect_topics_are_not_rectified_twice(tmp_path: Path,
                                                    caplog: pytest.LogCaptureFixture) -> None:
     """stereo_image_proc's /stereo/left/image_rect is already rectified, while its CameraInfo
@@ -427,6 +425,36 @@ def test_image_rect_topics_are_not_rectified_twice(tmp_path: Path,
         seq = open_sequence(f"bag:{path}")
     assert seq.left_topic == "/stereo/left/image_rect"
     assert seq.rectification.identity or "rect" in _warnings(caplog, tmp_path)
+
+
+def test_image_rect_with_own_right_cx_and_mixed_topics(tmp_path: Path) -> None:
+    """Rectified topics whose right P has cx' = 45 (left 40): the right image (in P1's K) is
+    remapped into P0's, i.e. output pixel (u, v) reads rectified-right pixel (u + 5, v); the
+    left passes unchanged. A rectified left beside a raw right is refused naming both."""
+    d = np.array([-0.1, 0.01, 0.0, 0.0, 0.0])
+    for name, right_topic in (("r.bag", "/stereo/right/image_rect"),
+                              ("m.bag", "/stereo/right/image_raw")):
+        with BagStereoWriter(tmp_path / name, "rosbag1") as bag:
+            for i in range(2):
+                ns = T0 + i * 50 * MS
+                for side, topic in (("left", "/stereo/left/image_rect"), ("right", right_topic)):
+                    bag.image(topic, ns, _img(i))
+                    p = np.hstack([CAM.K, np.zeros((3, 1))])
+                    if side == "right":
+                        p[0, 2], p[0, 3] = 45.0, -CAM.bf
+                    _info(bag, f"/stereo/{side}/camera_info", ns, CAM.K, d, p)
+    seq = open_sequence(f"bag:{tmp_path / 'r.bag'}")
+    assert seq.camera.cx == 40.0 and seq.camera.baseline == pytest.approx(0.25, abs=1e-12)
+    maps = seq.rectification.maps_right
+    assert maps is not None and seq.rectification.maps_left is not None
+    mx, my = cv2.convertMaps(*maps, cv2.CV_32FC1)
+    lx, ly = cv2.convertMaps(*seq.rectification.maps_left, cv2.CV_32FC1)
+    uu, vv = np.meshgrid(np.arange(W, dtype=np.float32), np.arange(H, dtype=np.float32))
+    assert np.abs(mx - (uu + 5)).max() < 0.05 and np.abs(my - vv).max() < 0.05
+    assert np.abs(lx - uu).max() < 0.05 and np.abs(ly - vv).max() < 0.05
+    seq.close()
+    with pytest.raises(SequenceError, match=r"image_rect.*image_raw.*both"):
+        open_sequence(f"bag:{tmp_path / 'm.bag'}")
 
 
 @pytest.mark.xfail(strict=True, reason="KITTI: images past the end of times.txt are dropped "

@@ -6,7 +6,9 @@ ROS 1 ``.bag``, ROS 2 folders / ``.db3`` / ``.mcap`` through rosbags' ``AnyReade
 nearest within ``tol`` seconds); unpaired frames are dropped, counted (``skipped_frames`` for
 left, ``unpaired_right``) and logged. Calibration, in order: ``calib=FILE`` (ORB-SLAM3 settings
 or Kalibr camchain), ``left_info=``/``right_info=`` topics, or the ``camera_info`` topics next to
-the image topics. Ground truth (the left camera's pose) via ``vslam.io.bag_poses`` from
+the image topics; for ``image_rect*`` topics (already rectified by image_proc) only the
+CameraInfo's ``P`` is used, as ROS does, so they are not undistorted and rectified again.
+Ground truth (the left camera's pose) via ``vslam.io.bag_poses`` from
 ``gt=TOPIC`` (``gt_orientation=TOPIC`` for NavSatFix), or a pose topic whose name says ground
 truth; ``gt=none`` disables it. The INS (``ins``, what ``vslam run`` scores against, as the
 paper did) via ``vslam.io.bag_ins``: the one NavSatFix topic with its Imu orientation and the
@@ -36,6 +38,7 @@ from vslam.io.calibration import (
     Rectification,
     StereoRig,
     from_camera_info,
+    from_rectified_camera_info,
     read_calibration,
     rectify,
 )
@@ -54,6 +57,7 @@ __all__ = [
     "BagStereoSequence",
     "choose_stereo_topics",
     "decode_image",
+    "is_rectified_topic",
     "read_ground_truth",
 ]
 
@@ -108,6 +112,13 @@ def decode_image(msg: Any, msgtype: str, where: str) -> NDArray[np.uint8] | None
         img = np.ascontiguousarray(rows[:, : ch * w]).reshape(h, w, ch)
         return cv2.cvtColor(img, getattr(cv2, _COLOR[enc]))
     return cv2.cvtColor(np.ascontiguousarray(rows[:, :w]), getattr(cv2, _BAYER[enc]))
+
+
+def is_rectified_topic(topic: str) -> bool:
+    """True for image_proc's rectified outputs (``…/image_rect``, ``image_rect_color``, …,
+    also ``…/compressed``): their CameraInfo's K, D, R describe the raw camera."""
+    name = topic.removesuffix("/compressed").rstrip("/").rsplit("/", 1)[-1]
+    return name.lower().startswith("image_rect")
 
 
 def _pair_key(topic: str) -> tuple[str, int] | None:
@@ -227,6 +238,12 @@ class BagStereoSequence(BaseSequence):
         self.left_topic, self.right_topic = left, right
         if calibration is None:
             calibration = self._calibration_from_info(left, right, left_info, right_info)
+        elif (isinstance(calibration, StereoRig) and not calibration.is_rectified()
+              and (is_rectified_topic(left) or is_rectified_topic(right))):
+            log.warning("%s: %s / %s look already rectified (image_rect*) but calib=%s is a "
+                        "raw rig: the images are undistorted and rectified again; give a "
+                        "rectified calibration (or the image_raw topics)", self.path, left,
+                        right, calib)
         stamps, first = self._scan_stamps()
         #: ``header.frame_id`` of the left images (the INS lever arm ends there)
         self.left_frame = str(first[left].header.frame_id).lstrip("/")
@@ -346,7 +363,19 @@ class BagStereoSequence(BaseSequence):
             except Exception as err:
                 raise SequenceError(f"{where}#{topic}: cannot read CameraInfo "
                                     f"(truncated or corrupt bag?): {err}") from err
-        return from_camera_info(msgs[0], msgs[1], source=f"{where}#{infos[0]},{infos[1]}")
+        source = f"{where}#{infos[0]},{infos[1]}"
+        rect = [is_rectified_topic(t) for t in (left, right)]
+        if rect[0] != rect[1]:
+            raise SequenceError(
+                f"{where}: {left if rect[0] else right} is rectified (image_rect*) but "
+                f"{right if rect[0] else left} is not: expected both raw or both rectified"
+            )
+        if rect[0]:
+            log.info("%s: %s and %s are rectified images: the camera is their CameraInfo's P "
+                     "alone (K, D, R are the raw camera's and are not applied again)", where,
+                     left, right)
+            return from_rectified_camera_info(msgs[0], msgs[1], source=source)
+        return from_camera_info(msgs[0], msgs[1], source=source)
 
     def _scan_stamps(self) -> tuple[dict[str, NDArray[np.int64]], dict[str, Any]]:
         """Header stamps of both image topics (raw bytes only) and their first messages."""

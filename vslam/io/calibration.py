@@ -32,6 +32,7 @@ __all__ = [
     "Rectification",
     "StereoRig",
     "from_camera_info",
+    "from_rectified_camera_info",
     "normalise_distortion_model",
     "open_opencv_yaml",
     "orbslam3_calibration_from_storage",
@@ -516,6 +517,27 @@ def from_camera_info(msg_left: Any, msg_right: Any, source: str = "CameraInfo") 
         raise CalibrationError(f"{source}: CameraInfo R/P are empty (camera not calibrated)")
     given = GivenRectification(r0, p0, r1, p1)
     return _rig_from_given(k0, d0, k1, d1, given, w0, h0, m0, source)
+
+
+def from_rectified_camera_info(msg_left: Any, msg_right: Any,
+                               source: str = "CameraInfo") -> StereoRig:
+    """Stereo rig of images that are already rectified (ROS ``image_rect*``) from their
+    CameraInfo pair: ``P`` alone, as ROS uses it for rectified images (``K``, ``D``, ``R``
+    describe the raw camera and are not applied again). Equal 3×3 parts of the two ``P``
+    rectify to no remap; a right ``P`` with its own 3×3 remaps the right image into the left's.
+    """
+    parts = []
+    for msg in (msg_left, msg_right):
+        p = np.asarray(_field(msg, "p"), np.float64).reshape(3, 4)
+        parts.append((p, int(msg.width), int(msg.height)))
+    (p0, w0, h0), (p1, w1, h1) = parts
+    if (w0, h0) != (w1, h1):
+        raise CalibrationError(f"{source}: left {w0}x{h0} and right {w1}x{h1} sizes differ")
+    if not np.any(p0) or not np.any(p1):
+        raise CalibrationError(f"{source}: CameraInfo P is empty (camera not calibrated)")
+    given = GivenRectification(np.eye(3), p0, np.eye(3), p1)
+    return _rig_from_given(p0[:, :3].copy(), np.zeros(5), p1[:, :3].copy(), np.zeros(5), given,
+                           w0, h0, "radtan", source)
 
 
 def read_calibration(path: str | Path) -> StereoRig | StereoCamera:
