@@ -320,8 +320,6 @@ def test_cli_info_huge_tolerance_exits_2(tmp_path: Path, capsys: pytest.CaptureF
     assert "vslam: error:" in capsys.readouterr().err
 
 
-@pytest.mark.xfail(strict=True, reason="bag: left and right may name the same topic; the pair "
-                   "is every image with itself (zero disparity)")
 def test_same_topic_for_left_and_right_is_refused(tmp_path: Path) -> None:
     """left=right=/cam0/image_raw with a rectified calib file opens today (4 'stereo' frames of
     identical images); it must be refused."""
@@ -331,8 +329,6 @@ def test_same_topic_for_left_and_right_is_refused(tmp_path: Path) -> None:
         open_sequence(f"bag:{path}?left=/cam0/image_raw&right=/cam0/image_raw&calib={cal}")
 
 
-@pytest.mark.xfail(strict=True, reason="bag: one CameraInfo topic is used as both the left and "
-                   "the right calibration without a word")
 def test_one_camera_info_for_both_sides_is_refused(tmp_path: Path) -> None:
     """/stereo/image_left and /stereo/image_right both find /stereo/camera_info (here the right
     camera's, P[0,3] = −fx·b): the left images are calibrated with the right camera's K, D, R."""

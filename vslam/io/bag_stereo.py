@@ -289,6 +289,9 @@ class BagStereoSequence(BaseSequence):
             if types[topic] not in IMAGE_TYPES:
                 raise SequenceError(f"{where}: {side} topic {topic} is {types[topic]}, "
                                     "not an image")
+        if left == right:
+            raise SequenceError(f"{where}: left and right are both {left}: expected two "
+                                "image topics, one per camera")
         return left, right
 
     def _camera(self, calibration: StereoRig | StereoCamera, first: dict[str, Any]
@@ -350,6 +353,12 @@ class BagStereoSequence(BaseSequence):
                     "(ORB-SLAM3 settings or Kalibr camchain)"
                 )
             infos.append(cand)
+        if infos[0] == infos[1]:
+            raise SequenceError(
+                f"{where}: {left} and {right} would both be calibrated by {infos[0]}: expected "
+                "one camera_info topic per camera (give left_info=TOPIC&right_info=TOPIC or "
+                "calib=FILE)"
+            )
         msgs = []
         for topic in infos:
             conns = [c for c in self._reader.connections if c.topic == topic]
