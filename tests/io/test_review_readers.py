@@ -343,8 +343,6 @@ def test_one_camera_info_for_both_sides_is_refused(tmp_path: Path) -> None:
         open_sequence(f"bag:{path}")
 
 
-@pytest.mark.xfail(strict=True, reason="two image topics with no left/right/cam-digit in their "
-                   "names are paired by sort order without a word (colour + depth become stereo)")
 def test_unnamed_two_topics_are_not_paired_silently(tmp_path: Path,
                                                     caplog: pytest.LogCaptureFixture) -> None:
     """/camera/color/image_raw + /camera/depth/image_raw is no obvious stereo pair: refuse, or

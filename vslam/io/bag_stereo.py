@@ -137,7 +137,10 @@ def _pair_key(topic: str) -> tuple[str, int] | None:
 
 
 def choose_stereo_topics(image_topics: list[str], where: str) -> tuple[str, str]:
-    """The one obvious (left, right) pair among image topics, else SequenceError listing them."""
+    """The one obvious (left, right) pair among image topics, else SequenceError listing them.
+
+    Two image topics whose names do not make such a pair are a guess (taken in name order;
+    colour + depth would pass): it is warned, naming both."""
     groups: dict[str, dict[int, str]] = {}
     for t in image_topics:
         key = _pair_key(t)
@@ -147,6 +150,9 @@ def choose_stereo_topics(image_topics: list[str], where: str) -> tuple[str, str]
     if len(pairs) != 1 and len(image_topics) == 2:
         a, b = sorted(image_topics)
         pairs = [(a, b)]
+        log.warning("%s: the two image topics' names do not make a left/right or "
+                    "camera-number pair; guessing left=%s, right=%s by name order (check "
+                    "them, or give left=TOPIC&right=TOPIC)", where, a, b)
     if len(pairs) == 1:
         return pairs[0]
     raise SequenceError(
