@@ -561,8 +561,6 @@ def test_sixteen_bit_images_with_twelve_bit_data(tmp_path: Path,
     assert frame.left.max() >= 128 or "bit" in _warnings(caplog, tmp_path)
 
 
-@pytest.mark.xfail(strict=True, reason="no plausibility check on the baseline: mm read as m "
-                   "(110 m) or Camera.bf given as the baseline (0.25 mm) pass without a word")
 @pytest.mark.parametrize("line", ["Stereo.b: 110.0", "Stereo.b: 0.00025"])
 def test_implausible_baseline_is_warned(tmp_path: Path, caplog: pytest.LogCaptureFixture,
                                         line: str) -> None:

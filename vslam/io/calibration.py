@@ -27,6 +27,7 @@ from vslam.errors import CalibrationError, FormatError, InputFileError
 from vslam.io.opencv_yaml import open_opencv_yaml, read_matrix, read_real, read_string
 
 __all__ = [
+    "BASELINE_RANGE",
     "DistortionModel",
     "GivenRectification",
     "Rectification",
@@ -40,6 +41,7 @@ __all__ = [
     "read_kalibr_camchain",
     "read_orbslam3_calibration",
     "rectify",
+    "warn_implausible_baseline",
 ]
 
 log = logging.getLogger(__name__)
@@ -67,6 +69,32 @@ def normalise_distortion_model(name: str, where: str) -> DistortionModel:
             "(radtan, plumb_bob) or equidistant (fisheye, KannalaBrandt8)"
         )
     return _MODEL_ALIASES[key]  # type: ignore[return-value]
+
+
+#: Stereo baselines (m) outside this range are warned as a likely units mistake: 1 cm is below
+#: any stereo camera sold, 5 m above any rig on one vehicle.
+BASELINE_RANGE = (0.01, 5.0)
+
+
+def warn_implausible_baseline(baseline: float, where: str, field: str,
+                              fx: float | None = None) -> None:
+    """Log a warning naming ``field`` (where the baseline came from) and the likely units
+    mistake when ``baseline`` (m) is outside :data:`BASELINE_RANGE`; ``fx`` (px) lets the
+    warning give the value the bf/baseline confusion would have meant."""
+    lo, hi = BASELINE_RANGE
+    if not math.isfinite(baseline) or lo <= baseline <= hi:
+        return
+    if baseline > hi:
+        hints = [f"millimetres read as metres (then {baseline / 1000:.4g} m)"]
+        if fx:
+            hints.append(f"bf (px·m) given as the baseline (then bf/fx = {baseline / fx:.4g} m)")
+    elif fx:
+        hints = [f"the baseline (m) given where bf = baseline·fx (px·m) was expected (then "
+                 f"{baseline * fx:.4g} m)"]
+    else:
+        hints = ["a units mistake"]
+    log.warning("%s: stereo baseline %.6g m from %s is outside the plausible %g..%g m: %s?",
+                where, baseline, field, lo, hi, " or ".join(hints))
 
 
 def _k(fx: float, fy: float, cx: float, cy: float) -> F64:
@@ -367,6 +395,7 @@ def orbslam3_calibration_from_storage(fs: Any, path: Path) -> StereoRig | Stereo
             assert b is not None
             if not b > 0:
                 raise CalibrationError(f"{path}: Stereo.b must be > 0 m, got {b}")
+            warn_implausible_baseline(b, src, "Stereo.b", intr[0])
             return StereoCamera(*[float(v) for v in intr if v is not None], baseline=b,
                                 width=width, height=height)
         intr2 = [read_real(fs, f"Camera2.{k}", path) for k in ("fx", "fy", "cx", "cy")]
@@ -398,8 +427,10 @@ def orbslam3_calibration_from_storage(fs: Any, path: Path) -> StereoRig | Stereo
         t_c1_c0 = np.eye(4)
         t_c1_c0[:3, :3] = rot.T
         t_c1_c0[:3, 3] = -rot.T @ t12[:3, 3]
-        return StereoRig(_k(*intr), dist("Camera1"), _k(*intr2), dist("Camera2"),  # type: ignore[arg-type]
-                         t_c1_c0, width, height, model, source=src)
+        rig = StereoRig(_k(*intr), dist("Camera1"), _k(*intr2), dist("Camera2"),  # type: ignore[arg-type]
+                        t_c1_c0, width, height, model, source=src)
+        warn_implausible_baseline(rig.baseline, src, "Stereo.T_c1_c2", intr[0])
+        return rig
     # legacy ORB-SLAM2 / ORB-SLAM3 0.x format
     width, height = _size(fs, path)
     lk = read_matrix(fs, "LEFT.K", path, required=False)
@@ -409,8 +440,11 @@ def orbslam3_calibration_from_storage(fs: Any, path: Path) -> StereoRig | Stereo
         given = GivenRectification(mats["LEFT.R"], mats["LEFT.P"], mats["RIGHT.R"],
                                    mats["RIGHT.P"])  # type: ignore[arg-type]
         model = "equidistant" if ctype in ("kannalabrandt8", "fisheye") else "radtan"
-        return _rig_from_given(mats["LEFT.K"], mats["LEFT.D"], mats["RIGHT.K"],  # type: ignore[arg-type]
-                               mats["RIGHT.D"], given, width, height, model, src)  # type: ignore[arg-type]
+        rig = _rig_from_given(mats["LEFT.K"], mats["LEFT.D"], mats["RIGHT.K"],  # type: ignore[arg-type]
+                              mats["RIGHT.D"], given, width, height, model, src)  # type: ignore[arg-type]
+        warn_implausible_baseline(rig.baseline, src, "RIGHT.P (-P[0,3]/P[0,0])",
+                                  float(given.P1[0, 0]))
+        return rig
     fx, fy, cx, cy, bf = (read_real(fs, f"Camera.{k}", path)
                           for k in ("fx", "fy", "cx", "cy", "bf"))
     assert fx is not None and fy is not None and cx is not None and cy is not None
@@ -424,6 +458,7 @@ def orbslam3_calibration_from_storage(fs: Any, path: Path) -> StereoRig | Stereo
         raise CalibrationError(f"{path}: Camera.bf must be > 0, got {bf}")
     if not fx > 0:
         raise CalibrationError(f"{path}: Camera.fx must be > 0, got {fx}")
+    warn_implausible_baseline(bf / fx, src, "Camera.bf / Camera.fx", fx)
     return StereoCamera(fx, fy, cx, cy, baseline=bf / fx, width=width, height=height)
 
 
@@ -480,8 +515,10 @@ def read_kalibr_camchain(path: str | Path) -> StereoRig:
     if cams[0][2] != cams[1][2]:
         raise CalibrationError(f"{path}: cam0 and cam1 resolutions differ")
     topics = (cams[0][4], cams[1][4]) if cams[0][4] and cams[1][4] else None
-    return StereoRig(cams[0][0], cams[0][1], cams[1][0], cams[1][1], t, cams[0][2][0],
-                     cams[0][2][1], cams[0][3], topics=topics, source=str(path))
+    rig = StereoRig(cams[0][0], cams[0][1], cams[1][0], cams[1][1], t, cams[0][2][0],
+                    cams[0][2][1], cams[0][3], topics=topics, source=str(path))
+    warn_implausible_baseline(rig.baseline, str(path), "cam1.T_cn_cnm1", float(rig.K0[0, 0]))
+    return rig
 
 
 # ---------------------------------------------------------------------------- ROS CameraInfo
@@ -516,7 +553,10 @@ def from_camera_info(msg_left: Any, msg_right: Any, source: str = "CameraInfo") 
     if not np.any(r0) or not np.any(r1) or not np.any(p0):
         raise CalibrationError(f"{source}: CameraInfo R/P are empty (camera not calibrated)")
     given = GivenRectification(r0, p0, r1, p1)
-    return _rig_from_given(k0, d0, k1, d1, given, w0, h0, m0, source)
+    rig = _rig_from_given(k0, d0, k1, d1, given, w0, h0, m0, source)
+    warn_implausible_baseline(rig.baseline, source, "the right P (-P[0,3]/P[0,0])",
+                              float(p1[0, 0]))
+    return rig
 
 
 def from_rectified_camera_info(msg_left: Any, msg_right: Any,
@@ -536,8 +576,11 @@ def from_rectified_camera_info(msg_left: Any, msg_right: Any,
     if not np.any(p0) or not np.any(p1):
         raise CalibrationError(f"{source}: CameraInfo P is empty (camera not calibrated)")
     given = GivenRectification(np.eye(3), p0, np.eye(3), p1)
-    return _rig_from_given(p0[:, :3].copy(), np.zeros(5), p1[:, :3].copy(), np.zeros(5), given,
-                           w0, h0, "radtan", source)
+    rig = _rig_from_given(p0[:, :3].copy(), np.zeros(5), p1[:, :3].copy(), np.zeros(5), given,
+                          w0, h0, "radtan", source)
+    warn_implausible_baseline(rig.baseline, source, "the right P (-P[0,3]/P[0,0])",
+                              float(p1[0, 0]))
+    return rig
 
 
 def read_calibration(path: str | Path) -> StereoRig | StereoCamera:

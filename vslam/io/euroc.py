@@ -31,7 +31,12 @@ from numpy.typing import NDArray
 
 from vslam.camera import StereoFrame
 from vslam.errors import CalibrationError, FormatError, InputFileError, SequenceError
-from vslam.io.calibration import StereoRig, normalise_distortion_model, rectify
+from vslam.io.calibration import (
+    StereoRig,
+    normalise_distortion_model,
+    rectify,
+    warn_implausible_baseline,
+)
 from vslam.io.sequences import (
     BaseSequence,
     SequenceSpec,
@@ -111,6 +116,8 @@ def read_euroc_rig(cam0_yaml: Path, cam1_yaml: Path) -> tuple[StereoRig, NDArray
     t_c1_c0 = np.linalg.solve(tbs1, tbs0)  # T_c1_b · T_b_c0
     rig = StereoRig(k0, d0, k1, d1, t_c1_c0, s0[0], s0[1], m0,
                     source=f"{cam0_yaml.parent.parent}")
+    warn_implausible_baseline(rig.baseline, rig.source, "T_BS of cam0/cam1 (sensor.yaml)",
+                              float(k0[0, 0]))
     return rig, tbs0
 
 

@@ -19,6 +19,7 @@ from numpy.typing import NDArray
 
 from vslam.camera import StereoCamera, StereoFrame
 from vslam.errors import CalibrationError, FormatError, InputFileError, SequenceError
+from vslam.io.calibration import warn_implausible_baseline
 from vslam.io.sequences import BaseSequence, SequenceSpec, decode_gray_image, first_non_increasing
 from vslam.trajectory import Trajectory
 
@@ -143,6 +144,7 @@ class KittiSequence(BaseSequence):
                 f"{calib_path}: stereo baseline from P0/P1 must be > 0 m, got {baseline:.6g} "
                 "(are the cameras swapped?)"
             )
+        warn_implausible_baseline(baseline, str(calib_path), "P1[0,3] (-fx·b)", fx)
         times = read_kitti_times(seq_dir / "times.txt")
         left_dir, right_dir = seq_dir / "image_0", seq_dir / "image_1"
         for d in (left_dir, right_dir):
