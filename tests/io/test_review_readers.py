@@ -451,8 +451,6 @@ def test_image_rect_with_own_right_cx_and_mixed_topics(tmp_path: Path) -> None:
         open_sequence(f"bag:{tmp_path / 'm.bag'}")
 
 
-@pytest.mark.xfail(strict=True, reason="KITTI: images past the end of times.txt are dropped "
-                   "without a word (sequence silently shortened)")
 def test_kitti_times_shorter_than_images(tmp_path: Path,
                                          caplog: pytest.LogCaptureFixture) -> None:
     """6 image pairs, 3 stamps: reading 3 frames is a silent truncation; refuse or warn."""
@@ -464,6 +462,8 @@ def test_kitti_times_shorter_than_images(tmp_path: Path,
             return
     assert len(seq) == 3
     assert "times.txt" in _warnings(caplog, tmp_path)
+    assert "image_0/ holds 3 and image_1/ 3 more images" in _warnings(caplog, tmp_path)
+    assert seq.skipped_frames == 3 and [r.index for r in seq.skipped] == [3, 4, 5]
 
 
 def test_ins_lever_arm_through_a_common_parent(tmp_path: Path) -> None:

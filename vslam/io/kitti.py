@@ -181,6 +181,30 @@ class KittiSequence(BaseSequence):
                 self.uri, self.skipped_frames, times.size,
                 ", ".join(f"{n} {w}" for w, n in sorted(self.skip_reasons.items())),
             )
+        self._skip_past_times(times.size)
+
+    def _skip_past_times(self, n_times: int) -> None:
+        """Images numbered past the last line of times.txt have no stamp and are not read:
+        each such index is a skipped frame, and one warning gives the counts."""
+        past: dict[int, Path] = {}
+        counts = []
+        for folder in (self._left_dir, self._right_dir):
+            found = 0
+            for f in folder.glob("*.png"):
+                if f.stem.isdigit() and int(f.stem) >= n_times:
+                    found += 1
+                    past.setdefault(int(f.stem), f)
+            counts.append(found)
+        if not past:
+            return
+        for i in sorted(past):
+            self._skip("no timestamp (past the end of times.txt)", index=i, file=past[i])
+        first, last = min(past), max(past)
+        log.warning(
+            "%s: %s has %d stamps but image_0/ holds %d and image_1/ %d more images (numbers "
+            "%06d..%06d): they have no timestamp and are skipped (times.txt cut short?)",
+            self.uri, self.seq_dir / "times.txt", n_times, counts[0], counts[1], first, last,
+        )
 
     @classmethod
     def from_spec(cls, spec: SequenceSpec) -> KittiSequence:
