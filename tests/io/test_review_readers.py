@@ -546,8 +546,6 @@ def test_imu_without_orientation_named_for_the_ins_is_refused(
         open_sequence(f"bag:{path}?ins_orientation=/ins/imu")
 
 
-@pytest.mark.xfail(strict=True, reason="16-bit images holding 12-bit data are scaled by 1/256 "
-                   "to 0..15 (nearly black) without a word")
 def test_sixteen_bit_images_with_twelve_bit_data(tmp_path: Path,
                                                  caplog: pytest.LogCaptureFixture) -> None:
     """A 16-bit PNG with values 0..4095 (a 12-bit sensor) keeps its contrast or is warned."""
@@ -559,6 +557,29 @@ def test_sixteen_bit_images_with_twelve_bit_data(tmp_path: Path,
     with caplog.at_level(logging.WARNING):
         frame = next(iter(open_sequence(f"kitti:{tmp_path}#07")))
     assert frame.left.max() >= 128 or "bit" in _warnings(caplog, tmp_path)
+
+
+def test_sixteen_bit_bag_images_warned_once_per_topic(tmp_path: Path,
+                                                      caplog: pytest.LogCaptureFixture) -> None:
+    """mono16 with 12-bit data: the fixed 1/256 scale is kept (value >> 8, same for every
+    frame) and warned once per topic; full-range 16-bit data are not warned."""
+    for name, top in (("low.bag", 4096), ("full.bag", 65536)):
+        with BagStereoWriter(tmp_path / name, "rosbag1") as bag:
+            for i in range(3):
+                ns = T0 + i * 50 * MS
+                for side in ("left", "right"):
+                    img = np.random.default_rng(i).integers(0, top, (H, W)).astype(np.uint16)
+                    bag.image(f"/stereo/{side}/image_raw", ns, img, encoding="mono16")
+                    bag.camera_info(f"/stereo/{side}/camera_info", ns, CAM, right=side == "right")
+    with caplog.at_level(logging.WARNING):
+        frames = list(open_sequence(f"bag:{tmp_path / 'low.bag'}"))
+    assert len(frames) == 3 and all(f.left.max() <= 15 for f in frames)
+    warned = [r for r in caplog.records if "16-bit images" in r.getMessage()]
+    assert len(warned) == 2 and "/stereo/left/image_raw" in warned[0].getMessage()
+    caplog.clear()
+    with caplog.at_level(logging.WARNING):
+        frames = list(open_sequence(f"bag:{tmp_path / 'full.bag'}"))
+    assert len(frames) == 3 and not any("16-bit" in r.getMessage() for r in caplog.records)
 
 
 @pytest.mark.parametrize("line", ["Stereo.b: 110.0", "Stereo.b: 0.00025"])

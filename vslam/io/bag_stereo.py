@@ -82,14 +82,14 @@ def decode_image(msg: Any, msgtype: str, where: str) -> NDArray[np.uint8] | None
     """uint8 grayscale of an Image/CompressedImage message; None if undecodable data.
 
     Raises SequenceError naming ``where`` (bag#topic) for an unsupported encoding. mono16 is
-    scaled by 1/256.
+    scaled by 1/256 (12-bit or less data warned once per ``where``).
     """
     import cv2
 
     if msgtype.endswith("CompressedImage"):
         buf = np.frombuffer(bytes(msg.data), dtype=np.uint8) if len(msg.data) else None
         img = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED) if buf is not None else None
-        return None if img is None else to_gray_u8(img)
+        return None if img is None else to_gray_u8(img, where)
     enc = str(msg.encoding)
     h, w, step = int(msg.height), int(msg.width), int(msg.step)
     data = np.asarray(msg.data, dtype=np.uint8)
@@ -106,7 +106,7 @@ def decode_image(msg: Any, msgtype: str, where: str) -> NDArray[np.uint8] | None
     if enc in ("mono16", "16UC1"):
         dt = np.dtype(">u2" if msg.is_bigendian else "<u2")
         img16 = rows[:, : 2 * w].copy().view(dt).reshape(h, w).astype(np.uint16)
-        return (img16 >> 8).astype(np.uint8)
+        return to_gray_u8(img16, where)
     if enc in _COLOR:
         ch = 4 if enc.endswith("a8") else 3
         img = np.ascontiguousarray(rows[:, : ch * w]).reshape(h, w, ch)

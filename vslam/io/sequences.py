@@ -18,6 +18,7 @@ Every source subclasses :class:`vslam.io.base.BaseSequence` (re-exported here).
 from __future__ import annotations
 
 import importlib
+import logging
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -50,6 +51,8 @@ __all__ = [
     "seconds_to_ns",
     "to_gray_u8",
 ]
+
+log = logging.getLogger(__name__)
 
 #: File suffixes read as ROS bags when a bare path is given.
 BAG_SUFFIXES = (".bag", ".db3", ".mcap")
@@ -88,7 +91,8 @@ def decode_gray_image(path: Path) -> tuple[NDArray[np.uint8] | None, str]:
     """Read an image file as uint8 grayscale: ``(image, "")``, or ``(None, why)`` when the
     file is missing, empty, truncated or undecodable (the caller counts and reports it).
 
-    Colour images are converted with ``cv2.COLOR_BGR2GRAY``; 16-bit images are scaled by 1/256.
+    Colour images are converted with ``cv2.COLOR_BGR2GRAY``; 16-bit images are scaled by 1/256
+    (12-bit or less data warned once per folder).
     """
     import cv2
 
@@ -109,7 +113,7 @@ def decode_gray_image(path: Path) -> tuple[NDArray[np.uint8] | None, str]:
     img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
     if img is None or img.size == 0:
         return None, f"cannot be decoded as an image ({n} bytes; corrupted?)"
-    return to_gray_u8(img), ""
+    return to_gray_u8(img, str(path.parent)), ""
 
 
 def read_gray_image(path: Path) -> NDArray[np.uint8] | None:
@@ -120,11 +124,39 @@ def read_gray_image(path: Path) -> NDArray[np.uint8] | None:
     return decode_gray_image(path)[0]
 
 
-def to_gray_u8(img: NDArray[np.generic]) -> NDArray[np.uint8]:
-    """Any decoded OpenCV image (gray/BGR/BGRA, 8/16 bit) to contiguous uint8 grayscale."""
+#: A 16-bit image whose largest value is below this holds at most 12 significant bits.
+LOW_BITS_MAX = 4096
+_low_bits_warned: set[str] = set()
+
+
+def _warn_low_bits(img16: NDArray[np.uint16], where: str) -> None:
+    """Warn once per ``where`` (an image folder, a bag topic) when 16-bit data use 12 bits or
+    fewer: the fixed 1/256 scale then leaves 16 grey levels or fewer (a nearly black image).
+
+    The scale is not adapted instead: neither PNG as OpenCV decodes it nor ROS mono16 records
+    the bit depth, and a depth guessed from each image's content would scale a dark frame up
+    and a bright one not, or left and right differently; a fixed scale keeps every frame of
+    both cameras the same function of its pixel values."""
+    if not where or where in _low_bits_warned:
+        return
+    top = int(img16.max()) if img16.size else 0
+    if 0 < top < LOW_BITS_MAX:
+        _low_bits_warned.add(where)
+        log.warning("%s: 16-bit images with values only up to %d (12-bit or less data?) become "
+                    "0..%d of 255 after the fixed 1/256 scale, nearly black; convert them to "
+                    "8 bit with their real bit depth (12-bit data: value >> 4)", where, top,
+                    top >> 8)
+
+
+def to_gray_u8(img: NDArray[np.generic], where: str = "") -> NDArray[np.uint8]:
+    """Any decoded OpenCV image (gray/BGR/BGRA, 8/16 bit) to contiguous uint8 grayscale.
+
+    16-bit values are scaled by 1/256; with ``where`` (the folder or topic, for the message),
+    data using 12 bits or fewer are warned once per ``where`` (see :func:`_warn_low_bits`)."""
     import cv2
 
     if img.dtype == np.uint16:
+        _warn_low_bits(img, where)
         img = (img >> 8).astype(np.uint8)
     elif img.dtype != np.uint8:
         img = np.clip(img, 0, 255).astype(np.uint8)
