@@ -293,8 +293,6 @@ def test_describe_counts_what_euroc_dropped(tmp_path: Path) -> None:
 # ============================================================================ bugs (xfail)
 
 
-@pytest.mark.xfail(strict=True, reason="tol=inf/1e300: round(tol*1e9) raises OverflowError, "
-                   "which open_sequence does not turn into a SequenceError")
 @pytest.mark.parametrize("scheme", ["euroc", "bag"])
 @pytest.mark.parametrize("tol", ["inf", "1e300"])
 def test_huge_tolerance_is_one_error(tmp_path: Path, scheme: str, tol: str) -> None:
@@ -309,8 +307,6 @@ def test_huge_tolerance_is_one_error(tmp_path: Path, scheme: str, tol: str) -> N
         open_sequence(uri).close()
 
 
-@pytest.mark.xfail(strict=True, reason="vslam info 'euroc:…?tol=inf' ends in an OverflowError "
-                   "traceback instead of exit 2")
 def test_cli_info_huge_tolerance_exits_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]
                                          ) -> None:
     """The CLI contract: one ``vslam: error:`` line naming the option, exit code 2."""

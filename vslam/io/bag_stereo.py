@@ -46,6 +46,7 @@ from vslam.io.euroc import pair_stamps
 from vslam.io.sequences import (
     BaseSequence,
     SequenceSpec,
+    check_tolerance,
     first_non_increasing,
     ns_to_seconds,
     to_gray_u8,
@@ -213,6 +214,7 @@ class BagStereoSequence(BaseSequence):
         ins_orientation: str | None = None,
     ) -> None:
         self.path = Path(path)
+        tol = check_tolerance(tol, uri or f"bag:{self.path}")
         self._reader = _open_reader(self.path)
         try:
             self._setup(uri, left, right, gt, gt_orientation, calib, tol, left_info, right_info)
@@ -445,12 +447,7 @@ class BagStereoSequence(BaseSequence):
         """Open ``bag:PATH?…`` (options in the module docstring)."""
         spec.check_params(cls.OPTIONS)
         p = dict(spec.params)
-        try:
-            tol = float(p.pop("tol", 0.005))
-        except ValueError as err:
-            raise SequenceError(f"{spec.uri}: tol must be a number of seconds") from err
-        if not tol >= 0:
-            raise SequenceError(f"{spec.uri}: tol must be >= 0 s, got {tol}")
+        tol = check_tolerance(p.pop("tol", 0.005), spec.uri)
         return cls(spec.path(), uri=spec.uri, tol=tol, **p)
 
     # ------------------------------------------------------------------ reading

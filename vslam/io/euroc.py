@@ -40,6 +40,7 @@ from vslam.io.calibration import (
 from vslam.io.sequences import (
     BaseSequence,
     SequenceSpec,
+    check_tolerance,
     decode_gray_image,
     first_non_increasing,
     ns_to_seconds,
@@ -215,6 +216,8 @@ class EurocSequence(BaseSequence):
         gt_frame: str | None = None, alpha: float = 0.0, tol: float = 0.001,
     ) -> None:
         path = Path(path)
+        where = uri or f"euroc:{path}"
+        tol = check_tolerance(tol, where)
         mav0 = path if path.name == "mav0" else path / "mav0"
         if not mav0.is_dir():
             raise InputFileError(f"{path}: EuRoC folder not found (no mav0/)")
@@ -290,9 +293,9 @@ class EurocSequence(BaseSequence):
         p = spec.params
         try:
             alpha = float(p.get("alpha", 0.0))
-            tol = float(p.get("tol", 0.001))
         except ValueError as err:
-            raise SequenceError(f"{spec.uri}: alpha and tol must be numbers") from err
+            raise SequenceError(f"{spec.uri}: alpha must be a number") from err
+        tol = check_tolerance(p.get("tol", 0.001), spec.uri)
         gt = Path(p["gt"]).expanduser() if p.get("gt") else None
         return cls(spec.path(), uri=spec.uri, gt_path=gt, gt_frame=p.get("gt_frame"),
                    alpha=alpha, tol=tol)

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import importlib
 import logging
+import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -34,11 +35,13 @@ from vslam.sequence import StereoSequence
 
 __all__ = [
     "BAG_SUFFIXES",
+    "MAX_PAIRING_TOL",
     "BaseSequence",
     "SequenceInfo",
     "SequenceOpener",
     "SequenceSpec",
     "SkippedFrame",
+    "check_tolerance",
     "decode_gray_image",
     "describe_sequence",
     "detect_scheme",
@@ -256,6 +259,24 @@ def _expanduser(text: str) -> Path:
         return Path(text)
 
 
+#: Largest left/right stamp pairing tolerance (s) accepted: far above any stereo rig's skew,
+#: while a larger one would pair frames of different instants.
+MAX_PAIRING_TOL = 1.0
+
+
+def check_tolerance(tol: float, where: str) -> float:
+    """``tol`` (s) as a float if it is a finite pairing tolerance in 0..MAX_PAIRING_TOL, else
+    SequenceError naming ``where`` and the option."""
+    try:
+        value = float(tol)
+    except (TypeError, ValueError) as err:
+        raise SequenceError(f"{where}: tol={tol!r}: expected a number of seconds") from err
+    if not (math.isfinite(value) and 0.0 <= value <= MAX_PAIRING_TOL):
+        raise SequenceError(f"{where}: tol={tol!r}: expected a finite left/right pairing "
+                            f"tolerance in 0..{MAX_PAIRING_TOL:g} s")
+    return value
+
+
 def parse_uri(uri: str) -> SequenceSpec:
     """Split ``scheme:location?query#fragment``; a bare path is auto-detected from disk."""
     text = uri.strip()
@@ -310,7 +331,7 @@ def open_sequence(uri: str) -> StereoSequence:
     except VslamError:
         raise
     except (OSError, ValueError, KeyError, RuntimeError, TypeError, AssertionError,
-            _cv2_error()) as err:
+            ArithmeticError, _cv2_error()) as err:
         raise SequenceError(f"{spec.uri}: cannot open: {err}") from err
 
 
