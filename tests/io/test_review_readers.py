@@ -592,8 +592,6 @@ def test_implausible_baseline_is_warned(tmp_path: Path, caplog: pytest.LogCaptur
     assert "baseline" in _warnings(caplog, tmp_path)
 
 
-@pytest.mark.xfail(strict=True, reason="EuRoC alpha outside [0, 1] (or nan) is passed to "
-                   "cv2.stereoRectify unchecked; alpha=nan opens with an arbitrary scaling")
 @pytest.mark.parametrize("alpha", ["5", "nan", "-3"])
 def test_euroc_alpha_outside_unit_interval(tmp_path: Path, alpha: str) -> None:
     """The documented range of alpha is 0 (valid pixels only) .. 1 (all source pixels)."""

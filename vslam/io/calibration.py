@@ -246,6 +246,9 @@ def rectify(rig: StereoRig, alpha: float = 0.0) -> tuple[StereoCamera, Rectifica
     import cv2
 
     where = rig.source or "stereo calibration"
+    if not 0.0 <= alpha <= 1.0:  # also NaN
+        raise CalibrationError(f"{where}: alpha={alpha}: expected 0 (valid pixels only) .. 1 "
+                               "(all source pixels)")
     size = (int(rig.width), int(rig.height))
     if rig.is_rectified():
         k = rig.K0

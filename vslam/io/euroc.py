@@ -218,6 +218,9 @@ class EurocSequence(BaseSequence):
         path = Path(path)
         where = uri or f"euroc:{path}"
         tol = check_tolerance(tol, where)
+        if not 0.0 <= alpha <= 1.0:  # also NaN
+            raise SequenceError(f"{where}: alpha={alpha}: expected 0 (valid pixels only) .. 1 "
+                                "(all source pixels)")
         mav0 = path if path.name == "mav0" else path / "mav0"
         if not mav0.is_dir():
             raise InputFileError(f"{path}: EuRoC folder not found (no mav0/)")
@@ -294,7 +297,8 @@ class EurocSequence(BaseSequence):
         try:
             alpha = float(p.get("alpha", 0.0))
         except ValueError as err:
-            raise SequenceError(f"{spec.uri}: alpha must be a number") from err
+            raise SequenceError(f"{spec.uri}: alpha={p['alpha']!r}: expected a number in "
+                                "0..1") from err
         tol = check_tolerance(p.get("tol", 0.001), spec.uri)
         gt = Path(p["gt"]).expanduser() if p.get("gt") else None
         return cls(spec.path(), uri=spec.uri, gt_path=gt, gt_frame=p.get("gt_frame"),
