@@ -1,7 +1,8 @@
 """Adversarial review of the stereo sequence readers (EuRoC, KITTI, bags, URIs, ``vslam info``).
 
-Each ``xfail(strict=True)`` test is a bug found in review: an input read silently wrong, or a
-traceback instead of one error line. The passing tests pin behaviour no other test covered
+Each test of the "bugs" section was a bug found in review (committed as strict xfail, the
+marker removed with its fix): an input read silently wrong, or a traceback instead of one error
+line. The tests of the first section pin behaviour no other test covered
 (T_BS of both cameras, KITTI's real calib.txt, stamp pairing of unequal lists, size checks,
 colour conversion). Truth is hand-computed geometry, OpenCV's own conversion, or the values
 the tiny generated datasets were written with.
@@ -290,7 +291,7 @@ def test_describe_counts_what_euroc_dropped(tmp_path: Path) -> None:
     assert "frames      4 (1 skipped)" in info.lines()
 
 
-# ============================================================================ bugs (xfail)
+# ============================================================================ bugs (fixed)
 
 
 @pytest.mark.parametrize("scheme", ["euroc", "bag"])
@@ -603,8 +604,6 @@ def test_euroc_alpha_outside_unit_interval(tmp_path: Path, alpha: str) -> None:
         open_sequence(f"euroc:{tmp_path}?alpha={alpha}")
 
 
-@pytest.mark.xfail(strict=True, reason="a query key given twice keeps the last value silently "
-                   "(dict(parse_qsl(...)))")
 def test_query_key_given_twice(tmp_path: Path) -> None:
     """``?tol=0.001&tol=0.5``: which one was meant? Refuse naming the key."""
     stamps = [T0, T0 + 50 * MS]

@@ -309,9 +309,15 @@ def parse_uri(uri: str) -> SequenceSpec:
     elif "#" in location:
         location, _, fragment = location.rpartition("#")
     try:
-        params = dict(parse_qsl(query, keep_blank_values=True, strict_parsing=bool(query)))
+        pairs = parse_qsl(query, keep_blank_values=True, strict_parsing=bool(query))
     except ValueError as err:
         raise SequenceError(f"{uri}: malformed query {query!r}: expected key=value&…") from err
+    keys = [k for k, _ in pairs]
+    repeated = sorted({k for k in keys if keys.count(k) > 1})
+    if repeated:
+        raise SequenceError(f"{uri}: option(s) {', '.join(repeated)} given more than once: "
+                            "expected each key once")
+    params = dict(pairs)
     if not location:
         raise SequenceError(f"{uri}: missing location after '{scheme}:'")
     return SequenceSpec(uri=text, scheme=scheme, location=location, params=params,
