@@ -6,7 +6,9 @@ ROS 1 ``.bag``, ROS 2 folders / ``.db3`` / ``.mcap`` through rosbags' ``AnyReade
 nearest within ``tol`` seconds); unpaired frames are dropped, counted (``skipped_frames`` for
 left, ``unpaired_right``) and logged. Calibration, in order: ``calib=FILE`` (ORB-SLAM3 settings
 or Kalibr camchain), ``left_info=``/``right_info=`` topics, or the ``camera_info`` topics next to
-the image topics. Ground truth (the left camera's pose) via ``vslam.io.bag_poses`` from
+the image topics; for ``image_rect*`` topics (already rectified by image_proc) only the
+CameraInfo's ``P`` is used, as ROS does, so they are not undistorted and rectified again.
+Ground truth (the left camera's pose) via ``vslam.io.bag_poses`` from
 ``gt=TOPIC`` (``gt_orientation=TOPIC`` for NavSatFix), or a pose topic whose name says ground
 truth; ``gt=none`` disables it. The INS (``ins``, what ``vslam run`` scores against, as the
 paper did) via ``vslam.io.bag_ins``: the one NavSatFix topic with its Imu orientation and the
@@ -36,6 +38,7 @@ from vslam.io.calibration import (
     Rectification,
     StereoRig,
     from_camera_info,
+    from_rectified_camera_info,
     read_calibration,
     rectify,
 )
@@ -43,6 +46,7 @@ from vslam.io.euroc import pair_stamps
 from vslam.io.sequences import (
     BaseSequence,
     SequenceSpec,
+    check_tolerance,
     first_non_increasing,
     ns_to_seconds,
     to_gray_u8,
@@ -54,6 +58,7 @@ __all__ = [
     "BagStereoSequence",
     "choose_stereo_topics",
     "decode_image",
+    "is_rectified_topic",
     "read_ground_truth",
 ]
 
@@ -78,14 +83,14 @@ def decode_image(msg: Any, msgtype: str, where: str) -> NDArray[np.uint8] | None
     """uint8 grayscale of an Image/CompressedImage message; None if undecodable data.
 
     Raises SequenceError naming ``where`` (bag#topic) for an unsupported encoding. mono16 is
-    scaled by 1/256.
+    scaled by 1/256 (12-bit or less data warned once per ``where``).
     """
     import cv2
 
     if msgtype.endswith("CompressedImage"):
         buf = np.frombuffer(bytes(msg.data), dtype=np.uint8) if len(msg.data) else None
         img = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED) if buf is not None else None
-        return None if img is None else to_gray_u8(img)
+        return None if img is None else to_gray_u8(img, where)
     enc = str(msg.encoding)
     h, w, step = int(msg.height), int(msg.width), int(msg.step)
     data = np.asarray(msg.data, dtype=np.uint8)
@@ -102,12 +107,19 @@ def decode_image(msg: Any, msgtype: str, where: str) -> NDArray[np.uint8] | None
     if enc in ("mono16", "16UC1"):
         dt = np.dtype(">u2" if msg.is_bigendian else "<u2")
         img16 = rows[:, : 2 * w].copy().view(dt).reshape(h, w).astype(np.uint16)
-        return (img16 >> 8).astype(np.uint8)
+        return to_gray_u8(img16, where)
     if enc in _COLOR:
         ch = 4 if enc.endswith("a8") else 3
         img = np.ascontiguousarray(rows[:, : ch * w]).reshape(h, w, ch)
         return cv2.cvtColor(img, getattr(cv2, _COLOR[enc]))
     return cv2.cvtColor(np.ascontiguousarray(rows[:, :w]), getattr(cv2, _BAYER[enc]))
+
+
+def is_rectified_topic(topic: str) -> bool:
+    """True for image_proc's rectified outputs (``…/image_rect``, ``image_rect_color``, …,
+    also ``…/compressed``): their CameraInfo's K, D, R describe the raw camera."""
+    name = topic.removesuffix("/compressed").rstrip("/").rsplit("/", 1)[-1]
+    return name.lower().startswith("image_rect")
 
 
 def _pair_key(topic: str) -> tuple[str, int] | None:
@@ -126,7 +138,10 @@ def _pair_key(topic: str) -> tuple[str, int] | None:
 
 
 def choose_stereo_topics(image_topics: list[str], where: str) -> tuple[str, str]:
-    """The one obvious (left, right) pair among image topics, else SequenceError listing them."""
+    """The one obvious (left, right) pair among image topics, else SequenceError listing them.
+
+    Two image topics whose names do not make such a pair are a guess (taken in name order;
+    colour + depth would pass): it is warned, naming both."""
     groups: dict[str, dict[int, str]] = {}
     for t in image_topics:
         key = _pair_key(t)
@@ -136,6 +151,9 @@ def choose_stereo_topics(image_topics: list[str], where: str) -> tuple[str, str]
     if len(pairs) != 1 and len(image_topics) == 2:
         a, b = sorted(image_topics)
         pairs = [(a, b)]
+        log.warning("%s: the two image topics' names do not make a left/right or "
+                    "camera-number pair; guessing left=%s, right=%s by name order (check "
+                    "them, or give left=TOPIC&right=TOPIC)", where, a, b)
     if len(pairs) == 1:
         return pairs[0]
     raise SequenceError(
@@ -196,6 +214,7 @@ class BagStereoSequence(BaseSequence):
         ins_orientation: str | None = None,
     ) -> None:
         self.path = Path(path)
+        tol = check_tolerance(tol, uri or f"bag:{self.path}")
         self._reader = _open_reader(self.path)
         try:
             self._setup(uri, left, right, gt, gt_orientation, calib, tol, left_info, right_info)
@@ -227,6 +246,12 @@ class BagStereoSequence(BaseSequence):
         self.left_topic, self.right_topic = left, right
         if calibration is None:
             calibration = self._calibration_from_info(left, right, left_info, right_info)
+        elif (isinstance(calibration, StereoRig) and not calibration.is_rectified()
+              and (is_rectified_topic(left) or is_rectified_topic(right))):
+            log.warning("%s: %s / %s look already rectified (image_rect*) but calib=%s is a "
+                        "raw rig: the images are undistorted and rectified again; give a "
+                        "rectified calibration (or the image_raw topics)", self.path, left,
+                        right, calib)
         stamps, first = self._scan_stamps()
         #: ``header.frame_id`` of the left images (the INS lever arm ends there)
         self.left_frame = str(first[left].header.frame_id).lstrip("/")
@@ -272,6 +297,9 @@ class BagStereoSequence(BaseSequence):
             if types[topic] not in IMAGE_TYPES:
                 raise SequenceError(f"{where}: {side} topic {topic} is {types[topic]}, "
                                     "not an image")
+        if left == right:
+            raise SequenceError(f"{where}: left and right are both {left}: expected two "
+                                "image topics, one per camera")
         return left, right
 
     def _camera(self, calibration: StereoRig | StereoCamera, first: dict[str, Any]
@@ -309,7 +337,7 @@ class BagStereoSequence(BaseSequence):
         self.ins: Trajectory | None = None
         self.ins_topic: str | None = None
         self.ins_orientation_topic: str | None = None
-        picked = find_ins_topics(str(self.path), self._types, ins, orientation)
+        picked = find_ins_topics(str(self.path), self._types, ins, orientation, self._reader)
         if picked is not None:
             self.ins = read_ins_trajectory(self.path, picked[0], picked[1], self.left_frame,
                                            reader=self._reader)
@@ -333,6 +361,12 @@ class BagStereoSequence(BaseSequence):
                     "(ORB-SLAM3 settings or Kalibr camchain)"
                 )
             infos.append(cand)
+        if infos[0] == infos[1]:
+            raise SequenceError(
+                f"{where}: {left} and {right} would both be calibrated by {infos[0]}: expected "
+                "one camera_info topic per camera (give left_info=TOPIC&right_info=TOPIC or "
+                "calib=FILE)"
+            )
         msgs = []
         for topic in infos:
             conns = [c for c in self._reader.connections if c.topic == topic]
@@ -346,7 +380,19 @@ class BagStereoSequence(BaseSequence):
             except Exception as err:
                 raise SequenceError(f"{where}#{topic}: cannot read CameraInfo "
                                     f"(truncated or corrupt bag?): {err}") from err
-        return from_camera_info(msgs[0], msgs[1], source=f"{where}#{infos[0]},{infos[1]}")
+        source = f"{where}#{infos[0]},{infos[1]}"
+        rect = [is_rectified_topic(t) for t in (left, right)]
+        if rect[0] != rect[1]:
+            raise SequenceError(
+                f"{where}: {left if rect[0] else right} is rectified (image_rect*) but "
+                f"{right if rect[0] else left} is not: expected both raw or both rectified"
+            )
+        if rect[0]:
+            log.info("%s: %s and %s are rectified images: the camera is their CameraInfo's P "
+                     "alone (K, D, R are the raw camera's and are not applied again)", where,
+                     left, right)
+            return from_rectified_camera_info(msgs[0], msgs[1], source=source)
+        return from_camera_info(msgs[0], msgs[1], source=source)
 
     def _scan_stamps(self) -> tuple[dict[str, NDArray[np.int64]], dict[str, Any]]:
         """Header stamps of both image topics (raw bytes only) and their first messages."""
@@ -401,12 +447,7 @@ class BagStereoSequence(BaseSequence):
         """Open ``bag:PATH?…`` (options in the module docstring)."""
         spec.check_params(cls.OPTIONS)
         p = dict(spec.params)
-        try:
-            tol = float(p.pop("tol", 0.005))
-        except ValueError as err:
-            raise SequenceError(f"{spec.uri}: tol must be a number of seconds") from err
-        if not tol >= 0:
-            raise SequenceError(f"{spec.uri}: tol must be >= 0 s, got {tol}")
+        tol = check_tolerance(p.pop("tol", 0.005), spec.uri)
         return cls(spec.path(), uri=spec.uri, tol=tol, **p)
 
     # ------------------------------------------------------------------ reading

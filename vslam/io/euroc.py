@@ -31,10 +31,16 @@ from numpy.typing import NDArray
 
 from vslam.camera import StereoFrame
 from vslam.errors import CalibrationError, FormatError, InputFileError, SequenceError
-from vslam.io.calibration import StereoRig, normalise_distortion_model, rectify
+from vslam.io.calibration import (
+    StereoRig,
+    normalise_distortion_model,
+    rectify,
+    warn_implausible_baseline,
+)
 from vslam.io.sequences import (
     BaseSequence,
     SequenceSpec,
+    check_tolerance,
     decode_gray_image,
     first_non_increasing,
     ns_to_seconds,
@@ -111,6 +117,8 @@ def read_euroc_rig(cam0_yaml: Path, cam1_yaml: Path) -> tuple[StereoRig, NDArray
     t_c1_c0 = np.linalg.solve(tbs1, tbs0)  # T_c1_b · T_b_c0
     rig = StereoRig(k0, d0, k1, d1, t_c1_c0, s0[0], s0[1], m0,
                     source=f"{cam0_yaml.parent.parent}")
+    warn_implausible_baseline(rig.baseline, rig.source, "T_BS of cam0/cam1 (sensor.yaml)",
+                              float(k0[0, 0]))
     return rig, tbs0
 
 
@@ -208,6 +216,11 @@ class EurocSequence(BaseSequence):
         gt_frame: str | None = None, alpha: float = 0.0, tol: float = 0.001,
     ) -> None:
         path = Path(path)
+        where = uri or f"euroc:{path}"
+        tol = check_tolerance(tol, where)
+        if not 0.0 <= alpha <= 1.0:  # also NaN
+            raise SequenceError(f"{where}: alpha={alpha}: expected 0 (valid pixels only) .. 1 "
+                                "(all source pixels)")
         mav0 = path if path.name == "mav0" else path / "mav0"
         if not mav0.is_dir():
             raise InputFileError(f"{path}: EuRoC folder not found (no mav0/)")
@@ -283,9 +296,10 @@ class EurocSequence(BaseSequence):
         p = spec.params
         try:
             alpha = float(p.get("alpha", 0.0))
-            tol = float(p.get("tol", 0.001))
         except ValueError as err:
-            raise SequenceError(f"{spec.uri}: alpha and tol must be numbers") from err
+            raise SequenceError(f"{spec.uri}: alpha={p['alpha']!r}: expected a number in "
+                                "0..1") from err
+        tol = check_tolerance(p.get("tol", 0.001), spec.uri)
         gt = Path(p["gt"]).expanduser() if p.get("gt") else None
         return cls(spec.path(), uri=spec.uri, gt_path=gt, gt_frame=p.get("gt_frame"),
                    alpha=alpha, tol=tol)

@@ -19,12 +19,16 @@ from numpy.typing import NDArray
 
 from vslam.camera import StereoCamera, StereoFrame
 from vslam.errors import CalibrationError, FormatError, InputFileError, SequenceError
+from vslam.io.calibration import warn_implausible_baseline
 from vslam.io.sequences import BaseSequence, SequenceSpec, decode_gray_image, first_non_increasing
 from vslam.trajectory import Trajectory
 
 __all__ = ["KittiSequence", "read_kitti_calib", "read_kitti_poses", "read_kitti_times"]
 
 log = logging.getLogger(__name__)
+
+#: Largest difference (px) between P0's and P1's 3×3 parts read as rounding of the same number.
+_P_TOL = 1e-3
 
 
 def read_kitti_calib(path: Path) -> dict[str, NDArray[np.float64]]:
@@ -123,12 +127,24 @@ class KittiSequence(BaseSequence):
         fx = float(p0[0, 0])
         if fx <= 0 or p1[0, 0] <= 0:
             raise CalibrationError(f"{calib_path}: focal length must be > 0, got {fx}")
+        # The StereoCamera has one camera matrix (P0's): a P1 with its own fx/cx/cy would put
+        # every right pixel elsewhere than P1 says. KITTI's own files have identical 3×3 parts;
+        # the tolerance only absorbs the printed digits.
+        diff = float(np.abs(p1[:, :3] - p0[:, :3]).max())
+        if diff > _P_TOL:
+            raise CalibrationError(
+                f"{calib_path}: P1's 3x3 part (fx {p1[0, 0]:.7g}, fy {p1[1, 1]:.7g}, "
+                f"cx {p1[0, 2]:.7g}, cy {p1[1, 2]:.7g}) differs from P0's (fx {p0[0, 0]:.7g}, "
+                f"fy {p0[1, 1]:.7g}, cx {p0[0, 2]:.7g}, cy {p0[1, 2]:.7g}) by up to {diff:.3g} px: "
+                f"expected the same camera matrix for the rectified pair (within {_P_TOL} px)"
+            )
         baseline = float((p0[0, 3] - p1[0, 3]) / p1[0, 0])
         if not baseline > 0:
             raise CalibrationError(
                 f"{calib_path}: stereo baseline from P0/P1 must be > 0 m, got {baseline:.6g} "
                 "(are the cameras swapped?)"
             )
+        warn_implausible_baseline(baseline, str(calib_path), "P1[0,3] (-fx·b)", fx)
         times = read_kitti_times(seq_dir / "times.txt")
         left_dir, right_dir = seq_dir / "image_0", seq_dir / "image_1"
         for d in (left_dir, right_dir):
@@ -165,6 +181,30 @@ class KittiSequence(BaseSequence):
                 self.uri, self.skipped_frames, times.size,
                 ", ".join(f"{n} {w}" for w, n in sorted(self.skip_reasons.items())),
             )
+        self._skip_past_times(times.size)
+
+    def _skip_past_times(self, n_times: int) -> None:
+        """Images numbered past the last line of times.txt have no stamp and are not read:
+        each such index is a skipped frame, and one warning gives the counts."""
+        past: dict[int, Path] = {}
+        counts = []
+        for folder in (self._left_dir, self._right_dir):
+            found = 0
+            for f in folder.glob("*.png"):
+                if f.stem.isdigit() and int(f.stem) >= n_times:
+                    found += 1
+                    past.setdefault(int(f.stem), f)
+            counts.append(found)
+        if not past:
+            return
+        for i in sorted(past):
+            self._skip("no timestamp (past the end of times.txt)", index=i, file=past[i])
+        first, last = min(past), max(past)
+        log.warning(
+            "%s: %s has %d stamps but image_0/ holds %d and image_1/ %d more images (numbers "
+            "%06d..%06d): they have no timestamp and are skipped (times.txt cut short?)",
+            self.uri, self.seq_dir / "times.txt", n_times, counts[0], counts[1], first, last,
+        )
 
     @classmethod
     def from_spec(cls, spec: SequenceSpec) -> KittiSequence:
