@@ -15,12 +15,12 @@ from vslam.camera import StereoCamera
 from vslam.errors import CalibrationError, FormatError, InputFileError
 from vslam.io.calibration import (
     StereoRig,
-    from_camera_info,
     read_calibration,
     read_kalibr_camchain,
     read_orbslam3_calibration,
     rectify,
 )
+from vslam.io.camera_info import from_camera_info
 
 # EuRoC V1_01 VI-sensor calibration (mav0/cam*/sensor.yaml), a realistic radtan rig.
 K0 = np.array([[458.654, 0, 367.215], [0, 457.296, 248.375], [0, 0, 1.0]])

@@ -24,7 +24,8 @@ from vslam.camera import StereoCamera
 from vslam.cli.main import main
 from vslam.errors import CalibrationError, SequenceError, VslamError
 from vslam.io.bag_stereo import choose_stereo_topics
-from vslam.io.calibration import from_camera_info, rectify
+from vslam.io.calibration import rectify
+from vslam.io.camera_info import from_camera_info
 from vslam.io.sequences import describe_sequence, open_sequence
 from vslam.io.writers import BagStereoWriter
 

@@ -34,14 +34,8 @@ from numpy.typing import NDArray
 
 from vslam.camera import StereoCamera, StereoFrame
 from vslam.errors import CalibrationError, InputFileError, SequenceError, VslamError
-from vslam.io.calibration import (
-    Rectification,
-    StereoRig,
-    from_camera_info,
-    from_rectified_camera_info,
-    read_calibration,
-    rectify,
-)
+from vslam.io.calibration import Rectification, StereoRig, read_calibration, rectify
+from vslam.io.camera_info import from_camera_info, from_rectified_camera_info
 from vslam.io.euroc import pair_stamps
 from vslam.io.sequences import (
     BaseSequence,

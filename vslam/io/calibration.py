@@ -32,8 +32,6 @@ __all__ = [
     "GivenRectification",
     "Rectification",
     "StereoRig",
-    "from_camera_info",
-    "from_rectified_camera_info",
     "normalise_distortion_model",
     "open_opencv_yaml",
     "orbslam3_calibration_from_storage",
@@ -41,6 +39,7 @@ __all__ = [
     "read_kalibr_camchain",
     "read_orbslam3_calibration",
     "rectify",
+    "rig_from_given",
     "warn_implausible_baseline",
 ]
 
@@ -243,7 +242,6 @@ def rectify(rig: StereoRig, alpha: float = 0.0) -> tuple[StereoCamera, Rectifica
     remapping (so written sequences read back bit-identical).
     Raises CalibrationError if the result is vertical, has baseline ≤ 0 or maps no pixel.
     """
-    import cv2
 
     where = rig.source or "stereo calibration"
     if not 0.0 <= alpha <= 1.0:  # also NaN
@@ -265,21 +263,7 @@ def rectify(rig: StereoRig, alpha: float = 0.0) -> tuple[StereoCamera, Rectifica
     if rig.given is not None:
         r0, r1, p0, p1 = rig.given.R0, rig.given.R1, rig.given.P0, rig.given.P1
     else:
-        rot, t = rig.T_c1_c0[:3, :3].copy(), rig.T_c1_c0[:3, 3].reshape(3, 1).copy()
-        try:
-            if rig.model == "equidistant":
-                r0, r1, p0, p1, _ = cv2.fisheye.stereoRectify(
-                    rig.K0, rig.D0.reshape(4, 1), rig.K1, rig.D1.reshape(4, 1), size, rot, t,
-                    flags=cv2.CALIB_ZERO_DISPARITY, newImageSize=size, balance=alpha,
-                    fov_scale=1.0,
-                )
-            else:
-                r0, r1, p0, p1, *_ = cv2.stereoRectify(
-                    rig.K0, rig.D0, rig.K1, rig.D1, size, rot, t,
-                    flags=cv2.CALIB_ZERO_DISPARITY, alpha=alpha,
-                )
-        except cv2.error as err:
-            raise CalibrationError(f"{where}: OpenCV cannot rectify this rig: {err}") from err
+        r0, r1, p0, p1 = _opencv_rectify(rig, size, alpha, where)
     p0, p1 = np.asarray(p0, np.float64), np.asarray(p1, np.float64)
     if not (np.all(np.isfinite(p0)) and np.all(np.isfinite(p1))) or p0[0, 0] <= 0:
         raise CalibrationError(f"{where}: rectification produced a non-finite or invalid P")
@@ -296,27 +280,11 @@ def rectify(rig: StereoRig, alpha: float = 0.0) -> tuple[StereoCamera, Rectifica
         )
     cam = StereoCamera(float(p0[0, 0]), float(p0[1, 1]), float(p0[0, 2]), float(p0[1, 2]),
                        baseline, size[0], size[1])
-    # Both images are remapped into P0's 3×3, the intrinsics the StereoCamera has: a given P1
-    # may have its own (ROS allows cx' ≠ cx; Z = −Tx / (d − (cx − cx'))), and a right image
-    # remapped into P1's K would shift every disparity by cx' − cx. R1 alone makes the right
-    # rectified frame parallel to the left one, so viewing it through P0's K is exact; the
-    # baseline −P1[0,3]/P1[0,0] is metric and stays. (OpenCV's own P1 has P0's 3×3 anyway.)
-    k_rect = p0[:, :3]
-    if not np.array_equal(k_rect, p1[:, :3]):
+    if not np.array_equal(p0[:, :3], p1[:, :3]):
         log.info("%s: right projection's 3x3 differs from the left's; the right image is "
                  "remapped into the left's (fx %.6g, cx %.6g, cy %.6g)", where,
-                 k_rect[0, 0], k_rect[0, 2], k_rect[1, 2])
-    maps = []
-    fractions = []
-    for k, d, r, p in ((rig.K0, rig.D0, r0, k_rect), (rig.K1, rig.D1, r1, k_rect)):
-        if rig.model == "equidistant":
-            mx, my = cv2.fisheye.initUndistortRectifyMap(k, d.reshape(4, 1), r, p, size,
-                                                         cv2.CV_32FC1)
-        else:
-            mx, my = cv2.initUndistortRectifyMap(k, d, r, p, size, cv2.CV_32FC1)
-        fractions.append(_valid_fraction(mx, my, size[0], size[1]))
-        maps.append(cv2.convertMaps(mx, my, cv2.CV_16SC2))
-    valid = min(fractions)
+                 p0[0, 0], p0[0, 2], p0[1, 2])
+    maps, valid = _remap_tables(rig, r0, r1, p0[:, :3], size)
     if valid == 0:
         raise CalibrationError(f"{where}: calibration does not rectify: no output pixel maps "
                                "inside the input image")
@@ -324,6 +292,48 @@ def rectify(rig: StereoRig, alpha: float = 0.0) -> tuple[StereoCamera, Rectifica
         log.warning("%s: only %.0f%% of rectified pixels map inside the input image; "
                     "check the calibration", where, 100 * valid)
     return cam, Rectification(np.asarray(r0, np.float64), maps[0], maps[1], valid)
+
+
+def _opencv_rectify(rig: StereoRig, size: tuple[int, int], alpha: float, where: str
+                    ) -> tuple[F64, F64, F64, F64]:
+    """(R0, R1, P0, P1) from OpenCV's stereo rectification of a raw rig (fisheye for
+    equidistant); CalibrationError naming ``where`` when OpenCV refuses it."""
+    import cv2
+
+    rot, t = rig.T_c1_c0[:3, :3].copy(), rig.T_c1_c0[:3, 3].reshape(3, 1).copy()
+    try:
+        if rig.model == "equidistant":
+            r0, r1, p0, p1, _ = cv2.fisheye.stereoRectify(
+                rig.K0, rig.D0.reshape(4, 1), rig.K1, rig.D1.reshape(4, 1), size, rot, t,
+                flags=cv2.CALIB_ZERO_DISPARITY, newImageSize=size, balance=alpha,
+                fov_scale=1.0)
+        else:
+            r0, r1, p0, p1, *_ = cv2.stereoRectify(
+                rig.K0, rig.D0, rig.K1, rig.D1, size, rot, t, flags=cv2.CALIB_ZERO_DISPARITY,
+                alpha=alpha)
+    except cv2.error as err:
+        raise CalibrationError(f"{where}: OpenCV cannot rectify this rig: {err}") from err
+    return r0, r1, p0, p1
+
+
+def _remap_tables(rig: StereoRig, r0: F64, r1: F64, k_rect: F64, size: tuple[int, int]
+                  ) -> tuple[list[Any], float]:
+    """Both images' remap tables into ``k_rect`` (P0's 3×3, the StereoCamera's intrinsics) and
+    the smaller fraction of valid pixels. A given P1 may have its own 3×3 (ROS allows cx' ≠ cx),
+    and a right image remapped into it would shift every disparity by cx' − cx; R1 alone makes
+    the right frame parallel to the left, so viewing it through P0's K is exact."""
+    import cv2
+
+    maps, fractions = [], []
+    for k, d, r in ((rig.K0, rig.D0, r0), (rig.K1, rig.D1, r1)):
+        if rig.model == "equidistant":
+            mx, my = cv2.fisheye.initUndistortRectifyMap(k, d.reshape(4, 1), r, k_rect, size,
+                                                         cv2.CV_32FC1)
+        else:
+            mx, my = cv2.initUndistortRectifyMap(k, d, r, k_rect, size, cv2.CV_32FC1)
+        fractions.append(_valid_fraction(mx, my, size[0], size[1]))
+        maps.append(cv2.convertMaps(mx, my, cv2.CV_16SC2))
+    return maps, min(fractions)
 
 
 # ---------------------------------------------------------------------------- ORB-SLAM3
@@ -351,7 +361,7 @@ def _size(fs: Any, path: Path, prefix: str = "Camera") -> tuple[int, int]:
     return int(w), int(h)
 
 
-def _rig_from_given(
+def rig_from_given(
     k0: F64, d0: F64, k1: F64, d1: F64, given: GivenRectification, width: int, height: int,
     model: DistortionModel, source: str,
 ) -> StereoRig:
@@ -443,7 +453,7 @@ def orbslam3_calibration_from_storage(fs: Any, path: Path) -> StereoRig | Stereo
         given = GivenRectification(mats["LEFT.R"], mats["LEFT.P"], mats["RIGHT.R"],
                                    mats["RIGHT.P"])  # type: ignore[arg-type]
         model = "equidistant" if ctype in ("kannalabrandt8", "fisheye") else "radtan"
-        rig = _rig_from_given(mats["LEFT.K"], mats["LEFT.D"], mats["RIGHT.K"],  # type: ignore[arg-type]
+        rig = rig_from_given(mats["LEFT.K"], mats["LEFT.D"], mats["RIGHT.K"],  # type: ignore[arg-type]
                               mats["RIGHT.D"], given, width, height, model, src)  # type: ignore[arg-type]
         warn_implausible_baseline(rig.baseline, src, "RIGHT.P (-P[0,3]/P[0,0])",
                                   float(given.P1[0, 0]))
@@ -524,66 +534,13 @@ def read_kalibr_camchain(path: str | Path) -> StereoRig:
     return rig
 
 
-# ---------------------------------------------------------------------------- ROS CameraInfo
+def __getattr__(name: str) -> Any:
+    """The CameraInfo readers moved to :mod:`vslam.io.camera_info`; the old import path works."""
+    if name in ("from_camera_info", "from_rectified_camera_info"):
+        from vslam.io import camera_info
 
-
-def _field(msg: Any, name: str) -> Any:
-    for n in (name.lower(), name.upper()):
-        if hasattr(msg, n):
-            return getattr(msg, n)
-    raise FormatError(f"CameraInfo message has no field {name!r}")
-
-
-def from_camera_info(msg_left: Any, msg_right: Any, source: str = "CameraInfo") -> StereoRig:
-    """Stereo rig from a left/right ``sensor_msgs/CameraInfo`` pair (ROS 1 or ROS 2 fields).
-
-    ROS semantics: ``K``, ``D`` describe the raw camera; ``R``, ``P`` the rectification, with
-    the right ``P[0,3] = −fx'·B``. The pair's rectification is used exactly as given.
-    """
-    parts = []
-    for msg in (msg_left, msg_right):
-        k = np.asarray(_field(msg, "k"), np.float64).reshape(3, 3)
-        d = np.asarray(_field(msg, "d"), np.float64).ravel()
-        r = np.asarray(_field(msg, "r"), np.float64).reshape(3, 3)
-        p = np.asarray(_field(msg, "p"), np.float64).reshape(3, 4)
-        parts.append((k, d, r, p, normalise_distortion_model(str(msg.distortion_model), source),
-                      int(msg.width), int(msg.height)))
-    (k0, d0, r0, p0, m0, w0, h0), (k1, d1, r1, p1, m1, w1, h1) = parts
-    if (w0, h0) != (w1, h1):
-        raise CalibrationError(f"{source}: left {w0}x{h0} and right {w1}x{h1} sizes differ")
-    if m0 != m1:
-        raise CalibrationError(f"{source}: left and right distortion models differ")
-    if not np.any(r0) or not np.any(r1) or not np.any(p0):
-        raise CalibrationError(f"{source}: CameraInfo R/P are empty (camera not calibrated)")
-    given = GivenRectification(r0, p0, r1, p1)
-    rig = _rig_from_given(k0, d0, k1, d1, given, w0, h0, m0, source)
-    warn_implausible_baseline(rig.baseline, source, "the right P (-P[0,3]/P[0,0])",
-                              float(p1[0, 0]))
-    return rig
-
-
-def from_rectified_camera_info(msg_left: Any, msg_right: Any,
-                               source: str = "CameraInfo") -> StereoRig:
-    """Stereo rig of images that are already rectified (ROS ``image_rect*``) from their
-    CameraInfo pair: ``P`` alone, as ROS uses it for rectified images (``K``, ``D``, ``R``
-    describe the raw camera and are not applied again). Equal 3×3 parts of the two ``P``
-    rectify to no remap; a right ``P`` with its own 3×3 remaps the right image into the left's.
-    """
-    parts = []
-    for msg in (msg_left, msg_right):
-        p = np.asarray(_field(msg, "p"), np.float64).reshape(3, 4)
-        parts.append((p, int(msg.width), int(msg.height)))
-    (p0, w0, h0), (p1, w1, h1) = parts
-    if (w0, h0) != (w1, h1):
-        raise CalibrationError(f"{source}: left {w0}x{h0} and right {w1}x{h1} sizes differ")
-    if not np.any(p0) or not np.any(p1):
-        raise CalibrationError(f"{source}: CameraInfo P is empty (camera not calibrated)")
-    given = GivenRectification(np.eye(3), p0, np.eye(3), p1)
-    rig = _rig_from_given(p0[:, :3].copy(), np.zeros(5), p1[:, :3].copy(), np.zeros(5), given,
-                          w0, h0, "radtan", source)
-    warn_implausible_baseline(rig.baseline, source, "the right P (-P[0,3]/P[0,0])",
-                              float(p1[0, 0]))
-    return rig
+        return getattr(camera_info, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def read_calibration(path: str | Path) -> StereoRig | StereoCamera:
