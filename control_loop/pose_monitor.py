@@ -16,6 +16,10 @@ probability ≤ 10⁻⁴ per test (≤ 7·10⁻⁴ per pose over the seven windo
 jumps and spikes at once; the doubling ones catch a frozen pose within a few tenths of a
 second of truth-grade poses, within about a second of RTK-grade ones.
 
+The first delivered pose is gated too, against the start pose the monitor is given: that
+anchor is exact, so its comparison has the variance of the pose's own noise, σ² + floor²
+(not the 2σ²(1 − ρ) of two noisy samples); a source lying from the start is caught.
+
 A rejection makes the monitor *suspect* (the supervisor slows down; the NMPC gets the dead-
 reckoned pose from the last accepted one); rejections lasting ``confirm_s`` make it a
 *fault* (the supervisor brakes and latches)."""
@@ -142,8 +146,10 @@ class PoseMonitor:
         self._a = 0.0
         self.ex, self.ey, self.ea = float(p0[0]), float(p0[1]), float(p0[2])
         self.stamp = 0.0  # stamp of the last accepted pose (the start pose counts, at 0)
+        # the start pose: an exact anchor (no source noise), told apart by identity in _d2
+        self._start = (0.0, 0, self.ex, self.ey, self.ea)
         self._acc: deque[tuple[float, int, float, float, float]] = deque()
-        self._acc.append((0.0, 0, self.ex, self.ey, self.ea))
+        self._acc.append(self._start)
         self.suspect: str | None = None
         self.fault: str | None = None
         self._reject_since: float | None = None
@@ -194,7 +200,8 @@ class PoseMonitor:
     # ------------------------------------------------------------------ the gate
     def _d2(self, anchor: tuple[float, int, float, float, float], stamp: float, kj: int,
             z: tuple[float, float, float]) -> float:
-        """d² of the pose ``z`` (stamp, step ``kj``) against ``anchor``'s allowed set."""
+        """d² of the pose ``z`` (stamp, step ``kj``) against ``anchor``'s allowed set; the
+        exact start anchor adds no noise of its own, an accepted pose its (correlated) own."""
         p = self.params
         si, ki, xi, yi, ai = anchor
         ci, sn = math.cos(ai), math.sin(ai)
@@ -215,9 +222,13 @@ class PoseMonitor:
         r_c = max(abs(zc - oc) - c_allow, 0.0)
         r_h = max(abs(math.remainder(zh - oh, 2.0 * math.pi)) - h_allow, 0.0)
         n = self.noise
-        rho = math.exp(-(stamp - si) / n.tau) if n.tau > 0.0 else 0.0
-        var_xy = 2.0 * n.sigma_xy**2 * (1.0 - rho) + p.sigma_floor_xy**2
-        var_h = 2.0 * n.sigma_yaw**2 * (1.0 - rho) + p.sigma_floor_yaw**2
+        if anchor is self._start:  # exact anchor: the residual is the pose's own error, σ²
+            var_xy = n.sigma_xy**2 + p.sigma_floor_xy**2
+            var_h = n.sigma_yaw**2 + p.sigma_floor_yaw**2
+        else:  # two samples of the source: the error difference, 2σ²(1 − ρ)
+            rho = math.exp(-(stamp - si) / n.tau) if n.tau > 0.0 else 0.0
+            var_xy = 2.0 * n.sigma_xy**2 * (1.0 - rho) + p.sigma_floor_xy**2
+            var_h = 2.0 * n.sigma_yaw**2 * (1.0 - rho) + p.sigma_floor_yaw**2
         var_c = var_xy + (D * n.sigma_yaw) ** 2
         return r_a * r_a / var_xy + r_c * r_c / var_c + r_h * r_h / var_h
 
@@ -231,10 +242,10 @@ class PoseMonitor:
         if stamp <= self._acc[-1][0] and self.n_accepted:
             return (f"pose stamp not increasing ({stamp:.3f} s after "
                     f"{self._acc[-1][0]:.3f} s)"), 0.0
+        if stamp < 0.0:  # before the start pose: no anchor to gate it against
+            return f"pose stamped {-stamp:.3g} s before the start pose", 0.0
         if not all(math.isfinite(float(v)) for v in pose):
             return "non-finite pose", 0.0
-        if not self.n_accepted:
-            return None, 0.0
         kj = self._index(stamp)
         z = (float(pose[0]), float(pose[1]), float(pose[2]))
         worst = 0.0

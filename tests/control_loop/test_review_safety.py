@@ -150,8 +150,6 @@ def test_reset_with_a_standing_pose_fault_relatches_at_once() -> None:
 
 
 # --------------------------------------------------------------------------- pose monitor
-@pytest.mark.xfail(strict=True, reason="the first delivered pose is accepted ungated although "
-                   "the monitor holds the exact start pose: a 0.35 m lie passes forever")
 def test_first_pose_is_checked_against_the_known_start_pose() -> None:
     """Exact poses offset 0.35 m sideways from the start pose (70 σ_floor) must be rejected."""
     mon = _monitor()
@@ -166,9 +164,6 @@ def test_first_pose_is_checked_against_the_known_start_pose() -> None:
     assert mon.suspect is not None or mon.fault is not None
 
 
-@pytest.mark.xfail(strict=True, reason="the exact start anchor is scored as a Gauss-Markov "
-                   "sample (var 2σ²(1-ρ)), so an honest INS that misses its first capture is "
-                   "falsely rejected in ~24% of runs")
 def test_honest_ins_missing_its_first_capture_keeps_the_false_alarm_bound() -> None:
     """An honest Gauss–Markov INS is rejected ≤ 7·10⁻⁴ per pose, even if capture 0 is lost."""
     n_runs, runs_rejected = 150, 0
