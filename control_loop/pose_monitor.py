@@ -162,7 +162,12 @@ class PoseMonitor:
     # ------------------------------------------------------------------ odometry
     def step(self, k: int, wr: float, wl: float) -> None:
         """Integrate the wheel speeds measured at step ``k`` over one ``dt`` and propagate
-        the estimate (when predicting, or while dead-reckoning after a rejection)."""
+        the estimate (when predicting, or while dead-reckoning after a rejection). Non-finite
+        speeds raise ControlError: they would poison odometry for good, and the loop's
+        :class:`~control_loop.loop_stages.WheelSensors` already reads a dropout as 0."""
+        if not (math.isfinite(wr) and math.isfinite(wl)):
+            raise ControlError(f"pose monitor wheel speeds: expected finite values, got "
+                               f"({wr}, {wl}) at step {k}")
         dt = self.dt
         kin = self._kin
         v, _, w = kin.twist_floats(wr, wl)
@@ -256,8 +261,10 @@ class PoseMonitor:
             if anchor is None or anchor[1] in seen:
                 continue
             seen.add(anchor[1])
-            worst = max(worst, self._d2(anchor, stamp, kj, z))
-        if worst > p.gate_chi2:
+            d2 = self._d2(anchor, stamp, kj, z)
+            if d2 > worst or d2 != d2:  # a NaN d² (odometry overflowed) sticks and rejects
+                worst = d2
+        if not worst <= p.gate_chi2:
             return (f"pose inconsistent with the wheels (d² = {worst:.1f} > "
                     f"{p.gate_chi2:.1f})"), worst
         return None, worst

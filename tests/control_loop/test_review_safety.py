@@ -187,8 +187,6 @@ def test_honest_ins_missing_its_first_capture_keeps_the_false_alarm_bound() -> N
     assert runs_rejected <= 6
 
 
-@pytest.mark.xfail(strict=True, reason="a NaN wheel reading makes odometry NaN; max() drops "
-                   "the NaN d² so every later pose, even a 100 m jump, is accepted")
 def test_nan_odometry_does_not_switch_the_gate_off() -> None:
     """After a NaN wheel speed the gate must refuse it or keep rejecting impossible poses."""
     mon = _monitor()
