@@ -9,7 +9,11 @@ non-finite; inside the envelope each wheel follows the controller's command, rat
 by θ̈, so the robot stops on its path — or, when the command is not finite, keeps the ratio
 of the last safe command) → SAFE_STOP (zero command, latched until
 :meth:`SafetySupervisor.reset`). An E-stop goes straight to SAFE_STOP. The output is always
-finite; every transition is kept as a :class:`Transition` (time, reason)."""
+finite; every transition is kept as a :class:`Transition` (time, reason).
+
+The clock ``t`` is the caller's, not a measurement: a non-finite one raises ControlError
+(as a malformed command does) before any state changes, and one earlier than the previous
+call is held at that call's time, so the envelopes never rise again."""
 
 from __future__ import annotations
 
@@ -190,10 +194,19 @@ class SafetySupervisor:
         pose_fault: str | None = None,
         pose_suspect: str | None = None,
     ) -> tuple[float, float]:
-        """``filter`` on plain floats (the 1 kHz loop's path)."""
+        """``filter`` on plain floats (the 1 kHz loop's path). A non-finite ``t`` raises
+        ControlError; a ``t`` before the previous call's counts as that time (see module)."""
+        if not math.isfinite(t):
+            raise ControlError(f"supervisor clock: expected a finite time, got {t}")
         err = E
         st = self.state
-        dt = 0.0 if self._t_last is None else max(t - self._t_last, 0.0)
+        t_last = self._t_last
+        if t_last is None:
+            dt = 0.0
+        elif t < t_last:  # the clock went back: hold it, braking and slowdown stay monotone
+            t, dt = t_last, 0.0
+        else:
+            dt = t - t_last
         self._t_last = t
         if st == SupervisorState.SAFE_STOP:
             self._last = (0.0, 0.0)
@@ -267,6 +280,7 @@ class SafetySupervisor:
         last safe command's ratio when the command is not finite; SAFE_STOP at zero."""
         p = self.params
         frac = 0.0 if self._brake_T <= 0.0 else 1.0 - (t - self._brake_t0) / self._brake_T
+        frac = 1.0 if frac > 1.0 else frac  # never above the speed braking began at
         if frac <= 0.0:
             self._go(t, SupervisorState.SAFE_STOP, f"stopped after braking ({self.stop_reason})")
             self._last = (0.0, 0.0)

@@ -2,8 +2,9 @@
 pose monitor's treatment of the known start pose and of non-finite odometry, and how
 ``loop_stages`` feeds both (age of the pose, suspicion vs fault, E-stop, dropout).
 
-Each ``xfail(strict=True)`` test shows a bug on today's code; the others confirm promises
-that were not yet tested. Every expected value is derived by hand in a comment."""
+The supervisor-clock tests, the first-pose / start-anchor tests and the NaN-odometry test
+were strict xfails showing bugs, and pass since the fixes on branch s9-safety; the others
+confirm promises that were not yet tested. Every expected value is derived by hand in a comment."""
 
 from __future__ import annotations
 
@@ -42,8 +43,6 @@ def _braking_from(right: float, left: float) -> SafetySupervisor:
 
 
 # --------------------------------------------------------------------------- supervisor clock
-@pytest.mark.xfail(strict=True, reason="NaN clock at brake start: brake_t0=NaN, the envelope "
-                   "is NaN, BRAKE never reaches SAFE_STOP and the wheels follow the command")
 def test_nan_clock_at_brake_start_still_ends_in_a_stop() -> None:
     """A NaN time when braking starts must be refused or still brake to a stop in T = v/θ̈."""
     sup = SafetySupervisor()
@@ -60,8 +59,6 @@ def test_nan_clock_at_brake_start_still_ends_in_a_stop() -> None:
     assert top <= 0.5  # never faster than when braking began
 
 
-@pytest.mark.xfail(strict=True, reason="NaN clock while braking: the NaN envelope gives a NaN "
-                   "wheel command (NaN cmd) or passes an unclipped 5 rad/s one")
 @pytest.mark.parametrize("cmd", [(math.nan, math.nan), (5.0, 5.0)])
 def test_nan_clock_while_braking_gives_a_finite_command_inside_the_envelope(
         cmd: tuple[float, float]) -> None:
@@ -75,8 +72,6 @@ def test_nan_clock_while_braking_gives_a_finite_command_inside_the_envelope(
     assert max(out) <= 0.5  # the envelope started at 0.5 rad/s and only falls
 
 
-@pytest.mark.xfail(strict=True, reason="one NaN clock during a pose suspicion makes the "
-                   "suspicion envelope NaN, which then never limits again (full speed)")
 def test_nan_clock_does_not_switch_off_the_suspicion_envelope() -> None:
     """While the pose stays suspect the limit must keep falling at θ̈ after a NaN time."""
     sup = SafetySupervisor()
@@ -94,8 +89,6 @@ def test_nan_clock_does_not_switch_off_the_suspicion_envelope() -> None:
     assert max(out) <= 0.3
 
 
-@pytest.mark.xfail(strict=True, reason="a clock going backwards while braking makes frac > 1: "
-                   "the command rises above the braking start speed (NaN cmd: above θ̇_max)")
 @pytest.mark.parametrize(("cmd", "times"), [
     ((math.nan, math.nan), (-2.0,)),  # frac = 1 + 3.001/3 ≈ 2: 0.6 → 1.2 rad/s
     ((0.8, 0.8), (0.0, 0.5, 1.0)),  # envelope 0.6·(1 + 0.5/3); rate limit lets it climb
