@@ -245,8 +245,8 @@ def check_inputs(
 
 
 def shift_plan(a: FloatArray, frac: float) -> None:
-    """Move a trajectory on a uniform grid forward by ``frac`` steps (linear interpolation,
-    the tail extrapolated for states and held for controls via the last difference)."""
+    """Move a trajectory on a uniform grid forward by ``frac`` steps (linear interpolation
+    between samples; the tail holds the last sample, for states and controls alike)."""
     if frac <= 0.0:
         return
     whole = int(frac)

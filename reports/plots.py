@@ -183,8 +183,11 @@ def barrier_plot(runs: Sequence[tuple[str, np.ndarray, np.ndarray, np.ndarray]],
             if not on.any():
                 continue
             edges = np.flatnonzero(np.diff(np.concatenate([[0], on.astype(int), [0]])))
+            # a run ends where the next state starts; one still on at the last sample is
+            # drawn one sample interval wide (else a stop reached at the end was invisible)
+            t_end = float(t[-1]) + (float(t[-1] - t[-2]) if len(t) > 1 else 0.0)
             for a, b in zip(edges[::2], edges[1::2], strict=True):
-                ax.axvspan(t[a], t[min(b, len(t) - 1)], color=color, alpha=0.35, lw=0,
+                ax.axvspan(t[a], t[b] if b < len(t) else t_end, color=color, alpha=0.35, lw=0,
                            label=None if code in shaded else name)
                 shaded.add(code)
     ax.axhline(barrier, color="k", ls="--", lw=1.2, label=f"barrier O = {barrier:g} m")

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from vslam.errors import AssociationError
+from vslam.errors import AssociationError, SettingsError
 from vslam.metrics.drift import KITTI_LENGTHS, kitti_drift, kitti_segment_errors
 from vslam.trajectory import Trajectory
 
@@ -89,3 +89,20 @@ def test_json_lists_every_length() -> None:
     assert doc["metric"] == "kitti-drift" and doc["pairs"] == 440
     assert [p["length_m"] for p in doc["per_length"]] == list(KITTI_LENGTHS)
     assert "warnings" not in doc
+
+
+def test_sim3_drift_reports_its_scale_and_bad_settings_are_refused() -> None:
+    """As APE/RPE do, a sim3/scale drift's JSON carries the alignment's scale (here exactly 2,
+    the half-size estimate's); step 0 or a non-positive length is a SettingsError, not a
+    division by zero."""
+    ref = _straight()
+    curve = ref.positions + np.column_stack([np.zeros(N), 10.0 * np.sin(ref.positions[:, 0] / 50),
+                                             np.zeros(N)])
+    ref = Trajectory(ref.timestamps, curve, ref.quaternions)
+    est = Trajectory(ref.timestamps, 0.5 * curve, ref.quaternions)
+    doc = kitti_drift(ref, est, align="sim3").to_json()
+    assert doc["scale"] == pytest.approx(2.0, rel=1e-9)
+    assert "scale" not in kitti_drift(ref, ref, align="se3").to_json()
+    for bad in ({"step": 0}, {"lengths": (0.0, 100.0)}, {"lengths": ()}):
+        with pytest.raises(SettingsError, match="KITTI drift"):
+            kitti_drift(ref, est, **bad)  # type: ignore[arg-type]

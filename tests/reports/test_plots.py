@@ -202,9 +202,10 @@ def _span_x(patch: Rectangle) -> tuple[float, float]:
 
 def test_barrier_plot_shades_each_state_run_once_per_name(tmp_path: Path,
                                                           figures: list[Figure]) -> None:
-    """States 0,1,1,0,2,2,0,1 at t = 0..7 s: CAP spans [1,3] and [7,7] (a run ends where the
-    next state starts, the last at the last sample), BRAKE [4,6]; the legend names CAP and BRAKE
-    once each however many runs and spans; E is drawn as given; the barrier is a line at O."""
+    """States 0,1,1,0,2,2,0,1 at t = 0..7 s: CAP spans [1,3] and [7,8] (a run ends where the
+    next state starts; one on at the last sample is one sample interval wide), BRAKE [4,6];
+    the legend names CAP and BRAKE once each however many runs and spans; E is drawn as given;
+    the barrier is a line at O."""
     t = np.arange(8.0)
     e1, e2 = 0.01 * t, 0.02 * t
     s1 = np.array([0, 1, 1, 0, 2, 2, 0, 1])
@@ -224,7 +225,7 @@ def test_barrier_plot_shades_each_state_run_once_per_name(tmp_path: Path,
     spans = [(_span_x(p), p.get_facecolor()) for p in ax.patches if isinstance(p, Rectangle)]
     cap = sorted(x for x, c in spans if np.allclose(c, cap_color))
     brake = sorted(x for x, c in spans if np.allclose(c, brake_color))
-    assert cap == [(1.0, 3.0), (5.0, 7.0), (7.0, 7.0)]
+    assert cap == [(1.0, 3.0), (5.0, 7.0), (7.0, 8.0)]
     assert brake == [(4.0, 6.0)]
     legend = [t.get_text() for t in ax.get_legend().get_texts()]
     assert legend.count("CAP") == 1 and legend.count("BRAKE") == 1

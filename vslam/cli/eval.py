@@ -142,6 +142,8 @@ def _print_drift(res: DriftResult) -> None:
         table.add_row(f"{length:.0f}", str(c), f"{t:.4f}", f"{r:.4f}")
     table.add_row("all", str(res.segments), f"{res.translational_pct:.4f}",
                   f"{res.rotational_deg_per_100m:.4f}")
+    if res.align in ("sim3", "scale"):
+        table.caption = f"{table.caption}; scale {res.alignment.scale:.6f}"
     Console().print(table)
 
 

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from vslam.errors import AssociationError
+from vslam.errors import AssociationError, SettingsError
 from vslam.metrics.align import Alignment, align_trajectory
 from vslam.metrics.associate import AssociationSettings, associate
 from vslam.metrics.raw import relative_translations
@@ -44,7 +44,7 @@ class DriftResult:
 
     def to_json(self) -> dict[str, Any]:
         """metric, align, pairs (segments), translational %, rotational deg/100 m, per length
-        (+ ``warnings`` when there are any)."""
+        (+ ``scale`` with sim3/scale alignment, as APE/RPE, + ``warnings`` when there are any)."""
         out: dict[str, Any] = {
             "metric": "kitti-drift",
             "align": self.align,
@@ -59,6 +59,8 @@ class DriftResult:
                                       strict=True)
             ],
         }
+        if self.align in ("sim3", "scale"):
+            out["scale"] = float(self.alignment.scale)
         if self.warnings:
             out["warnings"] = list(self.warnings)
         return out
@@ -114,6 +116,9 @@ def kitti_drift(
     step: int = 10,
 ) -> DriftResult:
     """KITTI benchmark drift of ``est`` against ``ref`` after association (and alignment)."""
+    if step < 1 or not lengths or min(lengths) <= 0:
+        raise SettingsError(f"KITTI drift: expected step >= 1 and segment lengths > 0, got "
+                            f"step={step}, lengths={lengths}")
     pair = associate(ref, est, association)
     # relative errors do not depend on the alignment's rotation (a straight line is fine)
     est_al, alignment = align_trajectory(pair.est, pair.ref, align, n_to_align,
