@@ -611,3 +611,14 @@ def test_query_key_given_twice(tmp_path: Path) -> None:
     _euroc(tmp_path, stamps, stamps, np.eye(4), _shifted(np.eye(4), 0.25))
     with pytest.raises(SequenceError, match="tol"):
         open_sequence(f"euroc:{tmp_path}?tol=0.001&tol=0.5")
+
+
+@pytest.mark.parametrize("index", [7, 11], ids=["vertical", "depth"])
+def test_kitti_p1_vertical_or_depth_offset_is_refused(tmp_path: Path, index: int) -> None:
+    """P1[1,3] (vertical) or P1[2,3] (depth) offsets are not a horizontal rectified pair: the
+    model would put every right pixel on the left's row; refused naming calib.txt and P1."""
+    p1 = list(P1)
+    p1[index] = 3.0
+    _kitti(tmp_path, 2, P0, p1)
+    with pytest.raises(CalibrationError, match=r"calib\.txt: P1\[1,3\], P1\[2,3\]"):
+        open_sequence(f"kitti:{tmp_path}#07")

@@ -138,6 +138,12 @@ class KittiSequence(BaseSequence):
                 f"fy {p0[1, 1]:.7g}, cx {p0[0, 2]:.7g}, cy {p0[1, 2]:.7g}) by up to {diff:.3g} px: "
                 f"expected the same camera matrix for the rectified pair (within {_P_TOL} px)"
             )
+        off = np.array([p1[1, 3] - p0[1, 3], p1[2, 3] - p0[2, 3]])
+        if np.abs(off).max() > _P_TOL:  # a vertical or depth offset: not a horizontal pair
+            raise CalibrationError(
+                f"{calib_path}: P1[1,3], P1[2,3] differ from P0's by ({off[0]:.6g}, "
+                f"{off[1]:.6g}): expected a horizontal rectified pair (only P1[0,3] = -fx·b)"
+            )
         baseline = float((p0[0, 3] - p1[0, 3]) / p1[0, 0])
         if not baseline > 0:
             raise CalibrationError(
