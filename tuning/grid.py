@@ -105,6 +105,22 @@ class SearchSpace:
     ranges: tuple[tuple[str, float, float, bool], ...]
     fixed: tuple[tuple[str, Value], ...] = ()
 
+    def bound_cells(self) -> list[dict[str, Value]]:
+        """The fixed settings alone, then with each range at its low and at its high end (as
+        a trial would draw them: integers where the range is)."""
+        cells: list[dict[str, Value]] = [dict(self.fixed)]
+        for key, low, high, is_int in self.ranges:
+            for bound in (low, high):
+                cells.append({**dict(self.fixed), key: int(bound) if is_int else float(bound)})
+        return cells
+
+    def validate(self, check: Callable[[Mapping[str, Value]], object]) -> None:
+        """Run ``check`` (e.g. the SLAM settings validator) on the fixed values and on both
+        ends of every range before any trial: a range reaching past the SLAM's limits would
+        otherwise run its valid trials and leave the rest refused one by one."""
+        for cell in self.bound_cells():
+            check(cell)
+
 
 def _scalar(path: Path, key: str, value: Any) -> Value:
     if isinstance(value, (bool, int, float, str)):

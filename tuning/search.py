@@ -265,6 +265,17 @@ class _Search:
                         number, len(self.in_flight.pop(number)))
             self.tell(number, self.ids[number], self.all_keys[number])
 
+    def _result_keys(self, t: Any) -> set[RunKey] | None:
+        """The run keys of a stored trial, or None (with a warning) when its cell is one the
+        SLAM refuses: such a trial ran nothing, and one refused cell (e.g. stored by an
+        earlier search) must not keep every other trial's results from being reported."""
+        try:
+            return self.keys_of(t.params)
+        except SettingsError as err:
+            log.warning("trial %d left out of the results: its cell is refused (%s)",
+                        t.number, err)
+            return None
+
     def results(self) -> tuple[list[CellSummary], list[Trial]]:
         """The cell summaries of every counted trial and the complete trials."""
         import optuna
@@ -273,11 +284,13 @@ class _Search:
         wanted: set[RunKey] = set()
         result_trials = []
         for t in self.study.get_trials(deepcopy=False, states=(state.COMPLETE,)):
-            wanted |= self.keys_of(t.params)
-            result_trials.append(Trial(t.number, self.cell_of(t.params), tuple(t.values)))
+            keys = self._result_keys(t)
+            if keys is not None:
+                wanted |= keys
+                result_trials.append(Trial(t.number, self.cell_of(t.params), tuple(t.values)))
         for t in self.study.get_trials(deepcopy=False, states=(state.FAIL,)):
             if t.user_attrs.get("runs_failed"):
-                wanted |= self.keys_of(t.params)
+                wanted |= self._result_keys(t) or set()
         cells = summarize([r for r in self.store.rows()
                            if r.key in wanted and r.status in ("ok", "failed")])
         return cells, result_trials
@@ -306,8 +319,9 @@ def run_search(
     """Run ``trials`` trials (TPE for one objective, NSGA-II for several), ``parallel`` at once.
 
     The study is stored in ``storage`` (default ``optuna.sqlite`` beside ``db``) and resumed
-    when the same search is run again; counts and (with ``check_sequence``) sequences are
-    refused before the first trial. ``executor`` should run at least ``parallel`` jobs at once.
+    when the same search is run again; counts, (with ``validate``) the fixed values and both
+    ends of every range, and (with ``check_sequence``) sequences are refused before the first
+    trial. ``executor`` should run at least ``parallel`` jobs at once.
     """
     import optuna
 
@@ -315,6 +329,8 @@ def run_search(
     _check_objectives(objs)
     check_counts(repeat=repeat, max_frames=max_frames, timeout_s=timeout_s, trials=trials,
                  parallel=parallel)
+    if validate is not None:
+        space.validate(validate)
     frames = validate_sequences(sequences, check_sequence)
     directions = tuple(_direction(k) for k in objs)
     optuna.logging.set_verbosity(optuna.logging.WARNING)

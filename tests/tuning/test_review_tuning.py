@@ -93,9 +93,6 @@ def _table(md: str) -> str:
 
 
 # ------------------------------------------------------------------ search space
-@pytest.mark.xfail(strict=True, reason="a search range beyond the SLAM's limits is not refused "
-                   "up front: the valid trials run, then results() raises SettingsError on the "
-                   "refused trials' cells, no tables, and every rerun raises again")
 def test_search_range_beyond_the_slams_limits_is_refused_before_any_run(tmp_path: Path) -> None:
     """iniThFAST's valid range is [1, 254]; a range up to 400 must be refused before any run
     (or the refused trials skipped) — never run the valid trials and then crash."""
@@ -313,3 +310,23 @@ def test_report_on_a_malformed_summary_names_the_file_without_a_traceback(
                                str(tmp_path / "rep")], capsys)
     assert code in (0, 2) and "Traceback" not in err
     assert "summary.json" in err, err
+
+
+def test_a_search_reports_its_trials_when_some_sampled_cells_are_refused(
+        tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    """Both ends of each range are valid alone, but a draw with minThFAST above iniThFAST is
+    refused by the SLAM: those trials are skipped (and said so), the others are reported,
+    and results() does not crash on the refused ones."""
+    pytest.importorskip("optuna")
+    from tuning.search import run_search
+    from tuning.sweep import validate_cell
+
+    space = SearchSpace(((FAST, 8.0, 30.0, True), ("ORBextractor.minThFAST", 1.0, 20.0, True)))
+    ex = MemoryExecutor()
+    with caplog.at_level("WARNING"):
+        res = run_search(space, (SEQ,), 12, ex, tmp_path / "r.sqlite", tmp_path / "out",
+                         validate=validate_cell)
+    refused = [r for r in caplog.records if "refused" in r.getMessage()]
+    assert refused, "no draw was refused: the test cannot fail"
+    assert res.cells and len(res.cells) == len(ex.jobs)
+    assert all(c.settings["ORBextractor.minThFAST"] <= c.settings[FAST] for c in res.cells)

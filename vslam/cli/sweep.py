@@ -188,18 +188,29 @@ def _checked_args(args: argparse.Namespace) -> tuple[tuple[str, ...] | None,
 
 def _total_runs(args: argparse.Namespace, spec: object, sequences: tuple[str, ...]) -> int:
     """How many runs the grid or search makes; a grid with ranges (or a search without)
-    refused, a grid's cells validated."""
+    refused, a grid's cells (a search's fixed values and range ends) validated."""
     from tuning.grid import Grid, SearchSpace
-    from tuning.sweep import validate_cell
 
     if args.search == "optuna":
         if not isinstance(spec, SearchSpace):
             raise SettingsError(f"{args.grid}: --search optuna needs ranges ({{low:, high:}})")
+        _validated(args.grid, spec)
         return args.trials * len(sequences) * args.repeat
     if not isinstance(spec, Grid):
         raise SettingsError(f"{args.grid}: has ranges; use --search optuna")
-    spec.validate(validate_cell)
+    _validated(args.grid, spec)
     return len(spec) * len(sequences) * args.repeat
+
+
+def _validated(grid: str, spec: Any) -> None:
+    """Every cell of a grid (a search's fixed values and range ends) checked by the SLAM's
+    validator; a refusal names the grid file."""
+    from tuning.sweep import validate_cell
+
+    try:
+        spec.validate(validate_cell)
+    except SettingsError as err:
+        raise SettingsError(f"{grid}: {err}") from None
 
 
 def _print_front(console: Any, res: Any, out: Path, plot: bool) -> None:
