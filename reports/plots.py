@@ -12,7 +12,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from tuning.tables import CellSummary
+from tuning.tables import CellSummary, depth_of
 from vslam.errors import SettingsError
 
 __all__ = [
@@ -56,6 +56,14 @@ _ACCURACY_LABELS = {"ape_odom_mm": "APE odometry (mm)",
                     "ape_kf_mm": "APE keyframes (mm)", "rpe_odom_mm": "RPE odometry (mm)"}
 
 
+def _depth_order(depth: str) -> tuple[float, str]:
+    """Depth labels in numeric order (a non-numeric one last)."""
+    try:
+        return (float(depth), depth)
+    except ValueError:
+        return (math.inf, depth)
+
+
 def pareto_plot(cells: Sequence[CellSummary], path: Path, accuracy: str = "auto") -> Path:
     """Accuracy against CPU % per cell, Pareto-optimal cells joined and labelled.
 
@@ -71,10 +79,11 @@ def pareto_plot(cells: Sequence[CellSummary], path: Path, accuracy: str = "auto"
     if pts:
         xy = np.array([(p[0], p[1]) for p in pts])
         front = pareto_front(xy)
-        depth = np.array([float(p[2].settings.get("Stereo.ThDepth", 0)) for p in pts])
-        for d, marker in zip(sorted(set(depth)), "os^Dv", strict=False):
+        # the depth the runs used (alias, spelling and default resolved), as the tables name it
+        depth = np.array([depth_of(p[2].settings) for p in pts])
+        for d, marker in zip(sorted(set(depth), key=_depth_order), "os^Dv", strict=False):
             sel = depth == d
-            ax.scatter(xy[sel, 0], xy[sel, 1], marker=marker, label=f"ThDepth {d:g}", zorder=3)
+            ax.scatter(xy[sel, 0], xy[sel, 1], marker=marker, label=f"ThDepth {d}", zorder=3)
         order = np.argsort(xy[front, 0])
         ax.plot(xy[front, 0][order], xy[front, 1][order], "k--", lw=1, label="Pareto front")
         for (x, y, c), on_front in zip(pts, front, strict=True):

@@ -3,6 +3,7 @@ summary. Nothing is run or stored until the grid, the counts and every sequence 
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 from collections.abc import Callable, Mapping, Sequence
@@ -12,8 +13,8 @@ from typing import Any
 
 from tuning.grid import Grid, Value
 from tuning.paper_table import check_style, style_latex, style_markdown
-from tuning.runner import Executor, JobOutcome, make_jobs, run_jobs_counted
-from tuning.store import ResultsStore
+from tuning.runner import Executor, JobOutcome, RunJob, make_jobs, run_jobs_counted
+from tuning.store import ResultsStore, RunRow
 from tuning.tables import CellSummary, render_csv, summarize, summary_json, tables_by_depth
 from vslam.errors import SequenceError, SettingsError
 from vslam.fileio import write_json_atomic
@@ -156,6 +157,16 @@ def write_tables(cells: Sequence[CellSummary], out: Path, style: str = "default"
     return [*files, md, csv_path]
 
 
+def _as_this_sweep_spells(rows: Sequence[RunRow], jobs: Sequence[RunJob]) -> list[RunRow]:
+    """Rows with the settings as this sweep's grid spells them (matched by settings hash): a
+    run resumed from an earlier sweep that wrote ``40.0`` or ``ThDepth`` joins this sweep's
+    cells under this sweep's names, not as a table or CSV column of its own."""
+    spelled = {j.key.settings_hash: j.settings_dict for j in jobs}
+    return [dataclasses.replace(r, settings=dict(spelled.get(r.key.settings_hash,
+                                                             r.settings)))
+            for r in rows]
+
+
 def run_sweep(
     config: SweepConfig,
     executor: Executor,
@@ -178,6 +189,7 @@ def run_sweep(
         counts = run_jobs_counted(jobs, store, executor, config.retry_failed, on_outcome)
         wanted = {j.key for j in jobs}
         rows = [r for r in store.rows() if r.key in wanted and r.status in ("ok", "failed")]
+    rows = _as_this_sweep_spells(rows, jobs)
     cells = summarize(rows)
     files = write_tables(cells, config.out, config.table_style)
     failed = sum(r.status == "failed" for r in rows)

@@ -12,7 +12,7 @@ import csv
 import io
 import math
 from collections import defaultdict
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -20,6 +20,7 @@ import numpy as np
 
 from tuning.ranking import Ranking, cell_stats, rank_cells, tied_cells
 from tuning.store import RunRow
+from vslam.errors import SettingsError
 
 __all__ = [
     "ALPHA",
@@ -28,9 +29,11 @@ __all__ = [
     "LEAD_HEADERS",
     "CellSummary",
     "Column",
+    "canonical_keys",
     "cell_name",
     "cells_from_summary",
     "column",
+    "depth_of",
     "footnote_lines",
     "format_cell",
     "latex_footnote",
@@ -106,8 +109,29 @@ class CellSummary:
         return self.n.get(key, self.runs - self.failed)
 
 
+def _slam_settings(settings: Mapping[str, Any]) -> Any | None:
+    """The SLAM's own reading of a cell (``Settings`` with aliases resolved, values typed), or
+    None when it refuses the cell; tables read depth and sort keys from it, so ``ThDepth: 40``,
+    ``Stereo.ThDepth: 40.0`` and an unset depth (the default 40) are one depth."""
+    from vslam.slam.settings import Settings, apply_overrides
+
+    try:
+        return apply_overrides(Settings(), [f"{k}={v}" for k, v in settings.items()])
+    except SettingsError:
+        return None
+
+
+def canonical_keys(settings: Mapping[str, Any]) -> dict[str, Any]:
+    """``settings`` with each alias (``ThDepth``) spelled as its ORB-SLAM3 key
+    (``Stereo.ThDepth``), so tables, CSV columns and footnotes name one key once."""
+    from vslam.slam.settings import ALIASES
+
+    return {ALIASES.get(str(k), str(k)): v for k, v in settings.items()}
+
+
 def summarize(rows: Sequence[RunRow]) -> list[CellSummary]:
-    """Group rows by (cell, sequence) and average the figures of the successful ones."""
+    """Group rows by (cell, sequence) and average the figures of the successful ones; the
+    cell's settings keys are canonical (aliases resolved)."""
     groups: dict[tuple[str, str], list[RunRow]] = defaultdict(list)
     for row in rows:
         groups[(row.key.settings_hash, row.key.sequence)].append(row)
@@ -127,7 +151,7 @@ def summarize(rows: Sequence[RunRow]) -> list[CellSummary]:
                 std[col.summary_key] = float(vals.std(ddof=1)) if vals.size > 1 else 0.0
                 n[col.summary_key] = int(vals.size)
         errors = tuple(r.error or "" for r in group if r.status == "failed")
-        out.append(CellSummary(dict(group[0].settings), h, seq, len(group),
+        out.append(CellSummary(canonical_keys(group[0].settings), h, seq, len(group),
                                sum(r.status == "failed" for r in group), mean, std, errors,
                                tuple(r.out_dir for r in ok if r.out_dir), n, _reference(ok)))
     return out
@@ -139,10 +163,25 @@ def _reference(ok: Sequence[RunRow]) -> str | None:
     return "/".join(kinds) or None
 
 
-def _sort_key(settings: dict[str, Any], seq: str) -> tuple[Any, ...]:
-    return (seq, float(settings.get("Stereo.ThDepth", 0)),
-            float(settings.get("ORBextractor.nFeatures", 0)),
-            float(settings.get("ORBextractor.iniThFAST", 0)), str(sorted(settings.items())))
+def _sort_key(settings: Mapping[str, Any], seq: str) -> tuple[Any, ...]:
+    """Table order: sequence, then depth, nFeatures, iniThFAST as the SLAM reads them (an
+    alias or another spelling of a value sorts with its equal); a cell the SLAM refuses
+    sorts last in its sequence."""
+    slam = _slam_settings(settings)
+    if slam is None:
+        return (seq, 1, 0.0, 0.0, 0.0, str(sorted(settings.items())))
+    return (seq, 0, float(slam.th_depth), float(slam.n_features), float(slam.ini_th_fast),
+            str(sorted(canonical_keys(settings).items())))
+
+
+def depth_of(settings: Mapping[str, Any]) -> str:
+    """A cell's depth cutoff as the tables name it: the SLAM's ``th_depth`` (alias, spelling
+    and default resolved) printed with ``:g`` (``40``, ``12.5``); ``default`` only for a
+    cell the SLAM refuses and that sets no depth."""
+    slam = _slam_settings(settings)
+    if slam is not None:
+        return f"{float(slam.th_depth):g}"
+    return str(canonical_keys(settings).get("Stereo.ThDepth", "default"))
 
 
 def summary_json(cells: Sequence[CellSummary]) -> dict[str, Any]:
@@ -181,11 +220,11 @@ def cells_from_summary(payload: dict[str, Any]) -> list[CellSummary]:
 
 
 def tables_by_depth(cells: Sequence[CellSummary]) -> dict[tuple[str, str], list[CellSummary]]:
-    """Split cells into one table per (sequence, ThDepth) as the paper does."""
+    """Split cells into one table per (sequence, ThDepth) as the paper does; the depth is the
+    one the runs used (:func:`depth_of`), whatever key or spelling the grid gave it."""
     out: dict[tuple[str, str], list[CellSummary]] = defaultdict(list)
     for c in cells:
-        depth = c.settings.get("Stereo.ThDepth", "default")
-        out[(c.sequence, str(depth))].append(c)
+        out[(c.sequence, depth_of(c.settings))].append(c)
     return dict(out)
 
 

@@ -181,9 +181,6 @@ def test_string_int_and_float_spellings_of_a_cell_resume_as_one_run(tmp_path: Pa
 
 
 # ------------------------------------------------------------------ one table per depth
-@pytest.mark.xfail(strict=True, reason="tables_by_depth reads only the key 'Stereo.ThDepth': "
-                   "a grid over the alias ThDepth puts depths 40 and 50 in one table titled "
-                   "'ThDepth default' and ranks them against each other")
 def test_a_grid_over_the_thdepth_alias_gives_one_table_per_depth(tmp_path: Path) -> None:
     """``ThDepth: [40, 50]`` is accepted by the grid validator; the runs are at depth 40 and
     50, so there must be a table for each (and none called 'default')."""
@@ -196,9 +193,6 @@ def test_a_grid_over_the_thdepth_alias_gives_one_table_per_depth(tmp_path: Path)
     assert sorted(d for _, d in tables_by_depth(cells)) == ["40", "50"]
 
 
-@pytest.mark.xfail(strict=True, reason="a resumed cell keeps the settings spelling of the sweep "
-                   "that ran it (40.0), so tables_by_depth splits one depth into '40' and "
-                   "'40.0' tables and each is ranked alone")
 def test_a_resumed_cell_stored_with_another_spelling_joins_its_depths_table(
         tmp_path: Path) -> None:
     """Sweep 1 stored nFeatures 1000 at ThDepth 40.0 (YAML ``40.0``); sweep 2 (ThDepth 40,
