@@ -39,6 +39,28 @@ def settings_hash(settings: Mapping[str, Value]) -> str:
                                                             settings.items()]))
 
 
+def _value_identity(value: Value) -> tuple[str, object]:
+    """What the SLAM reads a grid value as (it parses ``str(value).strip()`` as a number):
+    ``1000``, ``1000.0`` and ``"1e3"`` are one value; text that is no number stays text."""
+    if isinstance(value, bool):
+        return ("bool", value)
+    try:
+        return ("number", float(str(value).strip()))
+    except ValueError:
+        return ("text", str(value).strip())
+
+
+def _check_distinct(key: str, values: Sequence[Value]) -> None:
+    """Refuse an axis listing one value twice (after the SLAM's reading of it)."""
+    first: dict[tuple[str, object], Value] = {}
+    for v in values:
+        ident = _value_identity(v)
+        if ident in first:
+            same = "" if repr(first[ident]) == repr(v) else f" (as {first[ident]!r}: one value)"
+            raise SettingsError(f"grid axis {key!r} lists {v!r} twice{same}")
+        first[ident] = v
+
+
 @dataclass(frozen=True)
 class Grid:
     """A full-factorial grid: ordered axes ``(key, values)`` plus settings fixed for every cell."""
@@ -48,16 +70,32 @@ class Grid:
     name: str = "custom"
 
     def __post_init__(self) -> None:
-        seen: set[str] = set()
+        """Refuse an axis without values, one key set twice (also through an alias such as
+        ``ThDepth`` for ``Stereo.ThDepth``: the later would silently win, so distinct cells
+        would be one run) and an axis listing one value twice (``1000`` and ``1000.0`` are
+        one setting, so the grid would claim more cells than it runs)."""
+        from vslam.slam.settings import ALIASES
+
+        seen: dict[str, str] = {}  # canonical key -> the spelling that set it
         for key, values in self.axes:
             if not values:
                 raise SettingsError(f"grid axis {key!r} has no values")
-            if key in seen:
-                raise SettingsError(f"grid axis {key!r} appears twice")
-            seen.add(key)
+            canon = ALIASES.get(key, key)
+            if canon in seen:
+                same = "" if seen[canon] == key else f" (as {seen[canon]!r}: one setting)"
+                raise SettingsError(f"grid axis {key!r} appears twice{same}")
+            seen[canon] = key
+            _check_distinct(key, values)
+        fixed_seen: dict[str, str] = {}
         for key, _ in self.fixed:
-            if key in seen:
-                raise SettingsError(f"grid key {key!r} is both an axis and fixed")
+            canon = ALIASES.get(key, key)
+            if canon in seen:
+                same = "" if seen[canon] == key else f" (as axis {seen[canon]!r})"
+                raise SettingsError(f"grid key {key!r} is both an axis and fixed{same}")
+            if canon in fixed_seen:
+                raise SettingsError(f"grid key {key!r} is fixed twice (as "
+                                    f"{fixed_seen[canon]!r}: one setting)")
+            fixed_seen[canon] = key
 
     @property
     def keys(self) -> list[str]:

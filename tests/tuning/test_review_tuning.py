@@ -146,8 +146,6 @@ def test_a_range_with_an_unknown_option_is_refused(tmp_path: Path) -> None:
         load_grid(str(f))
 
 
-@pytest.mark.xfail(strict=True, reason="Grid checks repeated keys by spelling only: the alias "
-                   "ThDepth and Stereo.ThDepth set one key, so distinct cells collapse")
 def test_two_axes_setting_one_key_through_an_alias_are_refused() -> None:
     """``ThDepth`` is an alias of ``Stereo.ThDepth`` (the SLAM's own table): two axes over it
     give cells whose settings are the same (2 cells, 1 distinct run here)."""
@@ -157,8 +155,6 @@ def test_two_axes_setting_one_key_through_an_alias_are_refused() -> None:
         Grid((("ThDepth", (40, 50)), (DEPTH, (40,))))
 
 
-@pytest.mark.xfail(strict=True, reason="an axis may list one value twice (1000 and 1000.0): "
-                   "the grid claims 2 cells, the sweep runs and tables 1")
 def test_an_axis_listing_one_value_twice_is_refused() -> None:
     """1000 and 1000.0 are the same SLAM setting (same settings hash)."""
     assert settings_hash({NF: 1000}) == settings_hash({NF: 1000.0})
