@@ -179,11 +179,64 @@ def _bound(path: Path, key: str, name: str, value: Any) -> float:
     return num
 
 
+class _DuplicateKey(yaml.YAMLError):
+    """A mapping in the grid file lists one key twice (PyYAML would keep the last)."""
+
+    def __init__(self, key: object, line: int) -> None:
+        super().__init__(f"key {key!r} listed twice")
+        self.key = key
+        self.line = line
+
+
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """``yaml.SafeLoader`` refusing a mapping that lists one key twice: a copy-pasted axis
+    would otherwise run only the second list, silently."""
+
+    def construct_mapping(self, node: yaml.MappingNode, deep: bool = False) -> dict[Any, Any]:
+        seen: set[object] = set()
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=True)
+            try:
+                duplicate = key in seen
+            except TypeError:  # an unhashable key: SafeLoader refuses it itself
+                break
+            if duplicate:
+                raise _DuplicateKey(key, key_node.start_mark.line + 1)
+            seen.add(key)
+        return super().construct_mapping(node, deep=deep)
+
+
+#: The options a search range reads; any other (``step``, ``log``, ``integer``) is refused.
+RANGE_OPTIONS = ("low", "high", "int")
+
+
+def _range(path: Path, key: str, values: dict[Any, Any]) -> tuple[str, float, float, bool]:
+    """A ``{low: L, high: H[, int: true]}`` range; a missing bound, an option it does not
+    read (it would change what was asked for unseen) or a non-bool ``int`` is refused."""
+    unknown = [str(o) for o in values if o not in RANGE_OPTIONS]
+    if unknown:
+        raise SettingsError(f"{path}: range for {key!r}: unknown option {unknown[0]!r} "
+                            f"(expected only {', '.join(RANGE_OPTIONS)})")
+    if "low" not in values or "high" not in values:
+        raise SettingsError(f"{path}: range for {key!r} needs 'low' and 'high'")
+    low, high = (_bound(path, key, name, values[name]) for name in ("low", "high"))
+    if not low < high:
+        raise SettingsError(f"{path}: range for {key!r} needs low < high")
+    is_int = values.get("int", False)
+    if not isinstance(is_int, bool):
+        raise SettingsError(f"{path}: range for {key!r}: int must be true or false, "
+                            f"got {is_int!r}")
+    return (str(key), low, high, is_int)
+
+
 def load_grid(spec: str) -> Grid | SearchSpace:
     """``paper`` or a YAML file: ``{grid: {KEY: [values…]}, fixed: {KEY: value}}``.
 
     A top-level mapping of keys to lists is accepted as a plain grid. A key whose value is
     ``{low: L, high: H[, int: true]}`` makes the file a search space for ``--search optuna``.
+    Whatever would be silently dropped is refused naming it: a key listed twice, a top-level
+    key beside ``grid:``/``fixed:`` (a mis-indented setting, a ``fixd:`` typo), a range
+    option other than low/high/int.
     """
     if spec == "paper":
         return PAPER_GRID
@@ -197,11 +250,19 @@ def load_grid(spec: str) -> Grid | SearchSpace:
     except UnicodeDecodeError:
         raise SettingsError(f"{path}: not a UTF-8 text file; expected a YAML grid file") from None
     try:
-        doc = yaml.safe_load(text)
+        doc = yaml.load(text, Loader=_UniqueKeyLoader)  # a SafeLoader: no arbitrary objects
+    except _DuplicateKey as err:
+        raise SettingsError(f"{path}: line {err.line}: key {err.key!r} listed twice; list "
+                            f"each key once") from None
     except (yaml.YAMLError, RecursionError) as err:
         raise SettingsError(f"{path}: not valid YAML ({err.__class__.__name__})") from err
     if not isinstance(doc, dict) or not doc:
         raise SettingsError(f"{path}: expected a mapping of settings keys to value lists")
+    if "grid" in doc or "fixed" in doc:
+        stray = [k for k in doc if k not in ("grid", "fixed")]
+        if stray:
+            raise SettingsError(f"{path}: top-level key {stray[0]!r} beside 'grid:'/'fixed:'; "
+                                f"put it under grid: (an axis) or fixed: (one value)")
     axes_doc = doc.get("grid", doc if "fixed" not in doc else {})
     fixed_doc = doc.get("fixed", {}) or {}
     if not isinstance(axes_doc, dict) or not isinstance(fixed_doc, dict):
@@ -213,12 +274,7 @@ def load_grid(spec: str) -> Grid | SearchSpace:
         if key in ("grid", "fixed"):
             continue
         if isinstance(values, dict):
-            if "low" not in values or "high" not in values:
-                raise SettingsError(f"{path}: range for {key!r} needs 'low' and 'high'")
-            low, high = (_bound(path, key, name, values[name]) for name in ("low", "high"))
-            if not low < high:
-                raise SettingsError(f"{path}: range for {key!r} needs low < high")
-            ranges.append((str(key), low, high, bool(values.get("int", False))))
+            ranges.append(_range(path, key, values))
         elif isinstance(values, Sequence) and not isinstance(values, str):
             axes.append((str(key), tuple(_scalar(path, key, v) for v in values)))
         else:

@@ -112,21 +112,18 @@ def test_search_range_beyond_the_slams_limits_is_refused_before_any_run(tmp_path
 
 
 # ------------------------------------------------------------------ grid files
-@pytest.mark.xfail(strict=True, reason="load_grid ignores every top-level key beside 'grid:' "
-                   "other than 'fixed' (a mis-indented axis or a 'fixd:' typo is dropped)")
 def test_a_stray_top_level_key_beside_grid_is_refused(tmp_path: Path) -> None:
     """``Stereo.ThDepth: 50`` written beside ``grid:`` (meant under ``fixed:``) would leave
     every run at the default 40; it must be refused naming the key, not ignored."""
     f = tmp_path / "g.yaml"
     f.write_text(f"grid:\n  {NF}: [1000, 2000]\n{DEPTH}: 50\n")
-    grid = load_grid(str(f))  # today: a grid whose cells lack the key
-    assert isinstance(grid, Grid) and all(DEPTH not in c for c in grid.cells())
     with pytest.raises(SettingsError, match=re.escape(DEPTH)):
+        load_grid(str(f))
+    f.write_text(f"grid:\n  {NF}: [1000, 2000]\nfixd:\n  {DEPTH}: 50\n")
+    with pytest.raises(SettingsError, match="fixd"):
         load_grid(str(f))
 
 
-@pytest.mark.xfail(strict=True, reason="PyYAML keeps the last of two equal keys: a grid file "
-                   "listing an axis twice silently loses the first list")
 def test_a_key_listed_twice_in_a_grid_file_is_refused(tmp_path: Path) -> None:
     """Two ``nFeatures`` lines (a copy-paste) would run only the second's values."""
     f = tmp_path / "g.yaml"
@@ -135,8 +132,6 @@ def test_a_key_listed_twice_in_a_grid_file_is_refused(tmp_path: Path) -> None:
         load_grid(str(f))
 
 
-@pytest.mark.xfail(strict=True, reason="a range's unknown options (step, log, integer) are "
-                   "silently ignored")
 def test_a_range_with_an_unknown_option_is_refused(tmp_path: Path) -> None:
     """``{low, high, step: 500}`` or ``integer: true`` (for ``int: true``) change what the
     user asked for; only low, high and int are read, so the rest must be refused."""
