@@ -273,14 +273,40 @@ def column(summary_key: str) -> Column:
 
 def reps_differ(cells: Sequence[CellSummary],
                 columns: Sequence[Column] = COLUMNS) -> frozenset[str]:
-    """Summary keys whose cells (those with a value) rest on different repetition counts:
-    the tables show ``(n=k)`` there, so a single run is not read as a mean."""
+    """Summary keys where a figure does not rest on every run its cell made: the cells (those
+    with a value) rest on different repetition counts, or some cell's count is below its runs
+    (failed repetitions, runs without the figure). The tables show ``(n=k)`` there, so a
+    single run is not read as a mean and a mean of 2 is not read as one of 3, even when every
+    cell lost the same number."""
     out = set()
     for col in columns:
         counts = {c.count(col.summary_key) for c in cells} - {0}
-        if len(counts) > 1:
+        short = any(0 < c.count(col.summary_key) < c.runs for c in cells)
+        if len(counts) > 1 or short:
             out.add(col.summary_key)
     return frozenset(out)
+
+
+def _shortfall_line(cells: Sequence[CellSummary], columns: Sequence[Column]) -> str | None:
+    """Which runs are not behind the figures: each cell's failed repetitions and, per column
+    some cell has, the successful runs that lack the figure (a column no run has, such as
+    exact truth on real data, is not listed)."""
+    measured = [col for col in columns if any(c.count(col.summary_key) for c in cells)]
+    parts = []
+    for c in cells:
+        bits = [f"{c.failed} of {c.runs} failed"] if c.failed else []
+        ok = c.runs - c.failed
+        lacking: dict[int, list[str]] = defaultdict(list)
+        for col in measured:
+            if ok > 0 and c.count(col.summary_key) < ok:
+                lacking[ok - c.count(col.summary_key)].append(col.header)
+        bits += [f"{'/'.join(heads)} missing in {k} of {ok} successful"
+                 for k, heads in sorted(lacking.items())]
+        if bits:
+            parts.append(f"{cell_name(c, cells)}: {', '.join(bits)}")
+    if not parts:
+        return None
+    return "Runs not in the figures: " + "; ".join(parts) + "."
 
 
 def row_texts(c: CellSummary, columns: Sequence[Column] = COLUMNS,
@@ -359,10 +385,12 @@ def _verdict_line(cells: Sequence[CellSummary], col: Column, rank: Ranking) -> s
 
 def footnote_lines(cells: Sequence[CellSummary], columns: Sequence[Column] = COLUMNS,
                    ranks: dict[str, Ranking] | None = None) -> list[str]:
-    """The table's footnote: what a cell shows, the test behind a best mark, the reference
-    and one verdict line per ranked column."""
+    """The table's footnote: what a cell shows, the test behind a best mark, the reference,
+    the failed repetitions and runs without a figure (if any), and one verdict line per
+    ranked column."""
     ranks = rank_columns(cells, columns) if ranks is None else ranks
-    n_note = "; (n=k) where the cells' repetitions differ" if reps_differ(cells, columns) else ""
+    n_note = ("; (n=k): the runs behind a figure, where the cells' counts differ or fall "
+              "short of the runs made" if reps_differ(cells, columns) else "")
     lines = [f"Cells: mean ± std over repetitions (one run: the value){n_note}.",
              f"Best (marked) only when it beats the runner-up by Welch's t-test "
              f"(scipy.stats.ttest_ind, equal_var=False), one-sided, p < {ALPHA:g}; "
@@ -370,6 +398,9 @@ def footnote_lines(cells: Sequence[CellSummary], columns: Sequence[Column] = COL
     ref = _reference_note(cells, columns)
     if ref:
         lines.append(ref)
+    shortfall = _shortfall_line(cells, columns)
+    if shortfall:
+        lines.append(shortfall)
     if len(cells) < 2:
         lines.append("One cell: nothing to rank.")
     by_key = {col.summary_key: col for col in columns}

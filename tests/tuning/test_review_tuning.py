@@ -196,8 +196,6 @@ def test_a_resumed_cell_stored_with_another_spelling_joins_its_depths_table(
 
 
 # ------------------------------------------------------------------ what a figure rests on
-@pytest.mark.xfail(strict=True, reason="tables say nothing of failed repetitions when every cell "
-                   "lost the same number: 'mean ± std over repetitions' then rests on 2 of 3")
 def test_a_table_says_when_its_cells_rest_on_fewer_runs_than_were_made() -> None:
     """Two cells of three runs each, one failed in each: each figure is the mean of 2 runs
     (hand: 10 and 12 → 11.0 ± 1.4); the table or its footnote must say 2 of 3 / failed."""
@@ -211,9 +209,6 @@ def test_a_table_says_when_its_cells_rest_on_fewer_runs_than_were_made() -> None
     assert "n=2" in md or "fail" in md.lower(), md
 
 
-@pytest.mark.xfail(strict=True, reason="runs without a figure (APE None: tracking lost) are "
-                   "dropped from the mean and n is shown only when cells differ in n, so equal "
-                   "drops in every cell are invisible")
 def test_a_table_says_when_runs_lack_the_figure() -> None:
     """Three ok runs per cell, one with no APE in each: the APE columns are means of 2 runs
     while the cells show runs = 3 and failed = 0, so the table must print n = 2."""
@@ -315,3 +310,15 @@ def test_a_search_reports_its_trials_when_some_sampled_cells_are_refused(
     assert refused, "no draw was refused: the test cannot fail"
     assert res.cells and len(res.cells) == len(ex.jobs)
     assert all(c.settings["ORBextractor.minThFAST"] <= c.settings[FAST] for c in res.cells)
+
+
+def test_the_footnote_counts_the_failed_runs_and_the_runs_without_a_figure() -> None:
+    """nFeat 1000: 4 runs, 1 failed, 1 of the 3 successful without APE; nFeat 2000: all 3
+    with every figure. The footnote names the shortfall of the first cell only."""
+    rows = _rows(_cell(1000), [10.0, 12.0, None], failed=1) + _rows(_cell(2000),
+                                                                     [20.0, 22.0, 23.0])
+    lines = footnote_lines(summarize(rows))
+    assert ("Runs not in the figures: nFeat 1000: 1 of 4 failed, APE KF (mm)/APE Odom. (mm) "
+            "missing in 1 of 3 successful.") in lines
+    full = summarize(_rows(_cell(1000), [10.0, 12.0]) + _rows(_cell(2000), [20.0, 22.0]))
+    assert not any(ln.startswith("Runs not in the figures") for ln in footnote_lines(full))
