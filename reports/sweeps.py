@@ -34,6 +34,7 @@ from tuning.tables import (
     row_texts,
     tables_by_depth,
 )
+from vslam.errors import SweepError
 
 __all__ = ["SweepSection", "sweep_section"]
 
@@ -93,7 +94,7 @@ def best_summary(sweep: Path, seq: str, cells: Sequence[CellSummary]) -> dict[st
     cell = pick.cell if pick is not None else None
     detail = ""
     if cell is not None:
-        n = cell.runs - cell.failed
+        n = cell.count(key)  # the runs behind this figure, not every successful run
         detail = (f"{cell_label(cell.settings)}: {format_cell(cell, column(key))} mm over {n} "
                   f"repetition{'s' if n != 1 else ''}")
         if rank.tie and rank.runner_up is not None:
@@ -147,7 +148,11 @@ def sweep_section(sweeps: Sequence[Path], fig_dir: Path, missing: list[str],
         if payload is None:
             missing.append(f"{sweep / 'summary.json'}: not a readable sweep summary")
             continue
-        cells = cells_from_summary(payload)
+        try:
+            cells = cells_from_summary(payload, str(sweep / "summary.json"))
+        except SweepError as err:  # listed as missing like an unreadable one: the report
+            missing.append(str(err))  # goes on with the other sources
+            continue
         for (seq, depth), group in sorted(tables_by_depth(cells).items()):
             sec.tables.append(sweep_table(group, f"{seq} — ThDepth {depth}"))
         by_seq: dict[str, list[CellSummary]] = {}

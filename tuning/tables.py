@@ -20,7 +20,7 @@ import numpy as np
 
 from tuning.ranking import Ranking, cell_stats, rank_cells, tied_cells
 from tuning.store import RunRow
-from vslam.errors import SettingsError
+from vslam.errors import SettingsError, SweepError
 
 __all__ = [
     "ALPHA",
@@ -148,7 +148,8 @@ def summarize(rows: Sequence[RunRow]) -> list[CellSummary]:
             vals = vals[np.isfinite(vals)]
             if vals.size:
                 mean[col.summary_key] = float(vals.mean())
-                std[col.summary_key] = float(vals.std(ddof=1)) if vals.size > 1 else 0.0
+                # one run has no spread (0/0), not a spread of zero: NaN, JSON null, CSV blank
+                std[col.summary_key] = float(vals.std(ddof=1)) if vals.size > 1 else math.nan
                 n[col.summary_key] = int(vals.size)
         errors = tuple(r.error or "" for r in group if r.status == "failed")
         out.append(CellSummary(canonical_keys(group[0].settings), h, seq, len(group),
@@ -193,7 +194,7 @@ def summary_json(cells: Sequence[CellSummary]) -> dict[str, Any]:
         for col in COLUMNS:
             v = c.mean.get(col.summary_key)
             item[col.summary_key] = v
-        item["std"] = dict(c.std)
+        item["std"] = {k: (v if math.isfinite(v) else None) for k, v in c.std.items()}
         item["n"] = {k: c.count(k) for k in c.mean}
         item["reference"] = c.reference
         item["errors"] = list(c.errors)
@@ -202,21 +203,79 @@ def summary_json(cells: Sequence[CellSummary]) -> dict[str, Any]:
     return {"cells": items}
 
 
-def cells_from_summary(payload: dict[str, Any]) -> list[CellSummary]:
-    """Rebuild cell summaries from a ``summary.json`` payload (for reports)."""
+def _number(where: str, value: Any) -> float:
+    """A finite JSON number of a summary (not a bool, text or non-finite value)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)) \
+            or not math.isfinite(value):
+        raise SweepError(f"{where}: expected a finite number, got {value!r}")
+    return float(value)
+
+
+def _count(where: str, value: Any) -> int:
+    """A whole number >= 0 of a summary."""
+    if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+        raise SweepError(f"{where}: expected a whole number >= 0, got {value!r}")
+    return value
+
+
+def _texts(where: str, value: Any) -> tuple[str, ...]:
+    """A list of strings of a summary (absent: empty)."""
+    if value is None:
+        return ()
+    if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
+        raise SweepError(f"{where}: expected a list of strings, got {value!r}")
+    return tuple(value)
+
+
+def _cell_from_item(where: str, item: Any) -> CellSummary:
+    """One ``summary.json`` cell, every field checked (see :func:`cells_from_summary`)."""
     from tuning.grid import settings_hash
 
-    out = []
-    for item in payload.get("cells", []):
-        mean = {col.summary_key: float(item[col.summary_key]) for col in COLUMNS
-                if item.get(col.summary_key) is not None}
-        out.append(CellSummary(dict(item["settings"]), settings_hash(item["settings"]),
-                               str(item["sequence"]), int(item["runs"]), int(item["failed"]),
-                               mean, {k: float(v) for k, v in item.get("std", {}).items()},
-                               tuple(item.get("errors", [])), tuple(item.get("run_dirs", [])),
-                               {k: int(v) for k, v in item.get("n", {}).items()},
-                               item.get("reference")))
-    return out
+    if not isinstance(item, dict):
+        raise SweepError(f"{where}: expected an object, got {type(item).__name__}")
+    for name in ("settings", "sequence", "runs", "failed"):
+        if name not in item:
+            raise SweepError(f"{where}: missing {name!r}")
+    settings, seq = item["settings"], item["sequence"]
+    if not isinstance(settings, dict):
+        raise SweepError(f"{where}: 'settings' must be an object, got {settings!r}")
+    if not isinstance(seq, str):
+        raise SweepError(f"{where}: 'sequence' must be a string, got {seq!r}")
+    runs, failed = _count(f"{where}: 'runs'", item["runs"]), _count(f"{where}: 'failed'",
+                                                                    item["failed"])
+    if failed > runs:
+        raise SweepError(f"{where}: 'failed' ({failed}) exceeds 'runs' ({runs})")
+    try:
+        h = settings_hash(settings)
+    except SettingsError as err:
+        raise SweepError(f"{where}: settings: {err}") from None
+    mean = {col.summary_key: _number(f"{where}: {col.summary_key!r}", item[col.summary_key])
+            for col in COLUMNS if item.get(col.summary_key) is not None}
+    std_doc, n_doc = item.get("std") or {}, item.get("n") or {}
+    if not isinstance(std_doc, dict) or not isinstance(n_doc, dict):
+        raise SweepError(f"{where}: 'std' and 'n' must be objects")
+    std = {str(k): math.nan if v is None else _number(f"{where}: std {k!r}", v)
+           for k, v in std_doc.items()}
+    n = {str(k): _count(f"{where}: n {k!r}", v) for k, v in n_doc.items()}
+    ref = item.get("reference")
+    if ref is not None and not isinstance(ref, str):
+        raise SweepError(f"{where}: 'reference' must be a string or null, got {ref!r}")
+    return CellSummary(canonical_keys(settings), h, seq, runs, failed, mean, std,
+                       _texts(f"{where}: 'errors'", item.get("errors")),
+                       _texts(f"{where}: 'run_dirs'", item.get("run_dirs")), n, ref)
+
+
+def cells_from_summary(payload: Any, source: str = "summary.json") -> list[CellSummary]:
+    """Rebuild cell summaries from a ``summary.json`` payload (for reports).
+
+    A hand-edited or foreign file is refused with :class:`SweepError` naming ``source``, the
+    cell and the field (a missing count, a figure that is text, settings the SLAM refuses),
+    so no figure is read from it half-way and nothing ends in a traceback.
+    """
+    if not isinstance(payload, dict) or not isinstance(payload.get("cells", []), list):
+        raise SweepError(f"{source}: expected an object with a 'cells' list")
+    return [_cell_from_item(f"{source}: cell {i}", item)
+            for i, item in enumerate(payload.get("cells", []))]
 
 
 def tables_by_depth(cells: Sequence[CellSummary]) -> dict[tuple[str, str], list[CellSummary]]:
@@ -235,9 +294,9 @@ def format_cell(c: CellSummary, col: Column, show_n: bool = False) -> str:
     m = c.get(col.summary_key)
     if not math.isfinite(m):
         return "–" if c.failed < c.runs else "failed"
-    s = c.std.get(col.summary_key, 0.0)
+    s = c.std.get(col.summary_key, math.nan)
     k = c.count(col.summary_key)
-    if col.summary_key == "loops_closed" and float(m).is_integer() and s == 0.0:
+    if col.summary_key == "loops_closed" and float(m).is_integer() and (k <= 1 or s == 0.0):
         txt = f"{int(m)}"
     else:
         txt = f"{m:.{col.digits}f}"
@@ -424,7 +483,8 @@ def render_markdown(cells: Sequence[CellSummary], title: str = "",
 
 
 def render_csv(cells: Sequence[CellSummary]) -> str:
-    """Flat CSV: sequence, every setting, runs, failed, and mean/std of each figure."""
+    """Flat CSV: sequence, every setting, runs, failed, and mean/std of each figure (std
+    blank where one run has none: a 0 would read as an exact figure)."""
     keys = sorted({k for c in cells for k in c.settings})
     buf = io.StringIO()
     w = csv.writer(buf)
@@ -437,7 +497,8 @@ def render_csv(cells: Sequence[CellSummary]) -> str:
         for col in COLUMNS:
             m = c.mean.get(col.summary_key)
             s = c.std.get(col.summary_key)
-            row += ["" if m is None else f"{m:.6g}", "" if s is None else f"{s:.6g}"]
+            row += ["" if m is None else f"{m:.6g}",
+                    "" if s is None or not math.isfinite(s) else f"{s:.6g}"]
         w.writerow(row)
     return buf.getvalue()
 

@@ -218,8 +218,6 @@ def test_a_table_says_when_runs_lack_the_figure() -> None:
     assert "(n=2)" in _table(render_markdown(cells))
 
 
-@pytest.mark.xfail(strict=True, reason="reports.sweeps.best_summary says 'over N repetitions' "
-                   "with N = runs - failed, not the runs behind the figure")
 def test_report_summary_counts_the_repetitions_behind_the_best_figure() -> None:
     """The best cell's APE odom 5.0 mm is the mean of 2 runs (a third has no APE); the report's
     summary line must not say it is over 3 repetitions."""
@@ -230,8 +228,6 @@ def test_report_summary_counts_the_repetitions_behind_the_best_figure() -> None:
     assert "over 2 repetitions" in line["detail"], line["detail"]
 
 
-@pytest.mark.xfail(strict=True, reason="summarize stores std 0.0 for a single run and the CSV "
-                   "(which has no n column) prints it as 0: a spread of zero, not none")
 def test_csv_does_not_print_a_zero_std_for_a_single_run() -> None:
     """The sample std (ddof 1) of one value is 0/0, undefined; a CSV reader who re-tests the
     cells would take '0' as an exact figure."""
@@ -271,9 +267,6 @@ def test_a_best_mark_needs_separation_from_every_other_cell() -> None:
 
 
 # ------------------------------------------------------------------ vslam report
-@pytest.mark.xfail(strict=True, reason="vslam report: a summary.json cell lacking 'runs' or with "
-                   "a non-numeric figure raises KeyError/ValueError (traceback); an unknown "
-                   "settings key errors without naming the file")
 @pytest.mark.parametrize("cell", [
     '{"settings": {}, "sequence": "a"}',
     '{"settings": {"ORBextractor.nFeatures": 1000}, "sequence": "a", "runs": 1, '
@@ -322,3 +315,18 @@ def test_the_footnote_counts_the_failed_runs_and_the_runs_without_a_figure() -> 
             "missing in 1 of 3 successful.") in lines
     full = summarize(_rows(_cell(1000), [10.0, 12.0]) + _rows(_cell(2000), [20.0, 22.0]))
     assert not any(ln.startswith("Runs not in the figures") for ln in footnote_lines(full))
+
+
+def test_summary_json_writes_a_single_runs_std_as_null_and_reads_it_back() -> None:
+    """One run: std is null in summary.json (no spread, not 0), NaN when read back."""
+    import json
+    import math
+
+    from tuning.tables import cells_from_summary, summary_json
+
+    cells = summarize(_rows(_cell(1000), [7.0]) + _rows(_cell(2000), [9.0, 11.0]))
+    doc = json.loads(json.dumps(summary_json(cells), allow_nan=False))
+    assert doc["cells"][0]["std"]["ape_kf_mm"] is None
+    assert doc["cells"][1]["std"]["ape_kf_mm"] == pytest.approx(np.std([9.0, 11.0], ddof=1))
+    back = cells_from_summary(doc)
+    assert math.isnan(back[0].std["ape_kf_mm"]) and back[0].get("ape_kf_mm") == 7.0
