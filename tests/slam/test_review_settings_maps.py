@@ -248,9 +248,6 @@ def _gap(a: Trajectory, b: Trajectory) -> float:
     return float(np.linalg.norm(a.positions - b.positions, axis=1).max())
 
 
-@pytest.mark.xfail(strict=True, reason="run_map applies the map file's INS origin (recorded "
-                   "in recording A's ENU, origin = A's first fix) to recording B's INS (ENU at "
-                   "B's first fix): B's ins.tum and unaligned INS APE are off by metres")
 def test_the_ins_of_another_recording_is_not_placed_in_the_maps_frame_by_its_own_origin(
         bags: dict[str, Any]) -> None:
     """The map is recording A's (its frame: A's first camera, as a mapping run makes it). A
@@ -324,3 +321,19 @@ def test_run_json_settings_hash_is_the_sweep_rows(bag_run: tuple[Any, dict[str, 
     assert rec["settings"]["ORBextractor.nFeatures"] == 1000
     assert slam.map_settings_hash() == cell_hash({})  # the map file's agrees with the sweep's
     assert rec["settings_hash"] == cell_hash({})
+
+
+def test_a_loaded_maps_ins_origin_is_used_only_on_its_own_recording(tmp_path: Path) -> None:
+    """The same recording (however its path is spelled) keeps the file's INS origins; another
+    recording, an unknown one or a file that records none drops them, saying why."""
+    from vslam.slam.run_map import foreign_ins_reason
+
+    site = tmp_path / "site"
+    site.mkdir()
+    meta = SimpleNamespace(extra={"sequence": f"euroc:{site}"})
+    assert foreign_ins_reason(meta, f"euroc:{site}") is None
+    assert foreign_ins_reason(meta, f"euroc:{tmp_path}/./site") is None
+    assert foreign_ins_reason(None, "euroc:x") is None
+    assert "euroc:other" in str(foreign_ins_reason(meta, "euroc:other"))
+    assert foreign_ins_reason(meta, None) is not None
+    assert foreign_ins_reason(SimpleNamespace(extra={}), f"euroc:{site}") is not None

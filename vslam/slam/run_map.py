@@ -8,6 +8,11 @@ active map's frame, so ``--align none`` APE means something for a run that reloc
 loaded map: its poses come out in that map's frame, not in its own first camera's. Without an
 origin for the active map the truth stays in the sequence's frame and a warning says
 unaligned figures mean nothing.
+
+The truth of two recordings of one site shares the site's world, but a bag's INS is ENU from
+its own first fix: a loaded map's INS origins are used only when the run is on the recording
+the map was built on (the file's ``extra["sequence"]``); otherwise the INS stays in the
+sequence's frame, with a warning, and no unaligned INS figure is given.
 """
 
 from __future__ import annotations
@@ -95,13 +100,49 @@ def _root(mp: Map) -> Any:
     return mp.keyframes[min(mp.keyframes)]
 
 
+def _recording(uri: str) -> tuple[str, ...]:
+    """What identifies a recording in a sequence URI: scheme, location (a path resolved),
+    fragment and options; the URI as written when it does not parse."""
+    from vslam.io.sequences import parse_uri
+
+    try:
+        spec = parse_uri(uri)
+    except VslamError:
+        return (uri.strip(),)
+    path = spec.path()
+    where = str(path.resolve()) if path.exists() else spec.location
+    return (spec.scheme, where, spec.fragment, *sorted(f"{k}={v}" for k, v in spec.params.items()))
+
+
+def foreign_ins_reason(loaded: MapMeta | None, uri: str | None) -> str | None:
+    """Why a loaded map's INS origins do not apply to this run's INS (None: they do, or
+    nothing is loaded): the map was built on another recording, or its file or this run does
+    not say which recording it is. A bag's INS is ENU from its own first fix, so another
+    recording's INS origin places this one's by metres wrong."""
+    if loaded is None:
+        return None
+    built_on = loaded.extra.get("sequence")
+    if not isinstance(built_on, str) or not built_on:
+        return "the map file does not record the recording it was built on"
+    if uri is None:
+        return f"the map was built on {built_on} and this run's recording is not known"
+    if _recording(built_on) != _recording(uri):
+        return (f"the map was built on {built_on}, this run is on {uri} (each recording's INS "
+                "is in its own frame)")
+    return None
+
+
 def _root_poses(
-    slam: Slam, refs: dict[str, Trajectory | None], loaded: MapMeta | None
+    slam: Slam, refs: dict[str, Trajectory | None], loaded: MapMeta | None,
+    foreign_ins: bool = False,
 ) -> dict[str, dict[str, Any]]:
     """Per reference, per map id: the root keyframe's id and its reference pose (``root``,
     ``T_ref_root``). Loaded maps keep the file's (their keyframe stamps belong to another
-    run); this run's maps take the reference sample at their root keyframe's stamp."""
+    run), but not the file's INS ones when ``foreign_ins`` (another recording's INS frame);
+    this run's maps take the reference sample at their root keyframe's stamp."""
     known = dict(loaded.extra.get("roots", {})) if loaded is not None else {}
+    if foreign_ins:
+        known.pop("ins", None)
     loaded_ids = {str(k) for k in slam.loaded_map_ids}
     out: dict[str, dict[str, Any]] = {}
     for name in REFERENCES:
@@ -140,6 +181,8 @@ class MapPlacement:
     #: The error saving the map (raised after run.json is written), None when saved or not asked.
     save_error: VslamError | None = None
     record: dict[str, Any] = field(default_factory=dict)
+    #: Why the loaded map's INS origins were not used (None: used, or none loaded).
+    ins_dropped: str | None = None
 
     @classmethod
     def of(
@@ -149,12 +192,21 @@ class MapPlacement:
         loaded: MapMeta | None,
         gt: Trajectory | None,
         ins: Trajectory | None,
+        uri: str | None = None,
     ) -> MapPlacement | None:
-        """The placement of a run that loads or saves a map (None: it does neither)."""
+        """The placement of a run on recording ``uri`` that loads or saves a map (None: it
+        does neither). A loaded map's INS origins are dropped, with a warning, unless the map
+        was built on this recording (:func:`foreign_ins_reason`)."""
         if not opts.used:
             return None
-        roots = _root_poses(slam, {"truth": gt, "ins": ins}, loaded)
-        return cls(opts, loaded, roots, slam.map)
+        file_ins = dict(loaded.extra.get("roots", {})).get("ins") if loaded is not None else None
+        # only when the file has INS origins this run's INS would be placed by
+        reason = foreign_ins_reason(loaded, uri) if ins is not None and file_ins else None
+        if reason is not None:
+            log.warning("the loaded map's INS origins are not used: %s; the INS is left in "
+                        "the sequence's frame and no unaligned INS figure is given", reason)
+        roots = _root_poses(slam, {"truth": gt, "ins": ins}, loaded, reason is not None)
+        return cls(opts, loaded, roots, slam.map, ins_dropped=reason)
 
     @classmethod
     def place(
@@ -168,7 +220,7 @@ class MapPlacement:
     ) -> tuple[MapPlacement | None, Trajectory | None, Trajectory | None]:
         """(placement, truth, INS) after a run: with a map file, truth and INS in the active
         map's frame and the map saved (an error kept for later); else (None, gt, ins)."""
-        place = None if opts is None else cls.of(slam, opts, loaded, gt, ins)
+        place = None if opts is None else cls.of(slam, opts, loaded, gt, ins, uri)
         if place is None:
             return None, gt, ins
         gt_map, ins_map = place.in_map(gt, "truth"), place.in_map(ins, "ins")
@@ -181,6 +233,8 @@ class MapPlacement:
         if traj is None:
             return None
         T = self._origin(name)
+        if T is None and name == "ins" and self.ins_dropped is not None:
+            return traj  # warned when placed, with the reason
         if T is None:
             log.warning("map %d has no %s origin: %s written in the sequence's frame, so APE "
                         "without alignment means nothing", self.active.map_id, name, name)
@@ -234,11 +288,19 @@ class MapPlacement:
         pairs = [("", scored, "ins" if use_ins else "truth")]
         if use_ins:
             pairs.append(("_truth", gt, "truth"))
+        if self.ins_dropped is not None:
+            out["ins_frame_reason"] = self.ins_dropped
         for suffix, ref, name in pairs:
             if ref is None or self.frame_name(name) == "sequence":
+                if ref is not None and name == "ins" and self.ins_dropped is not None:
+                    out.update({f"{k}{suffix}": None for k in _UNALIGNED_KEYS})
                 continue
             out.update({f"{k}{suffix}": v for k, v in _unaligned(ref, online, kfs).items()})
         return out
+
+
+#: run.json's APE figures without alignment (in the map's frame).
+_UNALIGNED_KEYS = ("ape_odom_rmse_noalign", "ape_kf_rmse_noalign")
 
 
 def _unaligned(ref: Trajectory, online: Trajectory, kfs: Trajectory) -> dict[str, float | None]:
@@ -246,7 +308,7 @@ def _unaligned(ref: Trajectory, online: Trajectory, kfs: Trajectory) -> dict[str
     from vslam.metrics import ape
 
     out: dict[str, float | None] = {}
-    for key, est in (("ape_odom_rmse_noalign", online), ("ape_kf_rmse_noalign", kfs)):
+    for key, est in zip(_UNALIGNED_KEYS, (online, kfs), strict=True):
         if not len(est):  # e.g. no keyframe in a localisation run
             out[key] = None
             continue
