@@ -162,9 +162,6 @@ def test_every_setting_changes_the_hash_and_the_file_path_does_not(tmp_path: Pat
     assert a.source != b.source and settings_hash(a) == settings_hash(b)
 
 
-@pytest.mark.xfail(strict=True, reason="settings_hash hashes the JSON spelling: Settings("
-                   "th_depth=35) and --set Stereo.ThDepth=35 hash differently, so a map "
-                   "built from Python is refused by the CLI with no differing key named")
 def test_equal_values_hash_alike_and_their_maps_load(tmp_path: Path) -> None:
     """``Settings(th_depth=35)`` (Python) and ``--set Stereo.ThDepth=35`` (CLI, float) are the
     same settings: same hash, and a map saved by one loads in a run of the other."""
@@ -182,6 +179,22 @@ def test_equal_values_hash_alike_and_their_maps_load(tmp_path: Path) -> None:
     finally:
         slam.close()
     assert settings_hash(py) == settings_hash(cli)
+
+
+def test_a_refused_maps_message_names_the_differing_keys(tmp_path: Path) -> None:
+    """A map built with ThDepth 35 loaded by a run with 50: the refusal names the key."""
+    from vslam.slam.system import Slam
+
+    built = Settings(th_depth=35, deterministic=True)
+    path = tmp_path / "m.vmap"
+    save_map(path, [_hand_map()], MapMeta(CAM, settings_hash(built), extra={
+        "settings": built.to_dict()}))
+    slam = Slam(Settings(th_depth=50.0, deterministic=True), CAM)
+    try:
+        with pytest.raises(MapFileError, match=r"differ in Stereo\.ThDepth \(map 35"):
+            slam.load_map(path)
+    finally:
+        slam.close()
 
 
 # ----------------------------------------------------------------------------- map files
@@ -309,9 +322,6 @@ def test_fps_zero_takes_the_keyframe_window_from_the_sequence(
     assert slam.tracker.max_frames == round(rate)
 
 
-@pytest.mark.xfail(strict=True, reason="run.json's settings_hash includes the sequence's "
-                   "camera, the sweep's (tuning.grid.settings_hash) and the map file's do not, "
-                   "though tuning.grid promises they are equal")
 def test_run_json_settings_hash_is_the_sweep_rows(bag_run: tuple[Any, dict[str, Any]]) -> None:
     """tuning.grid.settings_hash: 'a sweep row's hash equals the settings_hash its run writes
     to run.json'; a default-settings run is the sweep's empty cell."""

@@ -27,6 +27,7 @@ __all__ = [
     "KEYS",
     "Settings",
     "apply_overrides",
+    "canonical_values",
     "load_settings",
     "settings_hash",
     "valid_keys",
@@ -229,9 +230,22 @@ def apply_overrides(settings: Settings, overrides: Iterable[str]) -> Settings:
     return dataclasses.replace(settings, **changes)
 
 
+def canonical_values(settings: Settings) -> dict[str, Any]:
+    """:meth:`Settings.to_dict` with each key's value in its declared type (``35`` of a float
+    key as ``35.0``), as settings files and ``--set`` already give them; the camera as is."""
+    out = settings.to_dict()
+    for key in KEYS.values():
+        if key.kind is float:
+            out[key.name] = float(out[key.name])
+    return out
+
+
 def settings_hash(settings: Settings) -> str:
-    """Stable 16-hex-digit hash over the values (not the source path) of ``settings``."""
-    payload = settings.to_dict()
+    """Stable 16-hex-digit hash over the values (not the source path) of ``settings``, each
+    in its key's declared type (:func:`canonical_values`): ``Settings(th_depth=35)`` and
+    ``--set Stereo.ThDepth=35`` hash alike, and every hash of settings read from a file,
+    ``--set`` or a sweep cell is the one earlier versions gave."""
+    payload = canonical_values(settings)
     text = json.dumps(payload, sort_keys=True, separators=(",", ":"), default=float)
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 

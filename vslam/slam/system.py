@@ -43,7 +43,7 @@ from vslam.slam.blas import single_threaded_blas
 from vslam.slam.frontend.frame import Frame, FrontEnd, Pyramid
 from vslam.slam.frontend.tracking import Tracker, TrackerOptions, TrackState
 from vslam.slam.geometry import invert
-from vslam.slam.settings import Settings, settings_hash
+from vslam.slam.settings import Settings, canonical_values, settings_hash
 from vslam.trajectory import Trajectory
 
 if TYPE_CHECKING:
@@ -464,13 +464,19 @@ def _check_map_settings(
     from vslam.slam.backend.map_io import MapFileError
 
     theirs = meta.extra.get("settings")
-    ours = dataclasses.replace(settings, camera=None).to_dict()
-    diff = ""
+    ours = canonical_values(dataclasses.replace(settings, camera=None))
+    diff = "; the map file does not list its settings"
     if isinstance(theirs, dict):
         keys = sorted(k for k in set(theirs) | set(ours) if k != "camera"
                       and theirs.get(k) != ours.get(k))
-        diff = "; they differ in " + ", ".join(
-            f"{k} (map {theirs.get(k)!r}, this run {ours.get(k)!r})" for k in keys[:4])
+        if keys:
+            more = f" and {len(keys) - 4} more" if len(keys) > 4 else ""
+            diff = "; they differ in " + ", ".join(
+                f"{k} (map {theirs.get(k)!r}, this run {ours.get(k)!r})"
+                for k in keys[:4]) + more
+        else:
+            diff = ("; the settings the map file lists equal this run's, so its hash was "
+                    "computed otherwise (another version of the workbench?)")
     raise MapFileError(
         f"{path}: settings_hash: expected the settings the map was built with "
         f"({meta.settings_hash}), this run's are {expected}{diff}"
