@@ -458,7 +458,9 @@ def _run_config(
         "camera": dataclasses.asdict(camera),
         # the settings as run: the camera is the sequence's (the one actually used)
         "settings": used.to_dict(),
-        "settings_hash": settings_hash(used),
+        # the sweep's and the map file's hash: of the settings values, without a camera (the
+        # sequence's is recorded under "camera", a settings file's under settings_file_camera)
+        "settings_hash": settings_hash(dataclasses.replace(settings, camera=None)),
         "settings_file": settings.source or None,
         "settings_file_camera": (
             dataclasses.asdict(settings.camera) if settings.camera is not None else None
