@@ -64,9 +64,6 @@ def _hand_map(map_id: int = 0, first_id: int = 0, settings: Settings | None = No
 
 
 # ----------------------------------------------------------------------------- settings files
-@pytest.mark.xfail(strict=True, reason="load_settings reads a key given twice from its first "
-                   "entry (cv2 lists both) and says nothing: an override appended to a copied "
-                   "ORB-SLAM3 file is silently ignored")
 def test_a_key_given_twice_is_refused_or_named(tmp_path: Path,
                                                caplog: pytest.LogCaptureFixture) -> None:
     """ORB-SLAM3's EuRoC.yaml with ``ORBextractor.nFeatures: 2000`` appended as an override:
@@ -84,9 +81,6 @@ def test_a_key_given_twice_is_refused_or_named(tmp_path: Path,
         f"silently used nFeatures={s.n_features} of the two values 1200 and 2000")
 
 
-@pytest.mark.xfail(strict=True, reason="load_settings takes ThDepth and Stereo.ThDepth as one "
-                   "key and keeps whichever comes last in the file, silently; ORB-SLAM3's v1 "
-                   "parser reads Stereo.ThDepth")
 def test_both_depth_threshold_spellings_are_refused_or_read_as_orbslam3_does(
         tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
     """A v1 file (``File.version: "1.0"``) with ``Stereo.ThDepth: 50`` and a left-over legacy
@@ -103,6 +97,18 @@ def test_both_depth_threshold_spellings_are_refused_or_read_as_orbslam3_does(
     warned = [r.getMessage() for r in caplog.records if r.levelno >= logging.WARNING]
     assert s.th_depth == 50.0 or any("ThDepth" in m for m in warned), (
         f"th_depth {s.th_depth} taken from whichever spelling came last, without a word")
+
+
+def test_equal_values_under_both_depth_spellings_load_and_a_repeated_camera_key_is_refused(
+        tmp_path: Path) -> None:
+    """``ThDepth: 35`` and ``Stereo.ThDepth: 35.0`` agree: read as 35; a camera key given twice
+    is refused like any key a run reads."""
+    s = load_settings(_write(tmp_path, "ThDepth: 35\nStereo.ThDepth: 35.0\n"))
+    assert s.th_depth == 35.0
+    with pytest.raises(SettingsError, match=r"Camera\.fx given more than once"):
+        load_settings(_write(tmp_path, "Camera.fx: 400\nCamera.fy: 400\nCamera.cx: 300\n"
+                                       "Camera.cy: 200\nCamera.bf: 40\nCamera.fx: 410\n",
+                             "c.yaml"))
 
 
 def test_the_depth_threshold_is_thdepth_baselines_of_the_sequences_camera(

@@ -341,7 +341,9 @@ def load_settings(path: str | Path, *, strict: bool = False) -> Settings:
         p, droppable=lambda k: not strict and (_is_unused(k) or _is_inert(k)))
     try:
         names = [str(k) for k in fs.root().keys()]  # noqa: SIM118 - FileNode
+        _refuse_repeated(names, p)
         changes: dict[str, Any] = {}
+        spelled: dict[str, tuple[str, Any]] = {}  # field -> (the name it was read from, value)
         for name in names:
             canon = _canonical(name)
             if canon is None:
@@ -349,6 +351,13 @@ def load_settings(path: str | Path, *, strict: bool = False) -> Settings:
             key = KEYS[canon]
             val = _convert(key, _read_scalar(fs, name, str(p)), str(p))
             _check_range(key, val, str(p))
+            if key.field in spelled and spelled[key.field][1] != val:
+                other, was = spelled[key.field]
+                raise SettingsError(
+                    f"{p}: {other}: {was:g} and {name}: {val:g} are two spellings of "
+                    f"{key.name} with different values; expected one of them (or equal values)"
+                )
+            spelled[key.field] = (name, val)
             changes[key.field] = val
         camera = _read_camera(fs, p, names)
     finally:
@@ -377,6 +386,19 @@ def load_settings(path: str | Path, *, strict: bool = False) -> Settings:
     if inert:
         log.info("%s: keys without effect on the poses ignored: %s", p, ", ".join(inert))
     return Settings(camera=camera, source=str(p), **changes)
+
+
+def _refuse_repeated(names: list[str], path: Path) -> None:
+    """SettingsError naming the keys a run reads that the file gives more than once (OpenCV
+    keeps both entries and reads the first, so an override appended to a copied file would be
+    silently ignored)."""
+    read = [n for n in names if _is_read(n)]
+    repeated = sorted({n for n in read if read.count(n) > 1})
+    if repeated:
+        raise SettingsError(
+            f"{path}: {', '.join(repeated)} given more than once; expected each key once "
+            "(OpenCV would read the first and ignore the rest)"
+        )
 
 
 def _read_camera(fs: Any, path: Path, names: list[str]) -> StereoCamera | None:
