@@ -310,6 +310,7 @@ def _check_maps(r: MapFileReader, a: dict[str, Arr]) -> None:
     T = a["kf_T_cw"]
     _require(r, bool(np.isfinite(T).all() and np.allclose(T[:, 3], [0, 0, 0, 1])), "kf_T_cw",
              "finite 4×4 rigid transforms")
+    _check_rigid(r, T, a["kf_id"])
     kf_map = _group_of(a["map_kf_off"])
     n_kf = np.diff(a["map_kf_off"])
     root = a["map_root"]
@@ -319,6 +320,26 @@ def _check_maps(r: MapFileReader, a: dict[str, Arr]) -> None:
     place = np.asarray(head["place_order"], np.int64)
     _require(r, bool(np.isin(place, a["kf_id"]).all()), "place_order",
              "keyframe ids of the file")
+
+
+#: Largest |RᵀR − I| entry and |det R − 1| of a saved keyframe rotation: float64 poses
+#: composed even millions of times stay near 1e-12; a scale of 1 + 1e-6 moves a point at
+#: 100 m by 0.1 mm, while a similarity (a scaled rotation) is far outside.
+RIGID_TOL = 1e-6
+
+
+def _check_rigid(r: MapFileReader, T: Arr, kf_id: Arr) -> None:
+    """MapFileError naming the first keyframe whose rotation is not orthonormal with det +1."""
+    R = T[:, :3, :3]
+    off = np.abs(np.einsum("nji,njk->nik", R, R) - np.eye(3)).max(axis=(1, 2), initial=0.0)
+    det = np.linalg.det(R) if len(R) else np.zeros(0)
+    bad = np.flatnonzero((off > RIGID_TOL) | (np.abs(det - 1.0) > RIGID_TOL))
+    if bad.size:
+        i = int(bad[0])
+        raise r.error("kf_T_cw", f"rigid transforms (an orthonormal rotation with det +1, "
+                                 f"within {RIGID_TOL:g}); keyframe {int(kf_id[i])} has "
+                                 f"|RᵀR − I| {off[i]:.3g} and det {det[i]:.6g}"
+                                 + (f" ({bad.size} such keyframes)" if bad.size > 1 else ""))
 
 
 def _check_points(r: MapFileReader, a: dict[str, Arr]) -> None:
