@@ -37,7 +37,8 @@ MIN_INIT_FEATURES = 500
 MIN_INIT_DEPTH_POINTS = 50
 #: Frames with fewer features are treated as blank, no tracking attempted (ours).
 MIN_TRACK_FEATURES = 30
-#: Keyframe/relocalisation window in frames when the settings give no frame rate (ours).
+#: Keyframe/relocalisation window in frames when the settings give no frame rate
+#: (``Camera.fps: 0``), whatever the sequence's rate (ours; ORB-SLAM3 uses fps frames).
 DEFAULT_MAX_FRAMES = 10
 
 # ---------------------------------------------------------------- tracking: motion model

@@ -99,7 +99,8 @@ KEYS: dict[str, _Key] = {
             float,
             0.0,
             1000.0,
-            "frame rate (max frames between keyframes); 0 = from the sequence's timestamps",
+            "frame rate: keyframe/relocalisation window of round(fps) frames; 0 = a "
+            "10-frame window whatever the sequence's rate (not read from its timestamps)",
         ),
         _Key(
             "Tracking.maxLostFrames",
@@ -157,6 +158,11 @@ class Settings:
             )
         for key in KEYS.values():
             _check_range(key, getattr(self, key.field), where)
+        if self.fps > 0 and round(self.fps) < 1:
+            raise SettingsError(
+                f"{where}: Camera.fps={self.fps:g} rounds to a keyframe window of 0 frames; "
+                "expected 0 (a 10-frame window) or a rate above 0.5"
+            )
         if self.min_th_fast > self.ini_th_fast:
             raise SettingsError(
                 f"{where}: ORBextractor.minThFAST ({self.min_th_fast}) must be <= "
