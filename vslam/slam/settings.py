@@ -27,6 +27,7 @@ __all__ = [
     "KEYS",
     "Settings",
     "apply_overrides",
+    "canonical_values",
     "load_settings",
     "settings_hash",
     "valid_keys",
@@ -98,7 +99,8 @@ KEYS: dict[str, _Key] = {
             float,
             0.0,
             1000.0,
-            "frame rate (max frames between keyframes); 0 = from the sequence's timestamps",
+            "frame rate: keyframe/relocalisation window of round(fps) frames; 0 = a "
+            "10-frame window whatever the sequence's rate (not read from its timestamps)",
         ),
         _Key(
             "Tracking.maxLostFrames",
@@ -156,6 +158,11 @@ class Settings:
             )
         for key in KEYS.values():
             _check_range(key, getattr(self, key.field), where)
+        if self.fps > 0 and round(self.fps) < 1:
+            raise SettingsError(
+                f"{where}: Camera.fps={self.fps:g} rounds to a keyframe window of 0 frames; "
+                "expected 0 (a 10-frame window) or a rate above 0.5"
+            )
         if self.min_th_fast > self.ini_th_fast:
             raise SettingsError(
                 f"{where}: ORBextractor.minThFAST ({self.min_th_fast}) must be <= "
@@ -229,9 +236,22 @@ def apply_overrides(settings: Settings, overrides: Iterable[str]) -> Settings:
     return dataclasses.replace(settings, **changes)
 
 
+def canonical_values(settings: Settings) -> dict[str, Any]:
+    """:meth:`Settings.to_dict` with each key's value in its declared type (``35`` of a float
+    key as ``35.0``), as settings files and ``--set`` already give them; the camera as is."""
+    out = settings.to_dict()
+    for key in KEYS.values():
+        if key.kind is float:
+            out[key.name] = float(out[key.name])
+    return out
+
+
 def settings_hash(settings: Settings) -> str:
-    """Stable 16-hex-digit hash over the values (not the source path) of ``settings``."""
-    payload = settings.to_dict()
+    """Stable 16-hex-digit hash over the values (not the source path) of ``settings``, each
+    in its key's declared type (:func:`canonical_values`): ``Settings(th_depth=35)`` and
+    ``--set Stereo.ThDepth=35`` hash alike, and every hash of settings read from a file,
+    ``--set`` or a sweep cell is the one earlier versions gave."""
+    payload = canonical_values(settings)
     text = json.dumps(payload, sort_keys=True, separators=(",", ":"), default=float)
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
@@ -327,7 +347,9 @@ def load_settings(path: str | Path, *, strict: bool = False) -> Settings:
         p, droppable=lambda k: not strict and (_is_unused(k) or _is_inert(k)))
     try:
         names = [str(k) for k in fs.root().keys()]  # noqa: SIM118 - FileNode
+        _refuse_repeated(names, p)
         changes: dict[str, Any] = {}
+        spelled: dict[str, tuple[str, Any]] = {}  # field -> (the name it was read from, value)
         for name in names:
             canon = _canonical(name)
             if canon is None:
@@ -335,6 +357,13 @@ def load_settings(path: str | Path, *, strict: bool = False) -> Settings:
             key = KEYS[canon]
             val = _convert(key, _read_scalar(fs, name, str(p)), str(p))
             _check_range(key, val, str(p))
+            if key.field in spelled and spelled[key.field][1] != val:
+                other, was = spelled[key.field]
+                raise SettingsError(
+                    f"{p}: {other}: {was:g} and {name}: {val:g} are two spellings of "
+                    f"{key.name} with different values; expected one of them (or equal values)"
+                )
+            spelled[key.field] = (name, val)
             changes[key.field] = val
         camera = _read_camera(fs, p, names)
     finally:
@@ -363,6 +392,19 @@ def load_settings(path: str | Path, *, strict: bool = False) -> Settings:
     if inert:
         log.info("%s: keys without effect on the poses ignored: %s", p, ", ".join(inert))
     return Settings(camera=camera, source=str(p), **changes)
+
+
+def _refuse_repeated(names: list[str], path: Path) -> None:
+    """SettingsError naming the keys a run reads that the file gives more than once (OpenCV
+    keeps both entries and reads the first, so an override appended to a copied file would be
+    silently ignored)."""
+    read = [n for n in names if _is_read(n)]
+    repeated = sorted({n for n in read if read.count(n) > 1})
+    if repeated:
+        raise SettingsError(
+            f"{path}: {', '.join(repeated)} given more than once; expected each key once "
+            "(OpenCV would read the first and ignore the rest)"
+        )
 
 
 def _read_camera(fs: Any, path: Path, names: list[str]) -> StereoCamera | None:
