@@ -38,7 +38,9 @@ odd_values = st.one_of(
 def grid_doc(draw: st.DrawFn) -> tuple[Any, str]:
     """(document, kind): a valid grid, a valid range file, or one of them with a part replaced
     by an odd value."""
-    keys = draw(st.lists(st.sampled_from(KEYS), min_size=1, max_size=3, unique=True))
+    # one key per SLAM setting: ThDepth is Stereo.ThDepth's alias (two axes on it are refused)
+    keys = draw(st.lists(st.sampled_from(KEYS), min_size=1, max_size=3,
+                         unique_by=lambda k: "Stereo.ThDepth" if k == "ThDepth" else k))
     kind = draw(st.sampled_from(["grid", "plain", "range", "odd"]))
     if kind == "range":
         axes: dict[str, Any] = {}
@@ -47,10 +49,12 @@ def grid_doc(draw: st.DrawFn) -> tuple[Any, str]:
             axes[k] = {"low": lo, "high": lo + draw(st.floats(0.5, 1e3)),
                        "int": draw(st.booleans())}
         return {"grid": axes}, kind
-    axes = {k: draw(st.lists(numbers, min_size=1, max_size=3)) for k in keys[:-1]}
+    # an axis lists each value once as the SLAM reads it (1000 and 1000.0 are one: refused)
+    axes = {k: draw(st.lists(numbers, min_size=1, max_size=3, unique_by=float))
+            for k in keys[:-1]}
     fixed = {keys[-1]: draw(numbers)} if len(keys) > 1 and draw(st.booleans()) else {}
     if not fixed:
-        axes[keys[-1]] = draw(st.lists(numbers, min_size=1, max_size=3))
+        axes[keys[-1]] = draw(st.lists(numbers, min_size=1, max_size=3, unique_by=float))
     if kind == "plain":
         return axes, kind
     doc: dict[str, Any] = {"grid": axes, "fixed": fixed} if fixed else {"grid": axes}
@@ -145,7 +149,12 @@ def test_regression_inputs_the_fuzzing_found(tmp_path: Path) -> None:
            b"grid:\n  Stereo.ThDepth: {low: [1], high: 2}\n",
            b"grid:\n  Stereo.ThDepth: {low: -.inf, high: 2}\n",
            b"grid:\n  Stereo.ThDepth: {low: 1, high: .inf}\n",
-           b"grid:\n  Stereo.ThDepth: []\n"]
+           b"grid:\n  Stereo.ThDepth: []\n",
+           # the fuzz oracle's own blind spots once the rules tightened: a value listed twice
+           # (1000 and 1000.0 are one run) and two axes on one setting through its alias
+           b"grid:\n  ORBextractor.iniThFAST: [0, 0]\n",
+           b"grid:\n  ORBextractor.nFeatures: [1000, 1000.0]\n",
+           b"grid:\n  ThDepth: [40]\n  Stereo.ThDepth: [50]\n"]
     for data in bad:
         path.write_bytes(data)
         result = call_reader(lambda: load_grid(str(path)), repr(data))

@@ -43,6 +43,8 @@ def slam_values(draw: st.DrawFn) -> dict[str, int | float]:
             out[name] = draw(st.integers(int(key.lo), int(key.hi)))
         else:
             out[name] = draw(st.floats(key.lo, key.hi))
+    if out.get("Camera.fps", 0) > 0 and round(out["Camera.fps"]) < 1:
+        out["Camera.fps"] = 0.0  # a rate rounding to a 0-frame window is refused (tested apart)
     ini = out.get("ORBextractor.iniThFAST", 20)
     if out.get("ORBextractor.minThFAST", 7) > ini:
         out["ORBextractor.minThFAST"] = ini
