@@ -95,6 +95,13 @@ def umeyama(x: F64, y: F64, with_scale: bool = False, allow_collinear: bool = Fa
     the rounding noise of a line off the axes for a second direction) leave the rotation about
     the line free: AlignmentError, or with ``allow_collinear`` the smallest rotation taking
     one line onto the other (no twist about it)."""
+    r, t, c, _ = _umeyama(x, y, with_scale, allow_collinear)
+    return r, t, c
+
+
+def _umeyama(x: F64, y: F64, with_scale: bool, allow_collinear: bool
+             ) -> tuple[F64, F64, float, bool]:
+    """:func:`umeyama`, and whether the points were collinear (the twist-free fit taken)."""
     x = np.asarray(x, dtype=np.float64)
     y = np.asarray(y, dtype=np.float64)
     n = x.shape[0]
@@ -114,9 +121,10 @@ def umeyama(x: F64, y: F64, with_scale: bool = False, allow_collinear: bool = Fa
                 f"degenerate point set for alignment ({n} poses on a straight line): the "
                 "rotation about the line is undetermined; align on more of the trajectory"
             )
-        r = _smallest_rotation(vt[0], u[:, 0])
+        # the least-angle rotation taking one line's direction onto the other's
+        r = Rotation.align_vectors(u[:, 0][None], vt[0][None])[0].as_matrix()
         c = d[0] / sigma_x if with_scale else 1.0
-        return r, my - c * (r @ mx), c
+        return r, my - c * (r @ mx), c, True
     if d[1] < ILL_CONDITIONED_RATIO * d[0]:
         log.info("alignment over %d poses is ill-conditioned (nearly a straight line: "
                  "second/first spread %.1e)", n, d[1] / d[0])
@@ -126,18 +134,7 @@ def umeyama(x: F64, y: F64, with_scale: bool = False, allow_collinear: bool = Fa
     r = u @ s_mat @ vt
     c = float(np.trace(np.diag(d) @ s_mat)) / sigma_x if with_scale else 1.0
     t = my - c * (r @ mx)
-    return r, t, c
-
-
-def _smallest_rotation(a: F64, b: F64) -> F64:
-    """The rotation of least angle taking unit vector ``a`` to unit vector ``b``."""
-    v = np.cross(a, b)
-    c = float(np.dot(a, b))
-    if c < -1.0 + 1e-12:  # opposite: a half turn about any axis normal to a
-        axis = np.cross(a, np.eye(3)[int(np.argmin(np.abs(a)))])
-        return Rotation.from_rotvec(np.pi * axis / np.linalg.norm(axis)).as_matrix()
-    k = np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
-    return np.eye(3) + k + k @ k / (1.0 + c)
+    return r, t, c, False
 
 
 def yaw_fit(x: F64, y: F64) -> tuple[F64, F64]:
@@ -197,9 +194,9 @@ def align_trajectory(est: Trajectory, ref: Trajectory, method: str = "se3",
     # (a line has no off-line part to turn), so take the smallest rotation and say so; on part
     # of the poses the twist would move the rest by an arbitrary amount, so that is refused
     free_twist = straight_ok and n == len(est)
-    r, t, s = umeyama(x, y, with_scale=method in ("sim3", "scale"), allow_collinear=free_twist)
+    r, t, s, collinear = _umeyama(x, y, method in ("sim3", "scale"), free_twist)
     notes: tuple[str, ...] = ()
-    if free_twist and _collinear(x, y):
+    if collinear:
         notes = (f"{ref.name or 'reference'} runs on a straight line: the alignment's rotation "
                  "about it is undetermined (smallest rotation taken); the figures here do not "
                  "depend on it",)
@@ -210,9 +207,3 @@ def align_trajectory(est: Trajectory, ref: Trajectory, method: str = "se3",
         al = Alignment(method, r, t, s, notes)
     return al.apply(est), al
 
-
-def _collinear(x: F64, y: F64) -> bool:
-    """Whether the cross-covariance of ``x`` and ``y`` has rank 1 (see :func:`umeyama`)."""
-    xc, yc = x - x.mean(axis=0), y - y.mean(axis=0)
-    d = np.linalg.svd(yc.T @ xc, compute_uv=False)
-    return bool(d[1] <= COLLINEAR_RATIO * d[0])
