@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from tests.support.slam_keyframes import CAM, observing_keyframe
+from tests.support.slam_keyframes import CAM, hand_map
 from vslam.camera import StereoCamera
 from vslam.errors import SettingsError
 from vslam.slam.backend.map import KeyFrame, Map
@@ -46,21 +46,7 @@ def _write(tmp_path: Path, text: str, name: str = "s.yaml") -> Path:
 
 def _hand_map(map_id: int = 0, first_id: int = 0, settings: Settings | None = None) -> Map:
     """Three keyframes along x over random points, connected (no SLAM run)."""
-    rng = np.random.default_rng(5)
-    pts = rng.uniform([-3, -2, 5], [3, 2, 12], (60, 3))
-    mp = Map(Pyramid.from_settings(settings or Settings()), map_id=map_id, capacity=8)
-    ids = np.full(len(pts), -1, np.int64)
-    for i in range(3):
-        T = np.eye(4)
-        T[0, 3] = 0.15 * i
-        kf, vis = observing_keyframe(first_id + i, T, T, pts, rng, 0.3, CAM)
-        kf.map_id = map_id
-        mp.add_keyframe(kf)
-        seen = ids[vis] >= 0
-        mp.add_observations(kf, np.flatnonzero(seen), ids[vis[seen]])
-        ids[vis[~seen]] = mp.create_points(kf, np.flatnonzero(~seen), pts[vis[~seen]])
-        mp.update_connections(kf.id)
-    return mp
+    return hand_map(map_id, first_id, seed=5, settings=settings)
 
 
 # ----------------------------------------------------------------------------- settings files

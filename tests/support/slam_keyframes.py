@@ -1,6 +1,6 @@
 """Test helper shared by the back-end tests: a keyframe at an estimated pose observing the true
 3-D points its true pose sees, with pixel noise (the drifted-map fixture of loop closing and
-global BA)."""
+global BA), and a small hand-built map of such keyframes (the map-file tests)."""
 
 from __future__ import annotations
 
@@ -8,10 +8,12 @@ import numpy as np
 from numpy.typing import NDArray
 
 from vslam.camera import StereoCamera
-from vslam.slam.backend.map import KeyFrame
+from vslam.slam.backend.map import KeyFrame, Map
+from vslam.slam.frontend.frame import Pyramid
 from vslam.slam.geometry import invert
+from vslam.slam.settings import Settings
 
-__all__ = ["CAM", "observing_keyframe"]
+__all__ = ["CAM", "hand_map", "observing_keyframe"]
 
 CAM = StereoCamera(450.0, 450.0, 376.0, 240.0, 0.32, 752, 480)
 
@@ -41,3 +43,24 @@ def observing_keyframe(
         depth=camera.bf / (uvr[:, 0] - uvr[:, 2]), point_ids=np.full(n, -1, np.int64),
     )
     return kf, vis
+
+
+def hand_map(map_id: int, first_id: int, *, n_keyframes: int = 3, n_points: int = 60,
+             seed: int = 0, settings: Settings | None = None) -> Map:
+    """``n_keyframes`` exact keyframes 0.15 m apart along x over ``n_points`` random points
+    (0.3 px noise), connected by their shared points: a map without a SLAM run."""
+    rng = np.random.default_rng(seed)
+    pts = rng.uniform([-3, -2, 5], [3, 2, 12], (n_points, 3))
+    mp = Map(Pyramid.from_settings(settings or Settings()), map_id=map_id, capacity=8)
+    ids = np.full(len(pts), -1, np.int64)
+    for i in range(n_keyframes):
+        T = np.eye(4)
+        T[0, 3] = 0.15 * i
+        kf, vis = observing_keyframe(first_id + i, T, T, pts, rng, 0.3, CAM)
+        kf.map_id = map_id
+        mp.add_keyframe(kf)
+        seen = ids[vis] >= 0
+        mp.add_observations(kf, np.flatnonzero(seen), ids[vis[seen]])
+        ids[vis[~seen]] = mp.create_points(kf, np.flatnonzero(~seen), pts[vis[~seen]])
+        mp.update_connections(kf.id)
+    return mp

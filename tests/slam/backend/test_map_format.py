@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tests.support.slam_keyframes import CAM, observing_keyframe
+from tests.support.slam_keyframes import CAM, hand_map
 from vslam.errors import FormatError, VslamError
 from vslam.slam.backend.map import Map
 from vslam.slam.backend.map_format import (
@@ -35,28 +35,12 @@ from vslam.slam.backend.map_format import (
     vocabulary_id,
 )
 from vslam.slam.backend.map_io import MapMeta, save_map
-from vslam.slam.frontend.frame import Pyramid
 from vslam.slam.places.vocabulary import Vocabulary
-from vslam.slam.settings import Settings
 
 
 def _map(map_id: int, first_id: int) -> Map:
     """Three keyframes 0.15 m apart over random points, connected by shared points."""
-    rng = np.random.default_rng(map_id)
-    pts = rng.uniform([-3, -2, 5], [3, 2, 12], (60, 3))
-    mp = Map(Pyramid.from_settings(Settings()), map_id=map_id, capacity=8)
-    ids = np.full(len(pts), -1, np.int64)
-    for i in range(3):
-        T = np.eye(4)
-        T[0, 3] = 0.15 * i
-        kf, vis = observing_keyframe(first_id + i, T, T, pts, rng, 0.3, CAM)
-        kf.map_id = map_id
-        mp.add_keyframe(kf)
-        seen = ids[vis] >= 0
-        mp.add_observations(kf, np.flatnonzero(seen), ids[vis[seen]])
-        ids[vis[~seen]] = mp.create_points(kf, np.flatnonzero(~seen), pts[vis[~seen]])
-        mp.update_connections(kf.id)
-    return mp
+    return hand_map(map_id, first_id, seed=map_id)
 
 
 @pytest.fixture(scope="module")

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tests.support.slam_keyframes import CAM, observing_keyframe
+from tests.support.slam_keyframes import CAM, hand_map, observing_keyframe
 from vslam.errors import InputFileError, VslamError
 from vslam.slam.backend.keyframe_db import KeyframeDatabase
 from vslam.slam.backend.local_mapping import LocalMappingOptions
@@ -33,7 +33,6 @@ from vslam.slam.backend.map_io import (
     save_map,
     vocabulary_id,
 )
-from vslam.slam.frontend.frame import Pyramid
 from vslam.slam.places.vocabulary import Vocabulary
 from vslam.slam.settings import Settings, settings_hash
 
@@ -42,20 +41,7 @@ URI = "synthetic:lemniscate?laps=0.05&width=320&height=240"
 
 def _hand_map(map_id: int, first_id: int) -> Map:
     """Four keyframes along x over random points, connected, the third one culled."""
-    rng = np.random.default_rng(3)
-    pts = rng.uniform([-3, -2, 5], [3, 2, 12], (80, 3))
-    mp = Map(Pyramid.from_settings(Settings()), map_id=map_id, capacity=8)
-    ids = np.full(len(pts), -1, np.int64)
-    for i in range(4):
-        T = np.eye(4)
-        T[0, 3] = 0.15 * i
-        kf, vis = observing_keyframe(first_id + i, T, T, pts, rng, 0.3, CAM)
-        kf.map_id = map_id
-        mp.add_keyframe(kf)
-        seen = ids[vis] >= 0
-        mp.add_observations(kf, np.flatnonzero(seen), ids[vis[seen]])
-        ids[vis[~seen]] = mp.create_points(kf, np.flatnonzero(~seen), pts[vis[~seen]])
-        mp.update_connections(kf.id)
+    mp = hand_map(map_id, first_id, n_keyframes=4, n_points=80, seed=3)
     assert mp.erase_keyframe(first_id + 2)
     return mp
 
