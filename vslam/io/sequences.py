@@ -129,22 +129,25 @@ def read_gray_image(path: Path) -> NDArray[np.uint8] | None:
 
 #: A 16-bit image whose largest value is below this holds at most 12 significant bits.
 LOW_BITS_MAX = 4096
-_low_bits_warned: set[str] = set()
+_low_bits_checked: set[str] = set()
 
 
 def _warn_low_bits(img16: NDArray[np.uint16], where: str) -> None:
     """Warn once per ``where`` (an image folder, a bag topic) when 16-bit data use 12 bits or
     fewer: the fixed 1/256 scale then leaves 16 grey levels or fewer (a nearly black image).
+    Only each ``where``'s first non-black image is looked at (a bit depth is the camera's, not the
+    frame's), so a sequence of full-range images costs no per-frame scan.
 
     The scale is not adapted instead: neither PNG as OpenCV decodes it nor ROS mono16 records
     the bit depth, and a depth guessed from each image's content would scale a dark frame up
     and a bright one not, or left and right differently; a fixed scale keeps every frame of
     both cameras the same function of its pixel values."""
-    if not where or where in _low_bits_warned:
+    if not where or where in _low_bits_checked:
         return
     top = int(img16.max()) if img16.size else 0
+    if top > 0:  # an all-black first frame says nothing of the bit depth: look at the next
+        _low_bits_checked.add(where)
     if 0 < top < LOW_BITS_MAX:
-        _low_bits_warned.add(where)
         log.warning("%s: 16-bit images with values only up to %d (12-bit or less data?) become "
                     "0..%d of 255 after the fixed 1/256 scale, nearly black; convert them to "
                     "8 bit with their real bit depth (12-bit data: value >> 4)", where, top,
