@@ -58,9 +58,12 @@ def _sim3_ape_after(out: Path, times: np.ndarray, first: int) -> float:
 def test_kitti_black_frames_resume_by_frame_27(tmp_path: Path, shared_data: Path) -> None:
     clip = _blacked_clip(shared_data / "kitti_clip", tmp_path / "clip")
     out, clean = tmp_path / "run", tmp_path / "clean"
-    assert main(["run", f"kitti:{clip}#90", "--out", str(out), "--quiet"]) == 0
+    # deterministic: the accuracy bound below is then a repeatable fact, not a thread-timing
+    # draw (a concurrent run once gave 0.028 against 0.010 m; see the note on issue 16)
+    assert main(["run", f"kitti:{clip}#90", "--out", str(out), "--quiet",
+                 "--deterministic"]) == 0
     assert main(["run", f"kitti:{shared_data / 'kitti_clip'}#90", "--out", str(clean),
-                 "--quiet"]) == 0
+                 "--quiet", "--deterministic"]) == 0
     s = json.loads((out / "run.json").read_text())
     times = np.loadtxt(clip / "sequences" / "90" / "times.txt")
     stamps = read_trajectory(str(out / "frames.tum")).timestamps
@@ -71,6 +74,7 @@ def test_kitti_black_frames_resume_by_frame_27(tmp_path: Path, shared_data: Path
     assert s["retracked_after_hold"] + s["relocalizations"] >= 1 or s["maps_created"] == 2
     assert all(f <= 28 for f in s["new_map_frames"])  # tracker frame count: 1-based
     # the Atlas trajectory after the gap is as accurate as the clean run's over the same frames
-    # (measured, 4 concurrent runs each: 0.0072-0.0097 m against clean 0.0063-0.0108 m)
+    # (measured, 4 concurrent runs each: 0.0072-0.0097 m against clean 0.0063-0.0108 m;
+    # deterministic 0.0087 against 0.0080 m)
     ape_black, ape_clean = (_sim3_ape_after(o, times, 27) for o in (out, clean))
     assert ape_black <= 2.0 * ape_clean, (ape_black, ape_clean)
